@@ -1,0 +1,9 @@
+//! `tactile-bench generate` (being built: see the open issues).
+
+/// Arguments (none yet).
+#[derive(Debug, clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("'generate' is not built yet")
+}

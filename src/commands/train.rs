@@ -1,0 +1,9 @@
+//! `tactile-bench train` (being built: see the open issues).
+
+/// Arguments (none yet).
+#[derive(Debug, clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("'train' is not built yet")
+}

@@ -1,0 +1,9 @@
+//! The `tactile-bench` package: where the four library crates meet.
+//!
+//! `shapes`, `sim`, `estimator` and `controller` never depend on each other except through
+//! `shapes`; this crate adapts them to one another (the sim robot backend, the estimator
+//! behind the controller's estimator trait), runs experiments and writes reports. The binary
+//! in `main.rs` only parses arguments and calls [`commands`].
+
+pub mod commands;
+pub mod fsutil;

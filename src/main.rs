@@ -1,0 +1,85 @@
+//! `tactile-bench`: the command-line front end. Thin by design: it parses arguments, calls
+//! into the libraries, and turns any error into one line on stderr and exit code 2.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+use tactile_bench::commands;
+
+#[derive(Debug, Parser)]
+#[command(name = "tactile-bench", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Contour-following metrics of a trajectory CSV against a shape.
+    Metrics(commands::metrics::Args),
+    /// Write every built-in shape's outline as CSV and PNG.
+    Shapes(commands::shapes::Args),
+    /// Generate a synthetic tactile dataset (images + targets.csv + meta.json).
+    Generate(commands::generate::Args),
+    /// Render one tactile image at an edge-relative pose.
+    Render(commands::render::Args),
+    /// Render a grid of tactile images over x and yaw.
+    Montage(commands::montage::Args),
+    /// Train the pose-estimation network on a dataset folder.
+    Train(commands::train::Args),
+    /// Predict pose mean ± σ for tactile images.
+    Predict(commands::predict::Args),
+    /// Sweep the MC-dropout rate by Gaussian NLL on the validation split.
+    Tune(commands::tune::Args),
+    /// Offline evaluation on the test split, with Kalman filtering (paper Fig. 4).
+    Evaluate(commands::evaluate::Args),
+    /// Closed-loop tactile servoing around one shape.
+    Servo(commands::servo::Args),
+    /// Batch experiments: the cartesian product of a config's lists.
+    Experiment(commands::experiment::Args),
+    /// Regenerate the paper's results into results/.
+    Reproduce(commands::reproduce::Args),
+    /// Speed benchmarks that print a table.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// An ABB RAPID-server emulator on TCP, driving the simulator.
+    AbbEmulator(commands::abb_emulator::Args),
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Data-generation throughput (settle + render + PNG write) at 1 and 2 threads.
+    Sim(commands::bench_sim::Args),
+    /// Estimator latency (deterministic vs ADF + MC dropout) and training throughput.
+    Estimator(commands::bench_estimator::Args),
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Metrics(a) => commands::metrics::run(a),
+        Command::Shapes(a) => commands::shapes::run(a),
+        Command::Generate(a) => commands::generate::run(a),
+        Command::Render(a) => commands::render::run(a),
+        Command::Montage(a) => commands::montage::run(a),
+        Command::Train(a) => commands::train::run(a),
+        Command::Predict(a) => commands::predict::run(a),
+        Command::Tune(a) => commands::tune::run(a),
+        Command::Evaluate(a) => commands::evaluate::run(a),
+        Command::Servo(a) => commands::servo::run(a),
+        Command::Experiment(a) => commands::experiment::run(a),
+        Command::Reproduce(a) => commands::reproduce::run(a),
+        Command::Bench(BenchCommand::Sim(a)) => commands::bench_sim::run(a),
+        Command::Bench(BenchCommand::Estimator(a)) => commands::bench_estimator::run(a),
+        Command::AbbEmulator(a) => commands::abb_emulator::run(a),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
