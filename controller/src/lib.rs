@@ -5,6 +5,8 @@
 //! arm and any test double implement `Robot`; the candle network and an oracle implement
 //! `PoseEstimator`. Nothing here knows which one it is talking to.
 
+mod kalman;
 mod robot;
 
+pub use kalman::{KalmanFilter1d, PoseFilter};
 pub use robot::{EstimateError, Measurement, PoseEstimator, Robot, RobotError};
