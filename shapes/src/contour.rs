@@ -55,4 +55,9 @@ pub trait Contour: Send + Sync + std::fmt::Debug {
     }
     /// Bounding box of the region.
     fn bounding_box(&self) -> Aabb;
+    /// `Some((centre, radius))` when the contour is a circle (the radial MAE/MSE metrics
+    /// need one); `None` otherwise.
+    fn circle(&self) -> Option<(Point2<f64>, f64)> {
+        None
+    }
 }

@@ -95,4 +95,8 @@ impl Contour for Disk {
             max: self.centre + r,
         }
     }
+
+    fn circle(&self) -> Option<(Point2<f64>, f64)> {
+        Some((self.centre, self.radius))
+    }
 }
