@@ -7,3 +7,5 @@
 
 pub mod commands;
 pub mod fsutil;
+#[cfg(feature = "hardware")]
+pub mod hardware;

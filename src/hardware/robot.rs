@@ -1,0 +1,223 @@
+//! [`controller::Robot`] on the ABB client: planar sensor poses in the work frame, a
+//! tactile image source beside the arm.
+
+use super::client::{AbbClient, AbbError};
+use super::config::{HardwareConfig, MotionMode, SensorSource};
+use super::frames::FrameError;
+use super::sensor::{SensorError, TactileCamera};
+use controller::{Robot, RobotError};
+use image::GrayImage;
+use shapes::{EdgePose, Pose2};
+use thiserror::Error;
+
+/// Why the hardware backend could not be set up.
+#[derive(Debug, Error)]
+pub enum HardwareError {
+    #[error(transparent)]
+    Config(#[from] super::config::ConfigError),
+    #[error("arm: {0}")]
+    Arm(#[from] AbbError),
+    #[error("sensor: {0}")]
+    Sensor(#[from] SensorError),
+    #[error("arm pose: {0}")]
+    Frame(#[from] FrameError),
+    #[error("{0}")]
+    Other(String),
+}
+
+/// Where [`AbbRobot::read_image`] gets its image.
+pub enum ImageSource {
+    /// Ask the emulator over the arm's connection (code 100); the emulator's true edge pose
+    /// (code 101) is read after each move.
+    Emulator,
+    /// A camera or replay beside the arm.
+    Device(Box<dyn TactileCamera + Send>),
+}
+
+impl std::fmt::Debug for ImageSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ImageSource::Emulator => f.write_str("Emulator"),
+            ImageSource::Device(_) => f.write_str("Device"),
+        }
+    }
+}
+
+/// The ABB arm carrying the tactile sensor, as the servo loop sees it.
+#[derive(Debug)]
+pub struct AbbRobot {
+    client: AbbClient,
+    config: HardwareConfig,
+    images: ImageSource,
+    info: String,
+    /// The last pose sent or read (needed by tap motion).
+    last: Option<Pose2>,
+    truth: Option<EdgePose>,
+}
+
+impl AbbRobot {
+    /// Connect to the RAPID server at `addr`, read its info, and send the configured TCP,
+    /// work object, speed and zone. The image source follows `config.sensor`.
+    pub fn connect(addr: &str, config: HardwareConfig) -> Result<Self, HardwareError> {
+        let images = open_image_source(&config)?;
+        Self::connect_with(addr, config, images)
+    }
+
+    /// As [`connect`](Self::connect) with an image source of the caller's.
+    pub fn connect_with(
+        addr: &str,
+        config: HardwareConfig,
+        images: ImageSource,
+    ) -> Result<Self, HardwareError> {
+        let client = AbbClient::connect(addr, config.connection.timeouts())?;
+        let mut robot = Self {
+            client,
+            config,
+            images,
+            info: String::new(),
+            last: None,
+            truth: None,
+        };
+        robot.setup()?;
+        Ok(robot)
+    }
+
+    fn setup(&mut self) -> Result<(), HardwareError> {
+        self.info = self.client.get_info()?;
+        let arm = self.config.arm;
+        self.client.set_tcp(&arm.tcp())?;
+        self.client.set_work_object(&arm.work_object())?;
+        self.client
+            .set_speed(arm.linear_speed_mm_s, arm.angular_speed_deg_s)?;
+        self.client.set_zone(&arm.zone())?;
+        if matches!(self.images, ImageSource::Emulator) {
+            self.truth = Some(self.client.emu_edge_pose().map_err(|e| match e {
+                AbbError::Nack { .. } => HardwareError::Other(format!(
+                    "the robot at {} does not serve tactile images (it is not the \
+                     abb-emulator): set [sensor] source = \"camera\" or \"replay\" in the \
+                     hardware config",
+                    self.client.peer()
+                )),
+                e => e.into(),
+            })?);
+        }
+        Ok(())
+    }
+
+    /// The server's info text read at set-up.
+    pub fn info(&self) -> &str {
+        &self.info
+    }
+
+    /// The configuration in force.
+    pub fn config(&self) -> &HardwareConfig {
+        &self.config
+    }
+
+    /// The client, for commands the robot trait does not cover.
+    pub fn client_mut(&mut self) -> &mut AbbClient {
+        &mut self.client
+    }
+
+    /// Close the connection politely.
+    pub fn close(self) -> Result<(), AbbError> {
+        self.client.close()
+    }
+
+    fn send(&mut self, pose: &Pose2, z_mm: f64) -> Result<(), RobotError> {
+        let arm = self.config.frame.to_arm(pose, z_mm).map_err(frame_err)?;
+        self.client.move_linear(&arm).map_err(arm_err)
+    }
+}
+
+fn arm_err(e: AbbError) -> RobotError {
+    match e {
+        AbbError::NonFinite { .. } => RobotError::Refused(e.to_string()),
+        e => RobotError::Connection(e.to_string()),
+    }
+}
+
+fn frame_err(e: FrameError) -> RobotError {
+    match e {
+        FrameError::NonFinite => RobotError::Refused(e.to_string()),
+        e => RobotError::Backend(e.to_string()),
+    }
+}
+
+fn sensor_err(e: SensorError) -> RobotError {
+    RobotError::Backend(format!("sensor: {e}"))
+}
+
+impl Robot for AbbRobot {
+    fn move_to(&mut self, pose: Pose2) -> Result<(), RobotError> {
+        if !pose.is_finite() {
+            return Err(RobotError::Refused(format!("non-finite pose {pose:?}")));
+        }
+        let z = self.config.frame.contact_z_mm;
+        match self.config.arm.motion {
+            MotionMode::Slide => self.send(&pose, z)?,
+            MotionMode::Tap => {
+                let up = z + self.config.arm.tap_lift_mm;
+                let from = match self.last {
+                    Some(p) => p,
+                    None => self.pose()?,
+                };
+                self.send(&from, up)?;
+                self.send(&pose, up)?;
+                self.send(&pose, z)?;
+            }
+        }
+        self.last = Some(pose);
+        if matches!(self.images, ImageSource::Emulator) {
+            self.truth = Some(self.client.emu_edge_pose().map_err(arm_err)?);
+        }
+        Ok(())
+    }
+
+    fn pose(&mut self) -> Result<Pose2, RobotError> {
+        let arm = self.client.get_pose().map_err(arm_err)?;
+        let p = self.config.frame.to_planar(&arm).map_err(frame_err)?;
+        self.last = Some(p);
+        Ok(p)
+    }
+
+    fn read_image(&mut self) -> Result<GrayImage, RobotError> {
+        match &mut self.images {
+            ImageSource::Emulator => self.client.emu_read_image().map_err(arm_err),
+            ImageSource::Device(cam) => cam.capture().map_err(sensor_err),
+        }
+    }
+
+    fn true_edge_pose(&self) -> Option<EdgePose> {
+        self.truth
+    }
+}
+
+/// The image source `config.sensor` names.
+pub fn open_image_source(config: &HardwareConfig) -> Result<ImageSource, HardwareError> {
+    match config.sensor.source {
+        SensorSource::Emulator => Ok(ImageSource::Emulator),
+        SensorSource::Replay => {
+            let dir = config
+                .sensor
+                .replay_dir
+                .as_deref()
+                .ok_or_else(|| HardwareError::Other("sensor.replay_dir is not set".into()))?;
+            Ok(ImageSource::Device(Box::new(
+                super::sensor::ReplaySensor::open(dir)?,
+            )))
+        }
+        SensorSource::Camera => open_camera(config),
+    }
+}
+
+#[cfg(target_os = "linux")]
+fn open_camera(config: &HardwareConfig) -> Result<ImageSource, HardwareError> {
+    let cam = super::camera::V4l2Camera::open(&config.sensor, config.preprocess.clone())?;
+    Ok(ImageSource::Device(Box::new(cam)))
+}
+
+#[cfg(not(target_os = "linux"))]
+fn open_camera(_config: &HardwareConfig) -> Result<ImageSource, HardwareError> {
+    Err(SensorError::Unsupported.into())
+}
