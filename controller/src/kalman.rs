@@ -40,6 +40,14 @@ impl KalmanFilter1d {
         self.state = None;
     }
 
+    /// Move the state mean by a known change `dx` (a control input: the state model becomes
+    /// `x⁻ = x + dx`). No-op while uninitialised or for a non-finite `dx`.
+    pub fn shift(&mut self, dx: f64) {
+        if let (Some((x, p)), true) = (self.state, dx.is_finite()) {
+            self.state = Some((x + dx, p));
+        }
+    }
+
     /// One predict + update cycle. `z` is the measurement and `r` its variance. A `None`
     /// or non-finite `z`, or a non-finite or negative `r`, skips the update (predict only).
     /// Returns the (mean, variance) afterwards, or `None` while uninitialised.
@@ -89,6 +97,12 @@ impl PoseFilter {
     pub fn reset(&mut self) {
         self.x.reset();
         self.yaw.reset();
+    }
+
+    /// Move both means by a known change (mm, deg): see [`KalmanFilter1d::shift`].
+    pub fn shift(&mut self, dx_mm: f64, dyaw_deg: f64) {
+        self.x.shift(dx_mm);
+        self.yaw.shift(dyaw_deg);
     }
 
     /// Filter one measurement (`None` = no usable estimate this step). Each parameter skips
@@ -194,6 +208,18 @@ mod tests {
         let mut g = KalmanFilter1d::new(0.1);
         assert_eq!(g.step(Some(f64::INFINITY), 1.0), None);
         assert_eq!(g.step(Some(1.0), f64::NAN), None);
+    }
+
+    #[test]
+    fn shift_moves_the_mean_only() {
+        let mut f = KalmanFilter1d::new(0.1);
+        f.shift(1.0);
+        assert_eq!(f.state(), None);
+        f.step(Some(1.0), 0.2);
+        f.shift(-0.5);
+        assert_eq!(f.state(), Some((0.5, 0.2)));
+        f.shift(f64::NAN);
+        assert_eq!(f.state(), Some((0.5, 0.2)));
     }
 
     #[test]

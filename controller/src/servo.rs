@@ -1,0 +1,376 @@
+//! The servo loop: estimate → filter (optional) → control → move, once around a contour.
+//!
+//! Each iteration takes an image where the sensor is, estimates the edge pose, optionally
+//! Kalman-filters it, turns it into a sensor-frame motion with the [`PiController`] and
+//! commands the next pose. The loop stops when the commanded positions have advanced one
+//! perimeter along the contour (arc length, unwrapped), when contact is lost (too far from
+//! the contour, or too many steps without an estimate) or at the step cap. Stopping for
+//! those reasons is a [`ServoStatus`], not an error; a robot or estimator failure ends the
+//! run with [`ServoStatus::Failed`] and the records so far.
+//!
+//! The loop reads the wall clock only to record each step's latency; no decision uses it.
+
+use crate::{EstimateError, Measurement, PiConfig, PiController, PoseEstimator, PoseFilter};
+use crate::{Robot, RobotError};
+use serde::{Deserialize, Serialize};
+use shapes::{Contour, EdgePose, Point2, Pose2};
+use std::time::Instant;
+use thiserror::Error;
+
+/// Kalman process variances (paper: 0.1 mm² and 1 deg²).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KalmanConfig {
+    /// Process variance for x per step, mm². Default 0.1.
+    pub q_x_mm2: f64,
+    /// Process variance for yaw per step, deg². Default 1.0.
+    pub q_yaw_deg2: f64,
+}
+
+impl Default for KalmanConfig {
+    fn default() -> Self {
+        Self {
+            q_x_mm2: PoseFilter::PAPER_Q_X_MM2,
+            q_yaw_deg2: PoseFilter::PAPER_Q_YAW_DEG2,
+        }
+    }
+}
+
+/// Everything the servo loop needs besides the robot, estimator and contour.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoConfig {
+    /// Controller gains and tangential step.
+    pub pi: PiConfig,
+    /// Whether estimates go through the Kalman filter before the controller. Default true.
+    pub use_filter: bool,
+    /// Filter process variances.
+    pub kalman: KalmanConfig,
+    /// Beyond the paper: shift the filter's state by the commanded correction after each
+    /// move (a Kalman filter with control input, `x⁻ = x + B·u`), instead of the paper's
+    /// constant-state model, whose estimate lags the motion it causes. Default false.
+    pub compensate_motion: bool,
+    /// Start point: arc length along the contour, mm. Default 0.
+    pub start_s_mm: f64,
+    /// Start edge pose at that point: distance along the outward normal, mm. Default 0.
+    pub start_x_mm: f64,
+    /// Start edge pose: heading relative to the normal, deg. Default 0.
+    pub start_yaw_deg: f64,
+    /// Step cap; 0 = automatic: `3 · perimeter / step_mm + 100`. Default 0.
+    pub max_steps: usize,
+    /// Contact is lost when a commanded position is farther than this from the contour, mm.
+    /// Default 10.
+    pub lost_distance_mm: f64,
+    /// Contact is lost after this many steps in a row without an estimate. Default 5.
+    pub lost_after_missing: usize,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        Self {
+            pi: PiConfig::default(),
+            use_filter: true,
+            kalman: KalmanConfig::default(),
+            compensate_motion: false,
+            start_s_mm: 0.0,
+            start_x_mm: 0.0,
+            start_yaw_deg: 0.0,
+            max_steps: 0,
+            lost_distance_mm: 10.0,
+            lost_after_missing: 5,
+        }
+    }
+}
+
+impl ServoConfig {
+    /// Check every value; `Err` is one line naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        self.pi.validate()?;
+        if self.pi.step_mm <= 0.0 {
+            return Err(format!("pi.step_mm must be > 0, got {}", self.pi.step_mm));
+        }
+        for (name, v) in [
+            ("kalman.q_x_mm2", self.kalman.q_x_mm2),
+            ("kalman.q_yaw_deg2", self.kalman.q_yaw_deg2),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be finite and >= 0, got {v}"));
+            }
+        }
+        for (name, v) in [
+            ("start_s_mm", self.start_s_mm),
+            ("start_x_mm", self.start_x_mm),
+            ("start_yaw_deg", self.start_yaw_deg),
+        ] {
+            if !v.is_finite() {
+                return Err(format!("{name} must be finite, got {v}"));
+            }
+        }
+        if !(self.lost_distance_mm.is_finite() && self.lost_distance_mm > 0.0) {
+            return Err(format!(
+                "lost_distance_mm must be > 0, got {}",
+                self.lost_distance_mm
+            ));
+        }
+        if self.lost_after_missing == 0 {
+            return Err("lost_after_missing must be >= 1".into());
+        }
+        Ok(())
+    }
+
+    /// The step cap for a contour of the given perimeter.
+    pub fn step_cap(&self, perimeter_mm: f64) -> usize {
+        if self.max_steps > 0 {
+            self.max_steps
+        } else {
+            (3.0 * perimeter_mm / self.pi.step_mm).ceil() as usize + 100
+        }
+    }
+
+    /// The starting pose on `contour`.
+    pub fn start_pose(&self, contour: &dyn Contour) -> Pose2 {
+        Pose2::from_edge(
+            &contour.point_at(self.start_s_mm),
+            EdgePose::new(self.start_x_mm, self.start_yaw_deg),
+        )
+    }
+}
+
+/// How a servo run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ServoStatus {
+    /// One full lap of the contour.
+    Completed,
+    /// A commanded position was farther than `lost_distance_mm` from the contour.
+    LostOffContour,
+    /// `lost_after_missing` steps in a row without an estimate.
+    LostNoEstimate,
+    /// The step cap was reached before a full lap.
+    StepCap,
+    /// The robot or the estimator failed; see [`ServoOutcome::error`].
+    Failed,
+}
+
+impl ServoStatus {
+    /// The name used in files: `completed`, `lost_off_contour`, ...
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ServoStatus::Completed => "completed",
+            ServoStatus::LostOffContour => "lost_off_contour",
+            ServoStatus::LostNoEstimate => "lost_no_estimate",
+            ServoStatus::StepCap => "step_cap",
+            ServoStatus::Failed => "failed",
+        }
+    }
+}
+
+impl std::fmt::Display for ServoStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// What ended a run early.
+#[derive(Debug, Error)]
+pub enum ServoError {
+    #[error("robot: {0}")]
+    Robot(#[from] RobotError),
+    #[error(transparent)]
+    Estimate(#[from] EstimateError),
+    #[error("servo config: {0}")]
+    Config(String),
+}
+
+/// One iteration of the loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServoRecord {
+    /// Iteration index from 0.
+    pub step: usize,
+    /// The commanded pose at which this step's image was taken (work frame).
+    pub pose: Pose2,
+    /// The true edge pose there, where the backend knows it.
+    pub true_edge: Option<EdgePose>,
+    /// The estimator's output (after the non-finite check).
+    pub raw: Option<Measurement>,
+    /// The Kalman filter's output (`None` when the filter is off or not yet initialised).
+    pub filtered: Option<Measurement>,
+    /// Arc length advanced along the contour since the start, mm (unwrapped).
+    pub progress_mm: f64,
+    /// Wall time of the step (image + estimate + filter + control + move), ms.
+    pub step_ms: f64,
+}
+
+/// The result of [`run_servo`]: every step's record and how the run ended.
+#[derive(Debug)]
+pub struct ServoOutcome {
+    pub records: Vec<ServoRecord>,
+    pub status: ServoStatus,
+    /// The failure behind [`ServoStatus::Failed`].
+    pub error: Option<ServoError>,
+    /// The contour's perimeter, mm.
+    pub perimeter_mm: f64,
+}
+
+impl ServoOutcome {
+    /// The sensor positions (where images were taken), in order.
+    pub fn trajectory(&self) -> Vec<Point2<f64>> {
+        self.records.iter().map(|r| r.pose.position()).collect()
+    }
+
+    /// Mean step latency, ms (0 when there are no steps).
+    pub fn mean_step_ms(&self) -> f64 {
+        if self.records.is_empty() {
+            0.0
+        } else {
+            self.records.iter().map(|r| r.step_ms).sum::<f64>() / self.records.len() as f64
+        }
+    }
+}
+
+/// Treat an estimate with a non-finite mean as no estimate (the one check where an image
+/// becomes an estimate for the loop). Non-finite variances pass: the filter skips them.
+fn usable(m: Option<Measurement>) -> Option<Measurement> {
+    m.filter(|m| m.x_mm.is_finite() && m.yaw_deg.is_finite())
+}
+
+/// Arc-length progress along a closed contour, unwrapped across the start point.
+#[derive(Debug, Clone, Copy)]
+struct Progress {
+    perimeter: f64,
+    last_s: f64,
+    total: f64,
+}
+
+impl Progress {
+    fn new(perimeter: f64, s0: f64) -> Self {
+        Self {
+            perimeter,
+            last_s: s0,
+            total: 0.0,
+        }
+    }
+
+    /// The progress `advance(s)` would return, without advancing.
+    fn peek(&self, s: f64) -> f64 {
+        let mut p = *self;
+        p.advance(s)
+    }
+
+    fn advance(&mut self, s: f64) -> f64 {
+        let p = self.perimeter;
+        let d = (s - self.last_s + p / 2.0).rem_euclid(p) - p / 2.0;
+        self.total += d;
+        self.last_s = s;
+        self.total
+    }
+}
+
+/// Run the servo loop once around `contour`, starting at [`ServoConfig::start_pose`].
+///
+/// The robot is first moved to the start pose (the simulator places and presses there),
+/// then each iteration reads an image, estimates, filters (if `use_filter`), controls and
+/// commands the next pose. Never returns early without the records taken so far.
+pub fn run_servo<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
+    robot: &mut R,
+    estimator: &mut E,
+    contour: &dyn Contour,
+    config: &ServoConfig,
+) -> ServoOutcome {
+    let perimeter_mm = contour.perimeter();
+    let mut out = ServoOutcome {
+        records: Vec::new(),
+        status: ServoStatus::Failed,
+        error: None,
+        perimeter_mm,
+    };
+    if let Err(e) = config.validate() {
+        out.error = Some(ServoError::Config(e));
+        return out;
+    }
+    let start = config.start_pose(contour);
+    if let Err(e) = robot.move_to(start) {
+        out.error = Some(e.into());
+        return out;
+    }
+    let mut pi = PiController::new(config.pi);
+    let mut filter = config
+        .use_filter
+        .then(|| PoseFilter::new(config.kalman.q_x_mm2, config.kalman.q_yaw_deg2));
+    let mut progress = Progress::new(perimeter_mm, contour.arc_length_of(start.position()));
+    let cap = config.step_cap(perimeter_mm);
+    let mut current = start;
+    let mut missing = 0usize;
+
+    for step in 0..cap {
+        let t0 = Instant::now();
+        let progress_mm = progress.advance(contour.arc_length_of(current.position()));
+        let image = match robot.read_image() {
+            Ok(i) => i,
+            Err(e) => {
+                out.error = Some(e.into());
+                return out;
+            }
+        };
+        let raw = match estimator.estimate(&image) {
+            Ok(m) => usable(m),
+            Err(e) => {
+                out.error = Some(e.into());
+                return out;
+            }
+        };
+        let filtered = filter.as_mut().and_then(|f| f.step(raw));
+        let used = if config.use_filter { filtered } else { raw };
+        missing = if used.is_some() { 0 } else { missing + 1 };
+        let motion = pi.next_motion(used.map(|m| EdgePose::new(m.x_mm, m.yaw_deg)));
+        let next = current.compose(&motion);
+        if let (true, Some(f), Some(m)) = (config.compensate_motion, filter.as_mut(), used) {
+            // First-order change of the edge pose caused by `motion` (flat edge): the
+            // sensor-frame translation projected on the normal, and the rotation.
+            let (s, c) = m.yaw_deg.to_radians().sin_cos();
+            f.shift(motion.x_mm * c - motion.y_mm * s, motion.yaw_deg);
+        }
+        out.records.push(ServoRecord {
+            step,
+            pose: current,
+            true_edge: robot.true_edge_pose(),
+            raw,
+            filtered,
+            progress_mm,
+            step_ms: 0.0,
+        });
+        let finish = |out: &mut ServoOutcome| {
+            if let Some(r) = out.records.last_mut() {
+                r.step_ms = t0.elapsed().as_secs_f64() * 1e3;
+            }
+        };
+        // The lap is done when the next commanded position would reach one perimeter: the
+        // recorded positions then cover [0, perimeter) once, without overlapping the start.
+        if progress.peek(contour.arc_length_of(next.position())) >= perimeter_mm {
+            finish(&mut out);
+            out.status = ServoStatus::Completed;
+            return out;
+        }
+        if missing >= config.lost_after_missing {
+            finish(&mut out);
+            out.status = ServoStatus::LostNoEstimate;
+            return out;
+        }
+        if !next.is_finite()
+            || contour.signed_distance(next.position()).abs() > config.lost_distance_mm
+        {
+            finish(&mut out);
+            out.status = ServoStatus::LostOffContour;
+            return out;
+        }
+        let moved = robot.move_to(next);
+        finish(&mut out);
+        if let Err(e) = moved {
+            out.error = Some(e.into());
+            return out;
+        }
+        current = next;
+    }
+    out.status = ServoStatus::StepCap;
+    out
+}
