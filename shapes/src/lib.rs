@@ -36,6 +36,10 @@ pub use teardrop::Teardrop;
 
 use std::sync::{Arc, OnceLock};
 
+/// Points in the outline that `tactile-bench shapes` writes and the tests sample: the
+/// "default resolution" of a [`Contour::polyline`].
+pub const DEFAULT_POLYLINE_POINTS: usize = 1024;
+
 /// Names of the built-in shapes, in a fixed order.
 pub const BUILTIN_NAMES: [&str; 3] = ["disk", "clover", "teardrop"];
 
