@@ -6,6 +6,7 @@ use super::client::Timeouts;
 use super::frames::{unit_quaternion, FrameConfig};
 use super::preprocess::PreprocessConfig;
 use super::protocol::{ArmPose, Zone};
+use controller::LimiterConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -20,7 +21,18 @@ pub struct HardwareConfig {
     pub frame: FrameConfig,
     pub sensor: SensorConfig,
     pub preprocess: PreprocessConfig,
+    /// The arm's own safety limits (workspace box in the work frame, mm; largest step, mm;
+    /// largest rotation, deg), enforced by `controller::Limiter` before any motion is sent.
+    /// Default: none here (the servo command adds a box around the shape); a real arm's
+    /// config should always set them.
+    pub limits: Option<LimiterConfig>,
 }
+
+/// The highest TCP speed the config accepts (mm/s): tactile servoing runs at ~20 mm/s, so
+/// anything above this is taken for a mistake.
+pub const MAX_LINEAR_SPEED_MM_S: f64 = 100.0;
+/// The highest reorientation speed the config accepts (deg/s).
+pub const MAX_ANGULAR_SPEED_DEG_S: f64 = 90.0;
 
 /// Timeouts of the TCP conversation with the RAPID server.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -270,6 +282,27 @@ impl HardwareConfig {
                 return Err(bad(field, format!("must be positive, got {v}")));
             }
         }
+        if a.linear_speed_mm_s > MAX_LINEAR_SPEED_MM_S {
+            return Err(bad(
+                "arm.linear_speed_mm_s",
+                format!(
+                    "{} mm/s is above the cap of {MAX_LINEAR_SPEED_MM_S} mm/s",
+                    a.linear_speed_mm_s
+                ),
+            ));
+        }
+        if a.angular_speed_deg_s > MAX_ANGULAR_SPEED_DEG_S {
+            return Err(bad(
+                "arm.angular_speed_deg_s",
+                format!(
+                    "{} deg/s is above the cap of {MAX_ANGULAR_SPEED_DEG_S} deg/s",
+                    a.angular_speed_deg_s
+                ),
+            ));
+        }
+        if let Some(l) = &self.limits {
+            l.validate().map_err(|d| bad("limits", d))?;
+        }
         if a.zone.iter().any(|v| *v < 0.0) {
             return Err(bad("arm.zone", format!("must be ≥ 0, got {:?}", a.zone)));
         }
@@ -339,6 +372,20 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("block 60"), "{e}");
+        let e = HardwareConfig::from_toml("[arm]\nlinear_speed_mm_s = 250\n", Path::new("h.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("arm.linear_speed_mm_s") && e.contains("cap"),
+            "{e}"
+        );
+        let e = HardwareConfig::from_toml(
+            "[limits]\nx_min_mm = 5\nx_max_mm = -5\ny_min_mm = 0\ny_max_mm = 1\nmax_step_mm = 1\nmax_rotation_deg = 1\n",
+            Path::new("h.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("limits") && e.contains("empty"), "{e}");
     }
 }
 
@@ -353,5 +400,6 @@ mod file_tests {
         assert_eq!(c.sensor.source, SensorSource::Camera);
         assert_eq!(c.preprocess.threshold.map(|t| t.block), Some(61));
         assert_eq!(c.arm.motion, MotionMode::Slide);
+        assert!(c.limits.is_some());
     }
 }

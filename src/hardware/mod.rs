@@ -21,6 +21,7 @@
 pub mod camera;
 pub mod client;
 pub mod config;
+pub mod emulator;
 pub mod frames;
 pub mod preprocess;
 pub mod protocol;
@@ -36,7 +37,8 @@ use std::path::Path;
 
 /// Connect to the RAPID server (or the emulator) at `addr` with the hardware config at
 /// `config` (`None`: the built-in defaults, which suit the loopback emulator), send the
-/// set-up commands, and return the arm as a [`controller::Robot`].
+/// set-up commands, and return the arm as a [`controller::Robot`] — behind
+/// [`controller::Limiter`] when the config has `[limits]`.
 pub fn open_abb_robot(
     addr: &str,
     config: Option<&Path>,
@@ -45,6 +47,10 @@ pub fn open_abb_robot(
         Some(p) => HardwareConfig::load(p)?,
         None => HardwareConfig::default(),
     };
+    let limits = cfg.limits;
     let robot = AbbRobot::connect(addr, cfg).with_context(|| format!("ABB robot at {addr}"))?;
-    Ok(Box::new(robot))
+    Ok(match limits {
+        Some(l) => Box::new(controller::Limiter::new(robot, l)),
+        None => Box::new(robot),
+    })
 }

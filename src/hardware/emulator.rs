@@ -1,0 +1,301 @@
+//! A RAPID-server emulator on TCP: it speaks [`super::protocol`] and drives any
+//! [`controller::Robot`] with the arm's pose — in `tactile-bench abb-emulator`, the
+//! simulator's robot — so the servo loop can run through the real TCP client
+//! ([`super::AbbRobot`]) on loopback.
+//!
+//! What it does with each command:
+//! - `move_linear`: the pose (work frame) becomes a planar pose through the same
+//!   [`FrameConfig`] the client uses; at contact height (`contact_z_mm`, ±1e-3 mm) the robot
+//!   is moved there (the simulator: the first move places and presses, later ones slide);
+//!   above it the arm pose is tracked but the simulated sensor is not touched (the emulator
+//!   does not model lifting). A pose that is not level is nacked.
+//! - `get_pose`: the last commanded pose, exactly as received (so the f32 round trip of the
+//!   wire is the only change); before any move, the home pose (planar origin, 50 mm above
+//!   contact).
+//! - `set_tcp`, `set_work_object`, `set_speed`, `set_zone`: checked (finite, unit
+//!   quaternion, positive speed) and stored; the emulator has no kinematics, so they do not
+//!   change what a move does.
+//! - `move_joints`, `move_circular`, `get_joint_angles`: nacked (no arm model).
+//! - `get_info`: an info line naming the emulator.
+//! - `emu_read_image` (100), `emu_edge_pose` (101): the robot's image and true edge pose.
+//! - unknown codes: nack, as the RAPID server's `DEFAULT` branch.
+//!
+//! Like the RAPID server it serves one client at a time and waits for the next after a
+//! `close` or a dropped connection. [`Fault`] makes it misbehave on purpose, for tests.
+
+use super::frames::{unit_quaternion, FrameConfig};
+use super::protocol::{encode_nack, encode_reply, ArmPose, ProtocolError, Reply, Request};
+use controller::Robot;
+use shapes::{EdgePose, Pose2};
+use std::io::Write;
+use std::net::{Shutdown, TcpListener, TcpStream};
+use std::time::Duration;
+
+/// Height of the home pose above contact (mm).
+pub const HOME_LIFT_MM: f64 = 50.0;
+/// Tolerance on "at contact height" (mm): well above the f32 rounding of the wire.
+pub const CONTACT_TOLERANCE_MM: f64 = 1e-3;
+
+/// A deliberate misbehaviour, for fault tests.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fault {
+    /// Which `move_linear` (counted from 1 over the emulator's life) triggers it.
+    pub on_move: usize,
+    pub kind: FaultKind,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaultKind {
+    /// Close the connection instead of replying.
+    Drop,
+    /// Reply with a nack (the move is not done).
+    Nack,
+    /// Do the move, send only the first byte of the ack, then close.
+    ShortReply,
+    /// Do the move, then wait this long before the ack.
+    Stall(Duration),
+}
+
+/// How the emulator reads poses and what it says about itself.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmulatorConfig {
+    pub frame: FrameConfig,
+    pub info: String,
+    pub fault: Option<Fault>,
+}
+
+impl Default for EmulatorConfig {
+    fn default() -> Self {
+        Self {
+            frame: FrameConfig::default(),
+            info: format!("tactile-bench abb-emulator {}", env!("CARGO_PKG_VERSION")),
+            fault: None,
+        }
+    }
+}
+
+/// What the emulator keeps of the arm.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmState {
+    pub pose: ArmPose,
+    pub tcp: ArmPose,
+    pub work_object: ArmPose,
+    pub speed: (f64, f64),
+    pub moves: usize,
+    pub requests: usize,
+}
+
+/// The emulator: a robot to drive and the arm's state.
+#[derive(Debug)]
+pub struct Emulator<R: Robot> {
+    robot: R,
+    config: EmulatorConfig,
+    state: ArmState,
+}
+
+/// What one request makes the server do.
+enum Action {
+    Reply(Vec<u8>),
+    /// Send these bytes, then hang up.
+    ReplyThenClose(Vec<u8>),
+    Silent,
+    CloseConnection,
+}
+
+impl<R: Robot> Emulator<R> {
+    pub fn new(robot: R, config: EmulatorConfig) -> Self {
+        let identity = ArmPose::new([0.0; 3], [1.0, 0.0, 0.0, 0.0]);
+        let home = config
+            .frame
+            .to_arm(
+                &Pose2::new(0.0, 0.0, 0.0),
+                config.frame.contact_z_mm + HOME_LIFT_MM,
+            )
+            .unwrap_or(identity);
+        Self {
+            robot,
+            config,
+            state: ArmState {
+                pose: home,
+                tcp: identity,
+                work_object: identity,
+                speed: (0.0, 0.0),
+                moves: 0,
+                requests: 0,
+            },
+        }
+    }
+
+    pub fn robot(&self) -> &R {
+        &self.robot
+    }
+
+    pub fn state(&self) -> &ArmState {
+        &self.state
+    }
+
+    pub fn into_robot(self) -> R {
+        self.robot
+    }
+
+    /// Serve clients one after another on `listener`; stop after `max_clients` (None:
+    /// forever). I/O errors end the current client, not the server.
+    pub fn serve(
+        &mut self,
+        listener: &TcpListener,
+        max_clients: Option<usize>,
+    ) -> std::io::Result<()> {
+        let mut served = 0;
+        while max_clients.is_none_or(|m| served < m) {
+            let (stream, _) = listener.accept()?;
+            served += 1;
+            let _ = self.serve_client(stream);
+        }
+        Ok(())
+    }
+
+    /// One client's conversation, until it closes, sends `close`, or a fault ends it.
+    pub fn serve_client(&mut self, mut stream: TcpStream) -> Result<(), ProtocolError> {
+        stream.set_nodelay(true)?;
+        loop {
+            let req = match Request::read_from(&mut stream) {
+                Ok(Some(r)) => r,
+                Ok(None) => return Ok(()),
+                Err(ProtocolError::UnknownCode(_)) => {
+                    self.state.requests += 1;
+                    stream.write_all(&encode_nack())?;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            self.state.requests += 1;
+            match self.handle(&req) {
+                Action::Reply(bytes) => stream.write_all(&bytes)?,
+                Action::ReplyThenClose(bytes) => {
+                    stream.write_all(&bytes)?;
+                    let _ = stream.shutdown(Shutdown::Both);
+                    return Ok(());
+                }
+                Action::Silent => {}
+                Action::CloseConnection => {
+                    let _ = stream.shutdown(Shutdown::Both);
+                    return Ok(());
+                }
+            }
+            if req == Request::Close {
+                let _ = stream.shutdown(Shutdown::Both);
+                return Ok(());
+            }
+        }
+    }
+
+    fn handle(&mut self, req: &Request) -> Action {
+        let ok = |r: Reply| Action::Reply(encode_reply(&r));
+        let nack = || Action::Reply(encode_nack());
+        match req {
+            Request::GetInfo => ok(Reply::Info(self.config.info.clone())),
+            Request::MoveLinear(p) => self.move_linear(p),
+            Request::SetTcp(p) => match checked(p) {
+                Some(p) => {
+                    self.state.tcp = p;
+                    ok(Reply::Ack)
+                }
+                None => nack(),
+            },
+            Request::SetWorkObject(p) => match checked(p) {
+                Some(p) => {
+                    self.state.work_object = p;
+                    ok(Reply::Ack)
+                }
+                None => nack(),
+            },
+            Request::SetSpeed {
+                linear_mm_s,
+                angular_deg_s,
+            } => {
+                if *linear_mm_s > 0.0 && *angular_deg_s > 0.0 && req.params_finite() {
+                    self.state.speed = (*linear_mm_s, *angular_deg_s);
+                    ok(Reply::Ack)
+                } else {
+                    nack()
+                }
+            }
+            Request::SetZone(z) => {
+                let v = [z.pzone_tcp_mm, z.pzone_ori_mm, z.zone_ori_deg];
+                if v.iter().all(|v| v.is_finite() && *v >= 0.0) {
+                    ok(Reply::Ack)
+                } else {
+                    nack()
+                }
+            }
+            Request::GetPose => ok(Reply::Pose(self.state.pose)),
+            Request::EmuReadImage => match self.robot.read_image() {
+                Ok(img) => ok(Reply::Image(img)),
+                Err(_) => nack(),
+            },
+            Request::EmuEdgePose => {
+                let e = self
+                    .robot
+                    .true_edge_pose()
+                    .unwrap_or(EdgePose::new(f64::NAN, f64::NAN));
+                if e.x_mm.is_finite() && e.yaw_deg.is_finite() {
+                    ok(Reply::EdgePose {
+                        x_mm: e.x_mm,
+                        yaw_deg: e.yaw_deg,
+                    })
+                } else {
+                    nack()
+                }
+            }
+            Request::Close => Action::Silent,
+            Request::MoveJoints(_) | Request::MoveCircular { .. } | Request::GetJointAngles => {
+                nack()
+            }
+        }
+    }
+
+    fn move_linear(&mut self, p: &ArmPose) -> Action {
+        self.state.moves += 1;
+        let fault = self
+            .config
+            .fault
+            .filter(|f| f.on_move == self.state.moves)
+            .map(|f| f.kind);
+        match fault {
+            Some(FaultKind::Drop) => return Action::CloseConnection,
+            Some(FaultKind::Nack) => return Action::Reply(encode_nack()),
+            _ => {}
+        }
+        let Ok(planar) = self.config.frame.to_planar(p) else {
+            return Action::Reply(encode_nack());
+        };
+        if !p.is_finite() {
+            return Action::Reply(encode_nack());
+        }
+        if (p.z_mm - self.config.frame.contact_z_mm).abs() <= CONTACT_TOLERANCE_MM
+            && self.robot.move_to(planar).is_err()
+        {
+            return Action::Reply(encode_nack());
+        }
+        self.state.pose = *p;
+        match fault {
+            Some(FaultKind::ShortReply) => {
+                // One byte of the two-byte ack, then hang up.
+                Action::ReplyThenClose(encode_reply(&Reply::Ack)[..1].to_vec())
+            }
+            Some(FaultKind::Stall(d)) => {
+                std::thread::sleep(d);
+                Action::Reply(encode_reply(&Reply::Ack))
+            }
+            _ => Action::Reply(encode_reply(&Reply::Ack)),
+        }
+    }
+}
+
+fn checked(p: &ArmPose) -> Option<ArmPose> {
+    if !p.is_finite() {
+        return None;
+    }
+    unit_quaternion([p.qw, p.qx, p.qy, p.qz])?;
+    Some(*p)
+}
