@@ -5,7 +5,10 @@
 //! behind the controller's estimator trait), runs experiments and writes reports. The binary
 //! in `main.rs` only parses arguments and calls [`commands`].
 
+pub mod backend;
 pub mod commands;
+pub mod estimate;
 pub mod fsutil;
 #[cfg(feature = "hardware")]
 pub mod hardware;
+pub mod report;

@@ -1,0 +1,126 @@
+//! Robot backends behind [`controller::Robot`]: the simulator ([`SimRobot`]) and, with the
+//! `hardware` feature, the ABB arm (`crate::hardware::open_abb_robot`). [`open_robot`] picks
+//! one from a [`BackendSpec`]; the servo loop never knows which it got.
+
+pub mod sim;
+
+pub use self::sim::{SimMotion, SimRobot, SimRobotOptions};
+
+use crate::estimate::TruthCell;
+use ::sim::SensorConfig;
+use controller::Robot;
+use shapes::Contour;
+use std::path::PathBuf;
+use std::sync::Arc;
+use thiserror::Error;
+
+/// Which backend to open, with what it needs.
+#[derive(Debug, Clone)]
+pub enum BackendSpec {
+    /// The simulated TacTip over `object`.
+    Sim {
+        sensor: SensorConfig,
+        object: Arc<dyn Contour>,
+        options: SimRobotOptions,
+    },
+    /// The ABB arm at `addr` (`host:port`), with an optional hardware config file.
+    Abb {
+        addr: String,
+        config: Option<PathBuf>,
+    },
+}
+
+/// An opened robot, and the truth cell where the backend publishes the true edge pose
+/// (simulators only).
+pub struct OpenedRobot {
+    pub robot: Box<dyn Robot>,
+    pub truth: Option<TruthCell>,
+}
+
+impl std::fmt::Debug for OpenedRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OpenedRobot")
+            .field("truth", &self.truth)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Why a backend could not be opened.
+#[derive(Debug, Error)]
+pub enum BackendError {
+    #[error("simulator: {0}")]
+    Sim(#[from] ::sim::SimError),
+    /// The hardware backend failed to connect or set up (message with its cause chain).
+    #[error("{0}")]
+    Hardware(String),
+    #[error(
+        "backend 'abb' needs the 'hardware' feature: rebuild with `cargo build --features hardware`"
+    )]
+    HardwareNotBuilt,
+}
+
+/// Open the backend `spec` names.
+pub fn open_robot(spec: &BackendSpec) -> Result<OpenedRobot, BackendError> {
+    match spec {
+        BackendSpec::Sim {
+            sensor,
+            object,
+            options,
+        } => {
+            let robot = SimRobot::new(sensor, Arc::clone(object), *options)?;
+            let truth = Some(robot.truth());
+            Ok(OpenedRobot {
+                robot: Box::new(robot),
+                truth,
+            })
+        }
+        BackendSpec::Abb { addr, config } => open_abb(addr, config.as_deref()),
+    }
+}
+
+#[cfg(feature = "hardware")]
+fn open_abb(addr: &str, config: Option<&std::path::Path>) -> Result<OpenedRobot, BackendError> {
+    let robot = crate::hardware::open_abb_robot(addr, config)
+        .map_err(|e| BackendError::Hardware(format!("{e:#}")))?;
+    Ok(OpenedRobot { robot, truth: None })
+}
+
+#[cfg(not(feature = "hardware"))]
+fn open_abb(_addr: &str, _config: Option<&std::path::Path>) -> Result<OpenedRobot, BackendError> {
+    Err(BackendError::HardwareNotBuilt)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shapes::{Disk, EdgePose, Pose2};
+
+    #[test]
+    fn opens_the_simulator_with_a_truth_cell() -> Result<(), Box<dyn std::error::Error>> {
+        let disk: Arc<dyn Contour> = Arc::new(Disk::default());
+        let spec = BackendSpec::Sim {
+            sensor: SensorConfig::default(),
+            object: Arc::clone(&disk),
+            options: SimRobotOptions::default(),
+        };
+        let mut opened = open_robot(&spec)?;
+        let truth = opened.truth.clone().ok_or("no truth cell")?;
+        let p = Pose2::from_edge(&disk.point_at(10.0), EdgePose::new(-1.0, 3.0));
+        opened.robot.move_to(p)?;
+        let t = truth.get().ok_or("no truth")?;
+        assert!((t.x_mm + 1.0).abs() < 1e-9 && (t.yaw_deg - 3.0).abs() < 1e-9);
+        Ok(())
+    }
+
+    #[test]
+    fn abb_without_a_server_is_a_clear_error() {
+        // Port 1 on loopback: nothing listens there, so the connection is refused (with the
+        // feature) or the feature is missing (without it). Either way: an error, no panic.
+        let spec = BackendSpec::Abb {
+            addr: "127.0.0.1:1".into(),
+            config: None,
+        };
+        let e = open_robot(&spec).unwrap_err().to_string();
+        assert!(!e.is_empty() && !e.contains('\n'), "{e}");
+    }
+}

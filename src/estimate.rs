@@ -1,0 +1,172 @@
+//! Pose estimators behind [`controller::PoseEstimator`]: the network ([`NetEstimator`], ADF
+//! and MC dropout) and an oracle ([`OracleEstimator`]: the true edge pose plus seeded Gaussian
+//! noise of known variance) for tests and for separating controller from estimator effects.
+
+use controller::{EstimateError, Measurement, PoseEstimator};
+use estimator::{McConfig, Model, UncertainPredictor};
+use image::GrayImage;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use shapes::EdgePose;
+use std::sync::{Arc, Mutex};
+
+/// The network as a pose estimator: each image goes through the uncertainty-aware predictor
+/// (ADF + MC dropout), whose mean and total variance become the measurement.
+#[derive(Debug)]
+pub struct NetEstimator {
+    predictor: UncertainPredictor,
+}
+
+impl NetEstimator {
+    /// Wrap an existing predictor.
+    pub fn new(predictor: UncertainPredictor) -> Self {
+        Self { predictor }
+    }
+
+    /// A predictor on `model` with `mc` (or the model's tuned MC config when `None`),
+    /// dropout masks seeded by `seed`.
+    pub fn from_model(model: &Model, mc: Option<McConfig>, seed: u64) -> Self {
+        let mc = mc.unwrap_or_else(|| model.tuned_mc());
+        Self::new(model.uncertain(mc, seed))
+    }
+
+    pub fn predictor(&self) -> &UncertainPredictor {
+        &self.predictor
+    }
+}
+
+impl PoseEstimator for NetEstimator {
+    fn estimate(&mut self, image: &GrayImage) -> Result<Option<Measurement>, EstimateError> {
+        let p = self
+            .predictor
+            .predict(image)
+            .map_err(|e| EstimateError(e.to_string()))?;
+        let m = Measurement {
+            x_mm: p.x_mm,
+            yaw_deg: p.yaw_deg,
+            var_x_mm2: p.var_x_mm2,
+            var_yaw_deg2: p.var_yaw_deg2,
+        };
+        // A non-finite mean is "no estimate"; the servo loop also checks, the filter skips.
+        Ok((m.x_mm.is_finite() && m.yaw_deg.is_finite()).then_some(m))
+    }
+}
+
+/// The true edge pose as a backend publishes it after every move, shared with an
+/// [`OracleEstimator`] (cheap to clone; all clones see the same value).
+#[derive(Debug, Clone, Default)]
+pub struct TruthCell(Arc<Mutex<Option<EdgePose>>>);
+
+impl TruthCell {
+    pub fn set(&self, truth: Option<EdgePose>) {
+        if let Ok(mut g) = self.0.lock() {
+            *g = truth;
+        }
+    }
+
+    pub fn get(&self) -> Option<EdgePose> {
+        self.0.lock().ok().and_then(|g| *g)
+    }
+}
+
+/// True edge pose + N(0, σ²) noise per parameter, seeded; reports σ² as the variance.
+/// Returns `None` while the backend has published no truth.
+#[derive(Debug)]
+pub struct OracleEstimator {
+    truth: TruthCell,
+    sd_x_mm: f64,
+    sd_yaw_deg: f64,
+    rng: ChaCha8Rng,
+}
+
+impl OracleEstimator {
+    /// An oracle reading `truth`, with noise standard deviations in mm and degrees (both
+    /// finite and ≥ 0).
+    pub fn new(
+        truth: TruthCell,
+        sd_x_mm: f64,
+        sd_yaw_deg: f64,
+        seed: u64,
+    ) -> Result<Self, EstimateError> {
+        for (name, v) in [("sd_x_mm", sd_x_mm), ("sd_yaw_deg", sd_yaw_deg)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(EstimateError(format!(
+                    "oracle {name} must be finite and >= 0, got {v}"
+                )));
+            }
+        }
+        Ok(Self {
+            truth,
+            sd_x_mm,
+            sd_yaw_deg,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        })
+    }
+}
+
+impl PoseEstimator for OracleEstimator {
+    fn estimate(&mut self, _image: &GrayImage) -> Result<Option<Measurement>, EstimateError> {
+        let Some(t) = self.truth.get() else {
+            return Ok(None);
+        };
+        let nx: f64 = StandardNormal.sample(&mut self.rng);
+        let ny: f64 = StandardNormal.sample(&mut self.rng);
+        Ok(Some(Measurement {
+            x_mm: t.x_mm + self.sd_x_mm * nx,
+            yaw_deg: t.yaw_deg + self.sd_yaw_deg * ny,
+            var_x_mm2: self.sd_x_mm * self.sd_x_mm,
+            var_yaw_deg2: self.sd_yaw_deg * self.sd_yaw_deg,
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn oracle_noise_has_the_stated_variance() -> Result<(), EstimateError> {
+        let truth = TruthCell::default();
+        let mut o = OracleEstimator::new(truth.clone(), 0.5, 4.0, 9)?;
+        let img = GrayImage::new(1, 1);
+        assert_eq!(o.estimate(&img)?, None);
+        truth.set(Some(EdgePose::new(1.0, -10.0)));
+        let n = 20_000;
+        let (mut sx, mut sxx, mut sy, mut syy) = (0.0, 0.0, 0.0, 0.0);
+        for _ in 0..n {
+            let m = o
+                .estimate(&img)?
+                .ok_or_else(|| EstimateError("none".into()))?;
+            assert_eq!((m.var_x_mm2, m.var_yaw_deg2), (0.25, 16.0));
+            sx += m.x_mm;
+            sxx += m.x_mm * m.x_mm;
+            sy += m.yaw_deg;
+            syy += m.yaw_deg * m.yaw_deg;
+        }
+        let n = n as f64;
+        let (mx, my) = (sx / n, sy / n);
+        assert!(
+            (mx - 1.0).abs() < 0.02 && (my + 10.0).abs() < 0.15,
+            "{mx} {my}"
+        );
+        let (vx, vy) = (sxx / n - mx * mx, syy / n - my * my);
+        assert!(
+            (vx - 0.25).abs() < 0.02 && (vy - 16.0).abs() < 1.0,
+            "{vx} {vy}"
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn oracle_is_seeded_and_validates() -> Result<(), EstimateError> {
+        let truth = TruthCell::default();
+        truth.set(Some(EdgePose::new(0.0, 0.0)));
+        let img = GrayImage::new(1, 1);
+        let mut a = OracleEstimator::new(truth.clone(), 0.3, 3.0, 1)?;
+        let mut b = OracleEstimator::new(truth.clone(), 0.3, 3.0, 1)?;
+        assert_eq!(a.estimate(&img)?, b.estimate(&img)?);
+        assert!(OracleEstimator::new(truth, -1.0, 0.0, 0).is_err());
+        Ok(())
+    }
+}
