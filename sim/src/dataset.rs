@@ -1,0 +1,469 @@
+//! Synthetic datasets (design.md §3, paper §III-A): for each sample, a random contour point,
+//! a labelled edge pose and an unlabelled shear perturbation; the sensor is pressed at the
+//! perturbed pose, slid in contact to the labelled pose, rendered (with noise) and lifted.
+//!
+//! Folder format (also how users bring real TacTip data in):
+//! - `DIR/images/000000.png …` — 8-bit grayscale PNGs, 0/255;
+//! - `DIR/targets.csv` — header
+//!   `sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,contour_s_mm,shape,seed`,
+//!   one row per image, `sensor_image` relative to `DIR/images`;
+//! - `DIR/meta.json` — generator, crate version, master seed, count, shape and the full config.
+//!
+//! Determinism: sample `i` draws everything from its own ChaCha8 stream seeded by
+//! [`sample_seed`]`(master, i)`, and the labels are pure functions of those draws and the
+//! contour, so a dataset is byte-identical whatever the thread count, and `targets.csv` can be
+//! rebuilt on resume without re-simulating finished samples. Images are written to a temporary
+//! name and renamed, and `targets.csv` is written last, so an interrupted run leaves only
+//! complete files (a dataset without `targets.csv` is unfinished; `resume` completes it).
+
+use crate::config::SimConfig;
+use crate::error::SimError;
+use crate::render::encode_png;
+use crate::sensor::TactileSensor;
+use crate::step::SettleReport;
+use image::GrayImage;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use shapes::{Contour, EdgePose, Pose2};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+/// The header of `targets.csv`.
+pub const TARGETS_HEADER: &str =
+    "sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,contour_s_mm,shape,seed";
+
+/// Sampling ranges of a dataset (each `[low, high]`, drawn uniformly).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DatasetConfig {
+    /// Labelled edge distance x, mm. Default [−5, 5].
+    pub x_range_mm: [f64; 2],
+    /// Labelled edge yaw, degrees. Default [−45, 45].
+    pub yaw_range_deg: [f64; 2],
+    /// Shear perturbation along the sensor's x, mm. Default [−5, 5].
+    pub shear_x_range_mm: [f64; 2],
+    /// Shear perturbation along the sensor's y, mm. Default [−5, 5].
+    pub shear_y_range_mm: [f64; 2],
+    /// Shear perturbation of yaw, degrees. Default [−5, 5].
+    pub shear_yaw_range_deg: [f64; 2],
+    /// Apply the sensor noise of `[sensor.noise]` to dataset images. Default true.
+    pub noise: bool,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        Self {
+            x_range_mm: [-5.0, 5.0],
+            yaw_range_deg: [-45.0, 45.0],
+            shear_x_range_mm: [-5.0, 5.0],
+            shear_y_range_mm: [-5.0, 5.0],
+            shear_yaw_range_deg: [-5.0, 5.0],
+            noise: true,
+        }
+    }
+}
+
+impl DatasetConfig {
+    pub fn validate(&self) -> Result<(), SimError> {
+        for (name, [lo, hi]) in [
+            ("dataset.x_range_mm", self.x_range_mm),
+            ("dataset.yaw_range_deg", self.yaw_range_deg),
+            ("dataset.shear_x_range_mm", self.shear_x_range_mm),
+            ("dataset.shear_y_range_mm", self.shear_y_range_mm),
+            ("dataset.shear_yaw_range_deg", self.shear_yaw_range_deg),
+        ] {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(SimError::invalid(
+                    name,
+                    format!("must be finite [low, high] with low ≤ high, got [{lo}, {hi}]"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A whole generation run: how many samples, the master seed, and the config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GenerateConfig {
+    pub samples: usize,
+    pub seed: u64,
+    pub config: SimConfig,
+}
+
+/// What to do with an output folder that already holds files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ExistingOutput {
+    /// Refuse a non-empty folder.
+    #[default]
+    Refuse,
+    /// Delete this generator's files (`images/*.png`, `targets.csv`, `meta.json`) and start over.
+    Overwrite,
+    /// Complete an interrupted run with the same config, seed, count and shape.
+    Resume,
+}
+
+/// How to run a generation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GenerateOptions {
+    /// Worker threads (a local rayon pool); the output does not depend on it.
+    pub threads: usize,
+    pub existing: ExistingOutput,
+}
+
+impl Default for GenerateOptions {
+    fn default() -> Self {
+        Self {
+            threads: 1,
+            existing: ExistingOutput::Refuse,
+        }
+    }
+}
+
+/// What a generation run did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GenerateSummary {
+    /// Samples simulated and written by this run.
+    pub written: usize,
+    /// Samples found complete (resume) and skipped.
+    pub skipped: usize,
+    /// Samples whose final settle stopped at the step cap.
+    pub cap_hits: usize,
+    /// Mean physics steps per simulated sample.
+    pub mean_steps: f64,
+}
+
+/// Everything drawn for one sample, and its labels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SamplePlan {
+    pub index: usize,
+    /// The sample's own seed (the `seed` column).
+    pub seed: u64,
+    /// Arc length of the drawn contour point, mm.
+    pub contour_point_s_mm: f64,
+    /// The drawn (target) edge pose.
+    pub drawn: EdgePose,
+    /// The perturbation: the start pose expressed in the labelled pose's frame
+    /// (mm, mm, degrees); the sensor is pressed there and slid back to the labelled pose.
+    pub shear: Pose2,
+    /// World pose where the sensor is pressed.
+    pub start: Pose2,
+    /// World pose where the image is taken.
+    pub target: Pose2,
+    /// True edge pose at `target` (the label; equals `drawn` unless another part of the
+    /// contour is closer).
+    pub label: EdgePose,
+    /// Arc length of the boundary point closest to `target`, mm (the `contour_s_mm` column).
+    pub contour_s_mm: f64,
+    /// Seed of the image noise.
+    pub noise_seed: u64,
+}
+
+/// The seed of sample `index` under `master` (SplitMix64 of a Weyl sequence step).
+pub fn sample_seed(master: u64, index: u64) -> u64 {
+    let mut z = master.wrapping_add(0x9E37_79B9_7F4A_7C15u64.wrapping_mul(index.wrapping_add(1)));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn uniform(rng: &mut ChaCha8Rng, [lo, hi]: [f64; 2]) -> f64 {
+    if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
+    }
+}
+
+/// Draw sample `index` of a run with master seed `master`.
+pub fn plan_sample(
+    contour: &dyn Contour,
+    ranges: &DatasetConfig,
+    master: u64,
+    index: usize,
+) -> SamplePlan {
+    let seed = sample_seed(master, index as u64);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let s = rng.random_range(0.0..contour.perimeter());
+    let drawn = EdgePose::new(
+        uniform(&mut rng, ranges.x_range_mm),
+        uniform(&mut rng, ranges.yaw_range_deg),
+    );
+    let shear = Pose2::new(
+        uniform(&mut rng, ranges.shear_x_range_mm),
+        uniform(&mut rng, ranges.shear_y_range_mm),
+        uniform(&mut rng, ranges.shear_yaw_range_deg),
+    );
+    let noise_seed: u64 = rng.random();
+    let b = contour.point_at(s);
+    let target = Pose2::from_edge(&b, drawn);
+    let start = target.compose(&shear);
+    SamplePlan {
+        index,
+        seed,
+        contour_point_s_mm: s,
+        drawn,
+        shear,
+        start,
+        target,
+        label: EdgePose::of(contour, &target),
+        contour_s_mm: contour.closest(target.position()).s,
+        noise_seed,
+    }
+}
+
+/// Run one sample on `sensor`: place at the start pose, press, slide to the target, render,
+/// lift. Returns the image and the slide's settle report (the one before the image).
+pub fn simulate_sample(
+    sensor: &mut TactileSensor,
+    plan: &SamplePlan,
+    noise: bool,
+) -> Result<(GrayImage, SettleReport), SimError> {
+    sensor.try_place(plan.start)?;
+    let pressed = sensor.press()?;
+    let slid = sensor.slide_to(plan.target)?;
+    let img = sensor.render(noise.then_some(plan.noise_seed));
+    // The lift leaves the sensor at rest for the next sample; `place` resets it anyway, so
+    // the generator skips the relaxation (it cannot change any output).
+    Ok((
+        img,
+        SettleReport {
+            steps: pressed.steps + slid.steps,
+            hit_cap: pressed.hit_cap || slid.hit_cap,
+            kinetic_energy: slid.kinetic_energy,
+        },
+    ))
+}
+
+/// File name of image `index` (relative to `DIR/images`).
+pub fn image_name(index: usize) -> String {
+    format!("{index:06}.png")
+}
+
+/// The `targets.csv` row of a plan.
+pub fn targets_row(plan: &SamplePlan, shape: &str) -> String {
+    format!(
+        "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{}",
+        image_name(plan.index),
+        plan.label.x_mm,
+        plan.label.yaw_deg,
+        plan.shear.x_mm,
+        plan.shear.y_mm,
+        plan.shear.yaw_deg,
+        plan.contour_s_mm,
+        csv_field(shape),
+        plan.seed
+    )
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// Write `bytes` to `path` through a temporary file beside it and a rename. (No fsync per
+/// image: a crash can lose recent files, never leave a partial one under the final name.)
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SimError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    std::fs::write(&tmp, bytes).map_err(|e| SimError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| SimError::io(path, e))
+}
+
+fn meta_json(cfg: &GenerateConfig, shape: &str) -> serde_json::Value {
+    serde_json::json!({
+        "generator": "tactile-bench sim",
+        "crate_version": env!("CARGO_PKG_VERSION"),
+        "master_seed": cfg.seed,
+        "count": cfg.samples,
+        "shape": shape,
+        "image_format": "8-bit grayscale PNG, 0/255, white pins on black",
+        "config": cfg.config,
+    })
+}
+
+fn is_empty_dir(dir: &Path) -> Result<bool, SimError> {
+    match std::fs::read_dir(dir) {
+        Ok(mut it) => Ok(it.next().is_none()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(true),
+        Err(e) => Err(SimError::io(dir, e)),
+    }
+}
+
+fn remove_generated(dir: &Path) -> Result<(), SimError> {
+    for f in ["targets.csv", "meta.json"] {
+        let p = dir.join(f);
+        if p.exists() {
+            std::fs::remove_file(&p).map_err(|e| SimError::io(&p, e))?;
+        }
+    }
+    let images = dir.join("images");
+    if images.is_dir() {
+        for entry in std::fs::read_dir(&images).map_err(|e| SimError::io(&images, e))? {
+            let entry = entry.map_err(|e| SimError::io(&images, e))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name.ends_with(".png") || name.ends_with(".png.tmp") {
+                std::fs::remove_file(entry.path()).map_err(|e| SimError::io(&entry.path(), e))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn check_resume(dir: &Path, expected: &serde_json::Value) -> Result<(), SimError> {
+    let path = dir.join("meta.json");
+    let mismatch = |message: String| SimError::ResumeMismatch {
+        path: dir.display().to_string(),
+        message,
+    };
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| mismatch(format!("reading {}: {e}", path.display())))?;
+    let found: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| mismatch(format!("{} is not valid JSON: {e}", path.display())))?;
+    for key in ["master_seed", "count", "shape", "config", "crate_version"] {
+        if found.get(key) != expected.get(key) {
+            return Err(mismatch(format!(
+                "meta.json `{key}` differs from this run ({} vs {})",
+                found
+                    .get(key)
+                    .map(|v| v.to_string())
+                    .unwrap_or("missing".into()),
+                expected.get(key).map(|v| v.to_string()).unwrap_or_default()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Generate (or complete) a dataset in `out`. `progress` is called once per finished
+/// sample, skipped ones included.
+pub fn generate(
+    cfg: &GenerateConfig,
+    shape: Arc<dyn Contour>,
+    out: &Path,
+    opts: &GenerateOptions,
+    progress: &(dyn Fn() + Sync),
+) -> Result<GenerateSummary, SimError> {
+    if cfg.samples == 0 {
+        return Err(SimError::InvalidArgument {
+            name: "samples",
+            message: "must be ≥ 1, got 0".into(),
+        });
+    }
+    if opts.threads == 0 {
+        return Err(SimError::InvalidArgument {
+            name: "threads",
+            message: "must be ≥ 1, got 0".into(),
+        });
+    }
+    cfg.config.validate()?;
+    let shape_name = shape.name().to_string();
+    let meta = meta_json(cfg, &shape_name);
+    match opts.existing {
+        ExistingOutput::Refuse => {
+            if !is_empty_dir(out)? {
+                return Err(SimError::NotEmpty {
+                    path: out.display().to_string(),
+                });
+            }
+        }
+        ExistingOutput::Overwrite => remove_generated(out)?,
+        ExistingOutput::Resume => check_resume(out, &meta)?,
+    }
+    let images = out.join("images");
+    std::fs::create_dir_all(&images).map_err(|e| SimError::io(&images, e))?;
+    if opts.existing != ExistingOutput::Resume {
+        let text = serde_json::to_string_pretty(&meta).map_err(|e| SimError::Json {
+            path: out.join("meta.json").display().to_string(),
+            message: e.to_string(),
+        })?;
+        write_atomic(&out.join("meta.json"), text.as_bytes())?;
+    }
+    let plans: Vec<SamplePlan> = (0..cfg.samples)
+        .map(|i| plan_sample(shape.as_ref(), &cfg.config.dataset, cfg.seed, i))
+        .collect();
+    let path_of = |i: usize| -> PathBuf { images.join(image_name(i)) };
+    let todo: Vec<&SamplePlan> = plans
+        .iter()
+        .filter(|p| {
+            let done = std::fs::metadata(path_of(p.index))
+                .map(|m| m.is_file() && m.len() > 0)
+                .unwrap_or(false);
+            if done {
+                progress();
+            }
+            !done
+        })
+        .collect();
+    let skipped = plans.len() - todo.len();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.threads)
+        .build()
+        .map_err(|e| SimError::InvalidArgument {
+            name: "threads",
+            message: e.to_string(),
+        })?;
+    let steps = AtomicUsize::new(0);
+    let cap_hits = AtomicUsize::new(0);
+    let noise = cfg.config.dataset.noise;
+    pool.install(|| {
+        todo.par_iter().try_for_each_init(
+            || TactileSensor::new(&cfg.config.sensor, shape.clone()).ok(),
+            |sensor, plan| -> Result<(), SimError> {
+                let sensor = sensor.as_mut().ok_or_else(|| SimError::InvalidArgument {
+                    name: "config",
+                    message: "sensor construction failed".into(),
+                })?;
+                let (img, report) = simulate_sample(sensor, plan, noise)?;
+                steps.fetch_add(report.steps, Ordering::Relaxed);
+                if report.hit_cap {
+                    cap_hits.fetch_add(1, Ordering::Relaxed);
+                }
+                let path = path_of(plan.index);
+                let png = encode_png(&img).map_err(|e| SimError::Image {
+                    path: path.display().to_string(),
+                    message: e.to_string(),
+                })?;
+                write_atomic(&path, &png)?;
+                progress();
+                Ok(())
+            },
+        )
+    })?;
+    // Leftover temporaries from an interrupted run are never valid images.
+    if let Ok(entries) = std::fs::read_dir(&images) {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().ends_with(".png.tmp") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    let mut csv = String::with_capacity(plans.len() * 96 + TARGETS_HEADER.len() + 1);
+    csv.push_str(TARGETS_HEADER);
+    csv.push('\n');
+    for p in &plans {
+        csv.push_str(&targets_row(p, &shape_name));
+        csv.push('\n');
+    }
+    write_atomic(&out.join("targets.csv"), csv.as_bytes())?;
+    let written = todo.len();
+    Ok(GenerateSummary {
+        written,
+        skipped,
+        cap_hits: cap_hits.into_inner(),
+        mean_steps: if written > 0 {
+            steps.into_inner() as f64 / written as f64
+        } else {
+            0.0
+        },
+    })
+}

@@ -1,0 +1,229 @@
+//! The sensor API that the servo loop and data generation both drive: place, press, slide in
+//! contact, lift, render; plus the pins' states and the true edge-relative pose.
+
+use crate::config::SensorConfig;
+use crate::contact::{move_base, update_contact};
+use crate::error::SimError;
+use crate::render::{render_pins, PinView};
+use crate::step::{settle, SettleReport};
+use crate::world::SimWorld;
+use image::GrayImage;
+use nalgebra::{Point2, Vector2};
+use shapes::{Contour, EdgePose, Pose2};
+use std::sync::Arc;
+
+/// One pin's state, in the sensor frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PinState {
+    /// Rest anchor on the sensor base, mm.
+    pub rest_mm: Point2<f64>,
+    /// Current position, mm.
+    pub position_mm: Point2<f64>,
+    /// Current velocity, mm/s (relaxation time).
+    pub velocity_mm_per_s: Vector2<f64>,
+    /// Indentation at the pin, mm (0 when not in contact).
+    pub indentation_mm: f64,
+    /// The pin's stick point on the object while in contact, mm.
+    pub stick_mm: Option<Point2<f64>>,
+}
+
+impl PinState {
+    /// Displacement from rest, mm.
+    pub fn displacement_mm(&self) -> Vector2<f64> {
+        self.position_mm - self.rest_mm
+    }
+}
+
+/// A simulated TacTip over one object.
+#[derive(Debug)]
+pub struct TactileSensor {
+    world: SimWorld,
+    pressed: bool,
+}
+
+fn check_pose(what: &'static str, p: &Pose2) -> Result<(), SimError> {
+    if p.is_finite() {
+        Ok(())
+    } else {
+        Err(SimError::NonFinitePose {
+            what,
+            x: p.x_mm,
+            y: p.y_mm,
+            yaw: p.yaw_deg,
+        })
+    }
+}
+
+impl TactileSensor {
+    /// A sensor over `object`, lifted, at the world origin.
+    pub fn new(config: &SensorConfig, object: Arc<dyn Contour>) -> Result<Self, SimError> {
+        config.validate()?;
+        Ok(Self {
+            world: SimWorld::new(config.clone(), object, Pose2::new(0.0, 0.0, 0.0)),
+            pressed: false,
+        })
+    }
+
+    pub fn config(&self) -> &SensorConfig {
+        &self.world.config
+    }
+
+    pub fn object(&self) -> &Arc<dyn Contour> {
+        &self.world.object
+    }
+
+    /// The plain-data world (read-only), for inspection and benchmarks.
+    pub fn world(&self) -> &SimWorld {
+        &self.world
+    }
+
+    /// Move the lifted sensor to `pose` (world frame): pins at rest, no contact. A
+    /// non-finite pose is ignored (the sensor stays where it was); use [`Self::try_place`]
+    /// to get the error.
+    pub fn place(&mut self, pose: Pose2) {
+        let _ = self.try_place(pose);
+    }
+
+    /// [`Self::place`], reporting a non-finite pose.
+    pub fn try_place(&mut self, pose: Pose2) -> Result<(), SimError> {
+        check_pose("place", &pose)?;
+        self.world.base = pose;
+        self.world.reset_pins();
+        self.pressed = false;
+        Ok(())
+    }
+
+    /// Press the dome down to the configured depth (in `contact.press_increments` settled
+    /// increments) at the current pose.
+    pub fn press(&mut self) -> Result<SettleReport, SimError> {
+        let h = self.world.config.contact.depth_mm;
+        let n = self.world.config.contact.press_increments;
+        let cap = self.world.config.settle.max_steps;
+        let start = if self.pressed { n } else { 1 };
+        let mut report = SettleReport::default();
+        for k in start..=n {
+            self.world.depth_mm = h * k as f64 / n as f64;
+            update_contact(&mut self.world);
+            report = report.then(settle(&mut self.world, cap)?);
+        }
+        self.pressed = true;
+        Ok(report)
+    }
+
+    /// Slide to `pose` (world frame) keeping the current depth, in sub-steps of at most
+    /// `settle.substep_mm` (rotation measured at the outer ring), each relaxed for up to
+    /// `settle.substep_max_steps` steps, then a full settle. `hit_cap` reports the final
+    /// settle. Lifted, this is a plain move (nothing touches).
+    pub fn slide_to(&mut self, pose: Pose2) -> Result<SettleReport, SimError> {
+        check_pose("slide target", &pose)?;
+        let from = self.world.base;
+        let dx = pose.x_mm - from.x_mm;
+        let dy = pose.y_mm - from.y_mm;
+        let dyaw = shapes::wrap_deg(pose.yaw_deg - from.yaw_deg);
+        let outer = self
+            .world
+            .rest
+            .iter()
+            .map(|q| q.coords.norm())
+            .fold(0.0, f64::max);
+        let travel = (dx * dx + dy * dy).sqrt() + dyaw.to_radians().abs() * outer;
+        let sub = self.world.config.settle.substep_mm;
+        let n = ((travel / sub).ceil() as usize).max(1);
+        let sub_cap = self.world.config.settle.substep_max_steps;
+        let mut report = SettleReport::default();
+        for k in 1..=n {
+            let f = k as f64 / n as f64;
+            let p = if k == n {
+                pose
+            } else {
+                Pose2::new(
+                    from.x_mm + f * dx,
+                    from.y_mm + f * dy,
+                    from.yaw_deg + f * dyaw,
+                )
+            };
+            move_base(&mut self.world, p);
+            if self.pressed {
+                update_contact(&mut self.world);
+                if k < n {
+                    let r = settle(&mut self.world, sub_cap)?;
+                    report.steps += r.steps;
+                }
+            }
+        }
+        let cap = self.world.config.settle.max_steps;
+        let last = settle(&mut self.world, cap)?;
+        Ok(SettleReport {
+            steps: report.steps + last.steps,
+            hit_cap: last.hit_cap,
+            kinetic_energy: last.kinetic_energy,
+        })
+    }
+
+    /// Lift off: contact ends and the skin relaxes back to rest.
+    pub fn lift(&mut self) -> Result<SettleReport, SimError> {
+        self.world.depth_mm = 0.0;
+        update_contact(&mut self.world);
+        self.pressed = false;
+        let cap = self.world.config.settle.max_steps;
+        settle(&mut self.world, cap)
+    }
+
+    /// Whether the sensor is pressed.
+    pub fn is_pressed(&self) -> bool {
+        self.pressed
+    }
+
+    /// The tactile image (128×128 by default, 0/255). `Some(seed)` adds the config's noise.
+    pub fn render(&self, noise_seed: Option<u64>) -> GrayImage {
+        let views: Vec<PinView> = self
+            .world
+            .positions()
+            .into_iter()
+            .zip(&self.world.contact)
+            .map(|(p, c)| PinView {
+                position_mm: p,
+                indentation_mm: c.indentation_mm,
+            })
+            .collect();
+        render_pins(
+            &views,
+            &self.world.config.render,
+            noise_seed.map(|s| (&self.world.config.noise, s)),
+        )
+    }
+
+    /// World pose of the sensor.
+    pub fn pose(&self) -> Pose2 {
+        self.world.base
+    }
+
+    /// The true edge-relative pose (the label).
+    pub fn edge_pose(&self) -> EdgePose {
+        EdgePose::of(self.world.object.as_ref(), &self.world.base)
+    }
+
+    /// Pins with positive indentation.
+    pub fn pressed_pin_count(&self) -> usize {
+        self.world
+            .contact
+            .iter()
+            .filter(|c| c.indentation_mm > 0.0)
+            .count()
+    }
+
+    /// Every pin's state, in lattice order (centre first, then ring by ring).
+    pub fn pins(&self) -> Vec<PinState> {
+        let pos = self.world.positions();
+        let vel = self.world.velocities();
+        (0..pos.len())
+            .map(|i| PinState {
+                rest_mm: self.world.rest[i],
+                position_mm: pos[i],
+                velocity_mm_per_s: vel[i],
+                indentation_mm: self.world.contact[i].indentation_mm,
+                stick_mm: self.world.contact[i].stick,
+            })
+            .collect()
+    }
+}
