@@ -8,6 +8,7 @@
 pub mod backend;
 pub mod commands;
 pub mod estimate;
+pub mod experiment;
 pub mod fsutil;
 #[cfg(feature = "hardware")]
 pub mod hardware;

@@ -277,6 +277,17 @@ pub fn run_servo<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
     contour: &dyn Contour,
     config: &ServoConfig,
 ) -> ServoOutcome {
+    run_servo_with(robot, estimator, contour, config, &mut |_| {})
+}
+
+/// [`run_servo`], calling `on_step` with each finished step's record (for progress bars).
+pub fn run_servo_with<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
+    robot: &mut R,
+    estimator: &mut E,
+    contour: &dyn Contour,
+    config: &ServoConfig,
+    on_step: &mut dyn FnMut(&ServoRecord),
+) -> ServoOutcome {
     let perimeter_mm = contour.perimeter();
     let mut out = ServoOutcome {
         records: Vec::new(),
@@ -339,9 +350,10 @@ pub fn run_servo<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
             progress_mm,
             step_ms: 0.0,
         });
-        let finish = |out: &mut ServoOutcome| {
+        let mut finish = |out: &mut ServoOutcome| {
             if let Some(r) = out.records.last_mut() {
                 r.step_ms = t0.elapsed().as_secs_f64() * 1e3;
+                on_step(r);
             }
         };
         // The lap is done when the next commanded position would reach one perimeter: the
