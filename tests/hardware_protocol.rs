@@ -133,12 +133,10 @@ fn golden_replies() -> Vec<(Reply, Vec<u8>)> {
         (Reply::Pose(pose_a()), hex(&format!("0001 {POSE_A}"))),
         (Reply::Image(img), hex("0001 0003 0002 00FF00 FF0007")),
         (
-            Reply::EdgePose {
-                x_mm: -2.5,
-                yaw_deg: 90.0,
-            },
+            Reply::EdgePose(Some(shapes::EdgePose::new(-2.5, 90.0))),
             hex("0001 C0200000 42B40000"),
         ),
+        (Reply::EdgePose(None), hex("0001 7FC00000 7FC00000")),
     ]
 }
 
@@ -219,6 +217,15 @@ fn client_sends_the_golden_bytes_and_parses_the_golden_replies() -> Result<(), A
     h.join().unwrap();
 
     let img = hex("0001 0003 0002 00FF00 FF0007");
+    let (addr, _rx, h) = scripted_server(2, hex("0001 7FC00000 7FC00000"), Duration::ZERO);
+    let mut c = AbbClient::connect(&addr, fast())?;
+    assert_eq!(c.emu_edge_pose()?, None);
+    h.join().unwrap();
+    let (addr, _rx, h) = scripted_server(2, hex("0001 C0200000 42B40000"), Duration::ZERO);
+    let mut c = AbbClient::connect(&addr, fast())?;
+    assert_eq!(c.emu_edge_pose()?, Some(shapes::EdgePose::new(-2.5, 90.0)));
+    h.join().unwrap();
+
     let (addr, _rx, h) = scripted_server(2, img, Duration::ZERO);
     let mut c = AbbClient::connect(&addr, fast())?;
     let im = c.emu_read_image()?;

@@ -1,9 +1,89 @@
-//! `tactile-bench abb-emulator` (being built: see the open issues).
+//! `tactile-bench abb-emulator`: a loopback ABB RAPID-server emulator driven by the
+//! simulator, so `tactile-bench servo --backend abb --robot ADDR` runs the whole servo loop
+//! through the real TCP client (protocol: `src/hardware/protocol.rs`).
 
-/// Arguments (none yet).
+use std::path::PathBuf;
+
+/// Arguments.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Address to listen on (host:port). Keep it on loopback unless you mean otherwise.
+    #[arg(long, default_value = "127.0.0.1:5000")]
+    pub addr: String,
+    /// The object under the sensor: disk, clover, teardrop, or a polygon CSV path.
+    #[arg(long, default_value = "disk")]
+    pub shape: String,
+    /// Seed of the simulated sensor's image noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Render images without sensor noise.
+    #[arg(long)]
+    pub no_noise: bool,
+    /// Simulator config (TOML, `sim::SimConfig`; its [sensor] part is used). Default: the
+    /// documented TacTip.
+    #[arg(long)]
+    pub sim_config: Option<PathBuf>,
+    /// Hardware config (TOML) whose [frame] section maps arm poses to planar poses — the
+    /// same file the client uses. Default: built-in defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Stop after serving this many clients (default: serve until killed).
+    #[arg(long)]
+    pub clients: Option<usize>,
+}
 
+#[cfg(feature = "hardware")]
+pub fn run(args: Args) -> anyhow::Result<()> {
+    use crate::backend::{SimRobot, SimRobotOptions};
+    use crate::hardware::emulator::{Emulator, EmulatorConfig};
+    use crate::hardware::HardwareConfig;
+    use anyhow::Context;
+
+    let object =
+        shapes::load_shape(&args.shape).with_context(|| format!("--shape {}", args.shape))?;
+    let sensor = match &args.sim_config {
+        Some(p) => sim::SimConfig::from_toml_file(p)?.sensor,
+        None => sim::SensorConfig::default(),
+    };
+    let hw = match &args.config {
+        Some(p) => HardwareConfig::load(p)?,
+        None => HardwareConfig::default(),
+    };
+    let options = SimRobotOptions {
+        image_noise: !args.no_noise,
+        seed: args.seed,
+        ..SimRobotOptions::default()
+    };
+    let robot = SimRobot::new(&sensor, object, options)?;
+    let listener = std::net::TcpListener::bind(&args.addr)
+        .with_context(|| format!("cannot listen on {}", args.addr))?;
+    let local = listener.local_addr()?;
+    eprintln!(
+        "abb-emulator: listening on {local} (shape {}, seed {}, noise {}); Ctrl-C to stop",
+        args.shape,
+        args.seed,
+        if args.no_noise { "off" } else { "on" }
+    );
+    let mut emu = Emulator::new(
+        robot,
+        EmulatorConfig {
+            frame: hw.frame,
+            ..EmulatorConfig::default()
+        },
+    );
+    emu.serve(&listener, args.clients)
+        .with_context(|| format!("serving on {local}"))?;
+    let s = emu.state();
+    eprintln!(
+        "abb-emulator: done ({} requests, {} moves)",
+        s.requests, s.moves
+    );
+    Ok(())
+}
+
+#[cfg(not(feature = "hardware"))]
 pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("'abb-emulator' is not built yet")
+    anyhow::bail!(
+        "'abb-emulator' needs the 'hardware' feature: rebuild with `cargo build --features hardware`"
+    )
 }

@@ -262,10 +262,10 @@ impl AbbClient {
         }
     }
 
-    /// Emulator only: the simulator's true edge-relative pose.
-    pub fn emu_edge_pose(&mut self) -> Result<EdgePose, AbbError> {
+    /// Emulator only: the simulator's true edge-relative pose (`None` while unknown).
+    pub fn emu_edge_pose(&mut self) -> Result<Option<EdgePose>, AbbError> {
         match self.transact(&Request::EmuEdgePose)? {
-            Reply::EdgePose { x_mm, yaw_deg } => Ok(EdgePose::new(x_mm, yaw_deg)),
+            Reply::EdgePose(e) => Ok(e),
             _ => unreachable_reply("emu_edge_pose"),
         }
     }
@@ -340,7 +340,14 @@ impl AbbClient {
             }
             ReplyShape::EdgePose => {
                 let [x_mm, yaw_deg] = self.read_floats::<2>(command, deadline)?;
-                Ok(Reply::EdgePose { x_mm, yaw_deg })
+                match (x_mm.is_finite(), yaw_deg.is_finite()) {
+                    (true, true) => Ok(Reply::EdgePose(Some(EdgePose::new(x_mm, yaw_deg)))),
+                    _ if x_mm.is_nan() && yaw_deg.is_nan() => Ok(Reply::EdgePose(None)),
+                    _ => Err(AbbError::InvalidReply {
+                        command,
+                        detail: format!("edge pose ({x_mm}, {yaw_deg})"),
+                    }),
+                }
             }
             ReplyShape::Image => {
                 let mut head = [0u8; 4];

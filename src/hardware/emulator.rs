@@ -17,7 +17,8 @@
 //!   change what a move does.
 //! - `move_joints`, `move_circular`, `get_joint_angles`: nacked (no arm model).
 //! - `get_info`: an info line naming the emulator.
-//! - `emu_read_image` (100), `emu_edge_pose` (101): the robot's image and true edge pose.
+//! - `emu_read_image` (100), `emu_edge_pose` (101): the robot's image and true edge pose
+//!   (NaN, NaN while the robot does not know it).
 //! - unknown codes: nack, as the RAPID server's `DEFAULT` branch.
 //!
 //! Like the RAPID server it serves one client at a time and waits for the next after a
@@ -26,7 +27,7 @@
 use super::frames::{unit_quaternion, FrameConfig};
 use super::protocol::{encode_nack, encode_reply, ArmPose, ProtocolError, Reply, Request};
 use controller::Robot;
-use shapes::{EdgePose, Pose2};
+use shapes::Pose2;
 use std::io::Write;
 use std::net::{Shutdown, TcpListener, TcpStream};
 use std::time::Duration;
@@ -237,15 +238,8 @@ impl<R: Robot> Emulator<R> {
                 let e = self
                     .robot
                     .true_edge_pose()
-                    .unwrap_or(EdgePose::new(f64::NAN, f64::NAN));
-                if e.x_mm.is_finite() && e.yaw_deg.is_finite() {
-                    ok(Reply::EdgePose {
-                        x_mm: e.x_mm,
-                        yaw_deg: e.yaw_deg,
-                    })
-                } else {
-                    nack()
-                }
+                    .filter(|e| e.x_mm.is_finite() && e.yaw_deg.is_finite());
+                ok(Reply::EdgePose(e))
             }
             Request::Close => Action::Silent,
             Request::MoveJoints(_) | Request::MoveCircular { .. } | Request::GetJointAngles => {

@@ -32,6 +32,7 @@ pub use client::{AbbClient, AbbError, Timeouts};
 pub use config::HardwareConfig;
 pub use robot::{AbbRobot, HardwareError, ImageSource};
 
+use crate::estimate::TruthCell;
 use anyhow::Context;
 use std::path::Path;
 
@@ -43,14 +44,25 @@ pub fn open_abb_robot(
     addr: &str,
     config: Option<&Path>,
 ) -> anyhow::Result<Box<dyn controller::Robot>> {
+    open_abb_robot_with_truth(addr, config).map(|(robot, _)| robot)
+}
+
+/// [`open_abb_robot`], also returning the cell where the emulator's true edge pose is
+/// published after every move (`None` on real hardware), for an oracle estimator.
+pub fn open_abb_robot_with_truth(
+    addr: &str,
+    config: Option<&Path>,
+) -> anyhow::Result<(Box<dyn controller::Robot>, Option<TruthCell>)> {
     let cfg = match config {
         Some(p) => HardwareConfig::load(p)?,
         None => HardwareConfig::default(),
     };
     let limits = cfg.limits;
-    let robot = AbbRobot::connect(addr, cfg).with_context(|| format!("ABB robot at {addr}"))?;
-    Ok(match limits {
+    let mut robot = AbbRobot::connect(addr, cfg).with_context(|| format!("ABB robot at {addr}"))?;
+    let truth = robot.truth_cell();
+    let robot: Box<dyn controller::Robot> = match limits {
         Some(l) => Box::new(controller::Limiter::new(robot, l)),
         None => Box::new(robot),
-    })
+    };
+    Ok((robot, truth))
 }

@@ -20,7 +20,7 @@
 //! | 9    | `get_pose`         | —                              | 7 × f32 pose               |
 //! | 99   | `close`            | —                              | no reply at all            |
 //! | 100  | `emu_read_image`   | — (emulator only)              | u16 width, u16 height, w·h bytes |
-//! | 101  | `emu_edge_pose`    | — (emulator only)              | 2 × f32 (x mm, yaw deg)    |
+//! | 101  | `emu_edge_pose`    | — (emulator only)              | 2 × f32 (x mm, yaw deg; NaN NaN = not known) |
 //!
 //! A pose is `x, y, z` (mm) then `qw, qx, qy, qz`. A nack is the two bytes `00 00` and
 //! nothing else, whatever the command.
@@ -41,6 +41,7 @@
 //! true edge-relative pose, so the servo loop runs through this client unchanged.
 
 use image::GrayImage;
+use shapes::EdgePose;
 use std::io::Read;
 use thiserror::Error;
 
@@ -201,7 +202,9 @@ pub enum Reply {
     Joints([f64; 6]),
     Pose(ArmPose),
     Image(GrayImage),
-    EdgePose { x_mm: f64, yaw_deg: f64 },
+    /// The true edge pose; `None` (sent as two f32 NaNs, `7FC00000 7FC00000`) while the
+    /// simulator does not know it (before the first press).
+    EdgePose(Option<EdgePose>),
 }
 
 /// A malformed message (what the emulator reports when it decodes a request, and what the
@@ -409,7 +412,8 @@ pub fn encode_reply(reply: &Reply) -> Vec<u8> {
             out.extend_from_slice(&h.to_be_bytes());
             out.extend_from_slice(img.as_raw());
         }
-        Reply::EdgePose { x_mm, yaw_deg } => floats(&[*x_mm, *yaw_deg], &mut out),
+        Reply::EdgePose(Some(e)) => floats(&[e.x_mm, e.yaw_deg], &mut out),
+        Reply::EdgePose(None) => floats(&[f64::NAN, f64::NAN], &mut out),
     }
     out
 }

@@ -5,6 +5,7 @@ use super::client::{AbbClient, AbbError};
 use super::config::{HardwareConfig, MotionMode, SensorSource};
 use super::frames::FrameError;
 use super::sensor::{SensorError, TactileCamera};
+use crate::estimate::TruthCell;
 use controller::{Robot, RobotError};
 use image::GrayImage;
 use shapes::{EdgePose, Pose2};
@@ -53,6 +54,9 @@ pub struct AbbRobot {
     /// The last pose sent or read (needed by tap motion).
     last: Option<Pose2>,
     truth: Option<EdgePose>,
+    /// Where the emulator's true edge pose is published after every move (for an oracle
+    /// estimator); `None` on real hardware.
+    truth_cell: Option<TruthCell>,
 }
 
 impl AbbRobot {
@@ -77,6 +81,7 @@ impl AbbRobot {
             info: String::new(),
             last: None,
             truth: None,
+            truth_cell: None,
         };
         robot.setup()?;
         Ok(robot)
@@ -91,7 +96,7 @@ impl AbbRobot {
             .set_speed(arm.linear_speed_mm_s, arm.angular_speed_deg_s)?;
         self.client.set_zone(&arm.zone())?;
         if matches!(self.images, ImageSource::Emulator) {
-            self.truth = Some(self.client.emu_edge_pose().map_err(|e| match e {
+            self.truth = self.client.emu_edge_pose().map_err(|e| match e {
                 AbbError::Nack { .. } => HardwareError::Other(format!(
                     "the robot at {} does not serve tactile images (it is not the \
                      abb-emulator): set [sensor] source = \"camera\" or \"replay\" in the \
@@ -99,9 +104,20 @@ impl AbbRobot {
                     self.client.peer()
                 )),
                 e => e.into(),
-            })?);
+            })?;
         }
         Ok(())
+    }
+
+    /// The cell where the emulator's true edge pose is published after every move, shared
+    /// with an oracle estimator (`None` unless the images come from the emulator).
+    pub fn truth_cell(&mut self) -> Option<TruthCell> {
+        if !matches!(self.images, ImageSource::Emulator) {
+            return None;
+        }
+        let cell = self.truth_cell.get_or_insert_with(TruthCell::default);
+        cell.set(self.truth);
+        Some(cell.clone())
     }
 
     /// The server's info text read at set-up.
@@ -169,7 +185,10 @@ impl Robot for AbbRobot {
         }
         self.last = Some(pose);
         if matches!(self.images, ImageSource::Emulator) {
-            self.truth = Some(self.client.emu_edge_pose().map_err(arm_err)?);
+            self.truth = self.client.emu_edge_pose().map_err(arm_err)?;
+            if let Some(c) = &self.truth_cell {
+                c.set(self.truth);
+            }
         }
         Ok(())
     }

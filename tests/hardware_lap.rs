@@ -1,0 +1,163 @@
+//! End to end through the real TCP client: a servo lap of the disk with the simulator
+//! behind the loopback ABB emulator matches the same lap on the direct simulator backend
+//! (same seeds; poses within 1e-3 mm after the f32 round trip), and a connection dropped
+//! mid-lap ends the run with a connection error and the records taken so far.
+#![cfg(feature = "hardware")]
+
+use controller::{
+    run_servo, EstimateError, Measurement, PoseEstimator, RobotError, ServoConfig, ServoError,
+    ServoOutcome, ServoStatus,
+};
+use image::GrayImage;
+use shapes::{Contour, Disk};
+use sim::SensorConfig;
+use std::net::TcpListener;
+use std::sync::Arc;
+use std::thread;
+use std::time::Duration;
+use tactile_bench::backend::{SimRobot, SimRobotOptions};
+use tactile_bench::estimate::OracleEstimator;
+use tactile_bench::hardware::config::HardwareConfig;
+use tactile_bench::hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
+use tactile_bench::hardware::AbbRobot;
+
+const SEED: u64 = 11;
+
+/// Keeps every image the servo loop estimates from, then asks the oracle.
+struct Keeping<E> {
+    inner: E,
+    images: Vec<GrayImage>,
+}
+impl<E: PoseEstimator> PoseEstimator for Keeping<E> {
+    fn estimate(&mut self, image: &GrayImage) -> Result<Option<Measurement>, EstimateError> {
+        self.images.push(image.clone());
+        self.inner.estimate(image)
+    }
+}
+
+fn options() -> SimRobotOptions {
+    SimRobotOptions {
+        image_noise: true,
+        seed: SEED,
+        ..SimRobotOptions::default()
+    }
+}
+
+fn sim_robot(disk: &Arc<dyn Contour>) -> SimRobot {
+    SimRobot::new(&SensorConfig::default(), Arc::clone(disk), options()).unwrap()
+}
+
+fn servo_config() -> ServoConfig {
+    ServoConfig::default()
+}
+
+fn lap_direct(disk: &Arc<dyn Contour>) -> (ServoOutcome, Vec<GrayImage>) {
+    let mut robot = sim_robot(disk);
+    let mut est = Keeping {
+        inner: OracleEstimator::new(robot.truth(), 0.3, 3.0, SEED).unwrap(),
+        images: Vec::new(),
+    };
+    let out = run_servo(&mut robot, &mut est, disk.as_ref(), &servo_config());
+    (out, est.images)
+}
+
+fn lap_emulated(disk: &Arc<dyn Contour>, fault: Option<Fault>) -> (ServoOutcome, Vec<GrayImage>) {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let robot = sim_robot(disk);
+    let mut cfg = HardwareConfig::default();
+    // Short enough for a fast stall test, long enough for one simulated move on a busy
+    // 2-core machine (a move takes about a millisecond).
+    cfg.connection.motion_timeout_ms = 300;
+    cfg.connection.read_timeout_ms = 300;
+    let emu_cfg = EmulatorConfig {
+        frame: cfg.frame,
+        fault,
+        ..EmulatorConfig::default()
+    };
+    let server = thread::spawn(move || {
+        let mut emu = Emulator::new(robot, emu_cfg);
+        let _ = emu.serve(&listener, Some(1));
+    });
+    let mut robot = AbbRobot::connect(&addr, cfg).unwrap();
+    let truth = robot.truth_cell().unwrap();
+    let mut est = Keeping {
+        inner: OracleEstimator::new(truth, 0.3, 3.0, SEED).unwrap(),
+        images: Vec::new(),
+    };
+    let out = run_servo(&mut robot, &mut est, disk.as_ref(), &servo_config());
+    if out.status != ServoStatus::Failed {
+        robot.close().unwrap();
+        server.join().unwrap();
+    }
+    (out, est.images)
+}
+
+#[test]
+fn emulated_lap_matches_the_direct_simulator_lap() {
+    let disk: Arc<dyn Contour> = Arc::new(Disk::default());
+    let (direct, direct_images) = lap_direct(&disk);
+    let (emulated, emulated_images) = lap_emulated(&disk, None);
+    assert_eq!(direct.status, ServoStatus::Completed, "{:?}", direct.error);
+    assert_eq!(emulated.status, direct.status, "{:?}", emulated.error);
+    assert_eq!(emulated.records.len(), direct.records.len());
+    let mut worst = 0.0f64;
+    for (a, b) in direct.records.iter().zip(&emulated.records) {
+        let d = (a.pose.position() - b.pose.position()).norm();
+        worst = worst.max(d);
+        assert!(d < 1e-3, "step {}: {:?} vs {:?}", a.step, a.pose, b.pose);
+        assert!(shapes::wrap_deg(a.pose.yaw_deg - b.pose.yaw_deg).abs() < 1e-2);
+        let (ta, tb) = (a.true_edge.unwrap(), b.true_edge.unwrap());
+        assert!((ta.x_mm - tb.x_mm).abs() < 1e-3, "step {}", a.step);
+    }
+    // The images came over TCP from the emulator's simulator: the same renderer at poses
+    // that differ by the f32 rounding, so (nearly) the same pixels.
+    assert_eq!(direct_images.len(), emulated_images.len());
+    let mut differing = 0usize;
+    for (a, b) in direct_images.iter().zip(&emulated_images) {
+        assert_eq!(a.dimensions(), b.dimensions());
+        differing += a.pixels().zip(b.pixels()).filter(|(p, q)| p != q).count();
+    }
+    let total = direct_images.len() * 128 * 128;
+    eprintln!(
+        "lap: {} steps, worst pose difference {worst:.2e} mm, {differing} of {total} pixels differ",
+        direct.records.len()
+    );
+    assert!(
+        differing * 10_000 < total,
+        "{differing} of {total} pixels differ"
+    );
+}
+
+/// Each fault comes on move 40 (move 1 is the approach), so 39 steps are recorded first.
+#[test]
+fn faults_mid_lap_end_the_run_with_the_records_so_far() {
+    let disk: Arc<dyn Contour> = Arc::new(Disk::default());
+    for (kind, needle) in [
+        (FaultKind::Drop, "closed the connection"),
+        (FaultKind::Nack, "nack"),
+        (FaultKind::ShortReply, "short reply"),
+        (
+            FaultKind::Stall(Duration::from_millis(1000)),
+            "no complete reply within",
+        ),
+    ] {
+        let fault = Fault { on_move: 40, kind };
+        let (out, images) = lap_emulated(&disk, Some(fault));
+        assert_eq!(out.status, ServoStatus::Failed, "{kind:?}");
+        match &out.error {
+            Some(ServoError::Robot(RobotError::Connection(msg))) => {
+                assert!(
+                    msg.contains("move_linear") && msg.contains(needle),
+                    "{kind:?}: {msg}"
+                )
+            }
+            other => panic!("{kind:?}: {other:?}"),
+        }
+        assert_eq!(out.records.len(), 39, "{kind:?}");
+        assert_eq!(images.len(), 39, "{kind:?}");
+        // The records so far are a usable trajectory: on the disk's edge, in order.
+        let traj = out.trajectory();
+        assert!(traj.iter().all(|p| disk.signed_distance(*p).abs() < 5.0));
+    }
+}
