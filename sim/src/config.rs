@@ -413,6 +413,13 @@ mod tests {
     }
 
     #[test]
+    fn shipped_default_file_equals_default() {
+        let text = include_str!("../../configs/sim-default.toml");
+        let cfg = SimConfig::from_toml_str(text, "configs/sim-default.toml").unwrap();
+        assert_eq!(cfg, SimConfig::default());
+    }
+
+    #[test]
     fn unknown_field_is_named() {
         let e = SimConfig::from_toml_str("[sensor.contact]\ndepht_mm = 2.0\n", "x.toml")
             .unwrap_err()
