@@ -41,6 +41,9 @@ pub(crate) fn read_points<R: std::io::Read>(
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(true)
         .trim(csv::Trim::All)
+        // Short or long rows are fine as long as the x_mm and y_mm cells are there; a
+        // missing cell is reported by name below.
+        .flexible(true)
         .from_reader(reader);
     let headers = rdr
         .headers()
@@ -63,16 +66,19 @@ pub(crate) fn read_points<R: std::io::Read>(
         match rdr.read_record(&mut record) {
             Ok(true) => {}
             Ok(false) => break,
-            Err(e) => return Err(csv_err(path, &e, "-")),
+            Err(e) => return Err(csv_err(path, &e, "(whole row)")),
         }
         let line = record.position().map(|p| p.line()).unwrap_or(0);
         let cell = |i: usize, name: &str| -> Result<f64, ShapeError> {
-            let raw = record.get(i).unwrap_or("");
             let bad = |message: String| ShapeError::Csv {
                 path: path.to_string(),
                 line,
                 column: name.to_string(),
                 message,
+            };
+            let raw = match record.get(i) {
+                Some(r) if !r.is_empty() => r,
+                _ => return Err(bad("missing value".to_string())),
             };
             let v: f64 = raw
                 .parse()
@@ -104,6 +110,14 @@ mod tests {
     }
 
     #[test]
+    fn blank_lines_crlf_and_extra_cells_are_fine() -> Result<(), ShapeError> {
+        let p = parse("x_mm,y_mm\r\n1,2\r\n\r\n3,4,extra\r\n\n")?;
+        assert_eq!(p, vec![Point2::new(1.0, 2.0), Point2::new(3.0, 4.0)]);
+        assert!(parse("x_mm,y_mm\n")?.is_empty());
+        Ok(())
+    }
+
+    #[test]
     fn bad_cell_names_line_and_column() {
         let e = parse("x_mm,y_mm\n1,2\n3,abc\n").unwrap_err();
         assert_eq!(
@@ -116,7 +130,9 @@ mod tests {
             "t.csv: line 2, column x_mm: 'NaN' is not a finite number"
         );
         let e = parse("x_mm,y_mm\n1,2\n3\n").unwrap_err();
-        assert!(e.to_string().starts_with("t.csv: line 3"), "{e}");
+        assert_eq!(e.to_string(), "t.csv: line 3, column y_mm: missing value");
+        let e = parse("x_mm,y_mm\n1,2\n,3\n").unwrap_err();
+        assert_eq!(e.to_string(), "t.csv: line 3, column x_mm: missing value");
         let e = parse("x,y_mm\n1,2\n").unwrap_err();
         assert!(matches!(e, ShapeError::MissingColumn { ref column, .. } if column == "x_mm"));
     }

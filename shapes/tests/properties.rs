@@ -15,9 +15,13 @@ use shapes::{
 use std::f64::consts::{PI, TAU};
 use std::sync::Arc;
 
+/// `cases` per property, unless `PROPTEST_CASES` asks for more (for a stress run).
 fn config(cases: u32) -> ProptestConfig {
+    let env = std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok());
     ProptestConfig {
-        cases,
+        cases: env.unwrap_or(cases),
         ..ProptestConfig::default()
     }
 }
