@@ -11,7 +11,8 @@ fn main() {
         .map(|k| {
             let th = TAU * (k as f64 + 0.5) / n as f64;
             let r = c.radius_at(th);
-            c.signed_distance(Point2::new(r * th.cos(), r * th.sin())).abs()
+            c.signed_distance(Point2::new(r * th.cos(), r * th.sin()))
+                .abs()
         })
         .fold(0.0, f64::max);
     println!("clover: max |distance| of exact-curve points to the polyline = {worst:.3e} mm");
@@ -31,5 +32,9 @@ fn main() {
         })
         .fold(0.0, f64::max);
     println!("teardrop arc: max |distance| = {worst:.3e} mm");
-    println!("perimeters: clover {:.6} mm, teardrop {:.6} mm", c.perimeter(), t.perimeter());
+    println!(
+        "perimeters: clover {:.6} mm, teardrop {:.6} mm",
+        c.perimeter(),
+        t.perimeter()
+    );
 }
