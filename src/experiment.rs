@@ -215,6 +215,41 @@ impl JobConfig {
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
+    /// A job from an optional TOML file (`(text, origin)`; no lists) with top-level keys
+    /// replaced by `overrides` (command-line flags), checked like a file.
+    pub fn from_toml_with_overrides(
+        file: Option<(&str, &str)>,
+        overrides: Vec<(&str, toml::Value)>,
+    ) -> Result<Self, ExperimentError> {
+        let (mut table, origin) = match file {
+            Some((text, origin)) => (
+                toml::from_str::<toml::Table>(text).map_err(|e| toml_error(origin, text, &e))?,
+                origin.to_string(),
+            ),
+            None => (toml::Table::new(), "command line".to_string()),
+        };
+        for (k, v) in overrides {
+            table.insert(k.to_string(), v);
+        }
+        let mut axes = Vec::new();
+        collect_axes("", &table, &mut axes)?;
+        if let Some(a) = axes.first() {
+            return Err(ExperimentError::Invalid {
+                field: a.key.clone(),
+                message: "lists are for `experiment`; a single run takes one value".into(),
+            });
+        }
+        if !table.contains_key("shape") {
+            return Err(ExperimentError::Invalid {
+                field: "shape".into(),
+                message: "missing: pass --shape or set `shape` in the config".into(),
+            });
+        }
+        let job = job_from_table(table, &origin)?;
+        job.validate()?;
+        Ok(job)
+    }
+
     /// The servo config actually used: `use_filter` set from `filter`.
     pub fn servo_config(&self) -> ServoConfig {
         ServoConfig {
@@ -305,17 +340,14 @@ pub enum ExperimentError {
     Invalid { field: String, message: String },
     #[error("empty parameter list: `{key}` = [] (a list needs at least one value)")]
     EmptyList { key: String },
-    #[error("shape '{spec}': {source}")]
-    Shape {
-        spec: String,
-        #[source]
-        source: shapes::ShapeError,
-    },
+    /// A shape that cannot be loaded (the message names the spec or file).
+    #[error("{message}")]
+    Shape { spec: String, message: String },
     #[error("model folder {path}: {message}")]
     Model { path: String, message: String },
     #[error("{path}: {message}")]
     Io { path: String, message: String },
-    #[error("backend: {0}")]
+    #[error(transparent)]
     Backend(#[from] BackendError),
     #[error("estimator: {0}")]
     Estimator(String),
@@ -543,9 +575,9 @@ pub fn derive_seed(seed: u64, stream: u64) -> u64 {
 
 /// Load the job's shape.
 pub fn load_job_shape(job: &JobConfig) -> Result<Arc<dyn Contour>, ExperimentError> {
-    shapes::load_shape(&job.shape).map_err(|source| ExperimentError::Shape {
+    shapes::load_shape(&job.shape).map_err(|e| ExperimentError::Shape {
         spec: job.shape.clone(),
-        source,
+        message: e.to_string(),
     })
 }
 

@@ -85,13 +85,27 @@ pub fn plot_trajectories_titled(
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 24))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(c.x - half..c.x + half, c.y - half..c.y + half)
-            .map_err(|e| draw_err(path, e))?;
+        let build = |hx: f64, hy: f64| {
+            ChartBuilder::on(&root)
+                .caption(title, ("sans-serif", 24))
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(50)
+                .build_cartesian_2d(c.x - hx..c.x + hx, c.y - hy..c.y + hy)
+        };
+        // Equal scales: measure the plotting area once, then widen the longer side's range.
+        let (pw, ph) = build(half, half)
+            .map_err(|e| draw_err(path, e))?
+            .plotting_area()
+            .dim_in_pixel();
+        let (pw, ph) = (pw.max(1) as f64, ph.max(1) as f64);
+        let (hx, hy) = if pw >= ph {
+            (half * pw / ph, half)
+        } else {
+            (half, half * ph / pw)
+        };
+        root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+        let mut chart = build(hx, hy).map_err(|e| draw_err(path, e))?;
         chart
             .configure_mesh()
             .x_desc("x (mm)")

@@ -175,11 +175,23 @@ impl std::fmt::Display for ServoStatus {
 #[derive(Debug, Error)]
 pub enum ServoError {
     #[error("robot: {0}")]
-    Robot(#[from] RobotError),
-    #[error(transparent)]
-    Estimate(#[from] EstimateError),
+    Robot(RobotError),
+    #[error("{0}")]
+    Estimate(EstimateError),
     #[error("servo config: {0}")]
     Config(String),
+}
+
+impl From<RobotError> for ServoError {
+    fn from(e: RobotError) -> Self {
+        ServoError::Robot(e)
+    }
+}
+
+impl From<EstimateError> for ServoError {
+    fn from(e: EstimateError) -> Self {
+        ServoError::Estimate(e)
+    }
 }
 
 /// One iteration of the loop.

@@ -49,7 +49,7 @@ impl std::fmt::Debug for OpenedRobot {
 #[derive(Debug, Error)]
 pub enum BackendError {
     #[error("simulator: {0}")]
-    Sim(#[from] ::sim::SimError),
+    Sim(::sim::SimError),
     /// The hardware backend failed to connect or set up (message with its cause chain).
     #[error("{0}")]
     Hardware(String),
@@ -57,6 +57,12 @@ pub enum BackendError {
         "backend 'abb' needs the 'hardware' feature: rebuild with `cargo build --features hardware`"
     )]
     HardwareNotBuilt,
+}
+
+impl From<::sim::SimError> for BackendError {
+    fn from(e: ::sim::SimError) -> Self {
+        BackendError::Sim(e)
+    }
 }
 
 /// Open the backend `spec` names.
