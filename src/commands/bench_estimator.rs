@@ -1,9 +1,153 @@
-//! `tactile-bench bench estimator` (being built: see the open issues).
+//! `tactile-bench bench estimator`: batch-1 latency of the deterministic and the
+//! probabilistic (ADF + n MC samples) prediction for both dropout placements, and training
+//! throughput, on a fixed number of threads (default 2). Medians over repeated runs.
+//! Build with `--release`.
 
-/// Arguments (none yet).
+use anyhow::{Context, Result};
+use estimator::{AdfConfig, DropoutPlacement, McConfig, Model, NetConfig};
+use std::path::PathBuf;
+use std::time::Instant;
+
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Model folder (default: an untrained network of the default or given shape).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Base width of the untrained network.
+    #[arg(long)]
+    pub width: Option<usize>,
+    /// Stem stride of the untrained network.
+    #[arg(long)]
+    pub stem_stride: Option<usize>,
+    /// Stem max-pool of the untrained network.
+    #[arg(long)]
+    pub stem_pool: Option<bool>,
+    /// Threads (rayon pool used by candle's matmuls).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Timed repetitions per latency row.
+    #[arg(long, default_value_t = 30)]
+    pub iters: usize,
+    /// MC samples.
+    #[arg(long, default_value_t = 13)]
+    pub samples: usize,
+    /// Training minibatch size for the throughput row.
+    #[arg(long, default_value_t = 32)]
+    pub batch_size: usize,
+    /// Skip the training-throughput row.
+    #[arg(long)]
+    pub no_train: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("'bench estimator' is not built yet")
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v[v.len() / 2]
+}
+
+pub fn run(args: Args) -> Result<()> {
+    crate::commands::train::quiet_candle_threads();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.max(1))
+        .build()
+        .context("building the thread pool")?;
+    pool.install(|| bench(&args))
+}
+
+fn bench(args: &Args) -> Result<()> {
+    let model = match &args.model {
+        Some(d) => Model::load(d)?,
+        None => {
+            let mut c = NetConfig::default();
+            if let Some(w) = args.width {
+                c.width = w;
+            }
+            if let Some(s) = args.stem_stride {
+                c.stem_stride = s;
+            }
+            if let Some(p) = args.stem_pool {
+                c.stem_pool = p;
+            }
+            c.validate()?;
+            Model::untrained(&c, AdfConfig::default(), 1)?
+        }
+    };
+    let c = model.info().net.clone();
+    // A fixed pseudo-random binary image.
+    let mut s = 12345u64;
+    let img = image::GrayImage::from_fn(128, 128, |_, _| {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        image::Luma([if (s >> 33) % 3 == 0 { 255 } else { 0 }])
+    });
+    let imgs = [img];
+    let iters = args.iters.max(1);
+    let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+        f()?;
+        f()?;
+        let mut t = Vec::with_capacity(iters);
+        for _ in 0..iters {
+            let t0 = Instant::now();
+            f()?;
+            t.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        Ok(median(t))
+    };
+    let det = time(&mut || model.predict(&imgs).map(|_| ()).map_err(Into::into))?;
+    let mut head = model.uncertain(
+        McConfig::new(args.samples, 0.11, DropoutPlacement::HeadOnly)?,
+        1,
+    );
+    let ho = time(&mut || head.predict(&imgs[0]).map(|_| ()).map_err(Into::into))?;
+    let mut every = model.uncertain(
+        McConfig::new(args.samples, 0.11, DropoutPlacement::EveryBlock)?,
+        1,
+    );
+    let eb_iters = (iters / 3).max(3);
+    let mut t = Vec::new();
+    every.predict(&imgs[0])?;
+    for _ in 0..eb_iters {
+        let t0 = Instant::now();
+        every.predict(&imgs[0])?;
+        t.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let eb = median(t);
+    println!(
+        "estimator bench: width {}, stem {}×{}/{}{}, hidden {}, {} thread(s), batch 1, median of {} runs",
+        c.width,
+        c.stem_kernel,
+        c.stem_kernel,
+        c.stem_stride,
+        if c.stem_pool { " + pool" } else { "" },
+        c.hidden,
+        args.threads,
+        iters
+    );
+    println!("| what | latency (ms) | ratio to deterministic |");
+    println!("|---|---|---|");
+    println!("| deterministic | {det:.2} | 1.00 |");
+    println!(
+        "| ADF + {} MC, head-only dropout | {ho:.2} | {:.2} |",
+        args.samples,
+        ho / det
+    );
+    println!(
+        "| ADF + {} MC, every-block dropout | {eb:.2} | {:.2} |",
+        args.samples,
+        eb / det
+    );
+    if !args.no_train {
+        let runs: Vec<f64> = (0..3)
+            .map(|_| estimator::train::training_throughput(&c, args.batch_size, 5))
+            .collect::<Result<_, _>>()?;
+        println!(
+            "| training (batch {}) | {:.0} images/s | — |",
+            args.batch_size,
+            median(runs)
+        );
+    }
+    Ok(())
 }

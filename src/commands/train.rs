@@ -1,9 +1,177 @@
-//! `tactile-bench train` (being built: see the open issues).
+//! `tactile-bench train`: train the pose network on a dataset folder (design.md §4).
+//!
+//! Writes MODEL_DIR/{model.safetensors, model.json, split.json, train_log.csv, last.*}.
+//! Settings come from the defaults of `estimator::TrainConfig`, then `--config FILE` (TOML,
+//! the same field names; `[net]` and `[adf]` tables), then the flags.
 
-/// Arguments (none yet).
+use anyhow::{Context, Result};
+use estimator::{Dataset, Model, NetConfig, TrainConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Dataset folder (images/ + targets.csv).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Model folder to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of epochs.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Base width of the ResNet (paper: 64).
+    #[arg(long)]
+    pub width: Option<usize>,
+    /// Stem convolution stride (1, 2, 4 or 8).
+    #[arg(long)]
+    pub stem_stride: Option<usize>,
+    /// Add (true) or drop (false) the 2×2 max-pool after the stem.
+    #[arg(long)]
+    pub stem_pool: Option<bool>,
+    /// Minibatch size.
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Adam learning rate.
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// The paper-faithful ResNet18 (width 64, 7×7/2 stem + pool); other flags still apply.
+    #[arg(long)]
+    pub paper: bool,
+    /// Seed of split, weights, shuffles and dropout.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// TOML training config (fields of estimator::TrainConfig).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Continue from MODEL_DIR/last.safetensors if present.
+    #[arg(long)]
+    pub resume: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("'train' is not built yet")
+/// Build the configuration from defaults, file and flags.
+pub fn config_from(args: &Args) -> Result<TrainConfig> {
+    let mut c = match &args.config {
+        Some(p) => {
+            let s =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str::<TrainConfig>(&s)
+                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?
+        }
+        None => TrainConfig::default(),
+    };
+    if args.paper {
+        c.net = NetConfig {
+            p_tr: c.net.p_tr,
+            hidden: c.net.hidden,
+            train_dropout: c.net.train_dropout,
+            ..NetConfig::paper()
+        };
+    }
+    if let Some(v) = args.epochs {
+        c.epochs = v;
+    }
+    if let Some(v) = args.width {
+        c.net.width = v;
+    }
+    if let Some(v) = args.stem_stride {
+        c.net.stem_stride = v;
+    }
+    if let Some(v) = args.stem_pool {
+        c.net.stem_pool = v;
+    }
+    if let Some(v) = args.batch_size {
+        c.batch_size = v;
+    }
+    if let Some(v) = args.lr {
+        c.lr = v;
+    }
+    if let Some(v) = args.seed {
+        c.seed = v;
+    }
+    c.validate()?;
+    Ok(c)
+}
+
+pub fn run(args: Args) -> Result<()> {
+    quiet_candle_threads();
+    let config = config_from(&args)?;
+    let ds = Dataset::load(&args.data)?;
+    eprintln!(
+        "training on {} samples: width {}, stem {}×{}/{}{}, hidden {}, {} epochs, batch {}, lr {}",
+        ds.samples.len(),
+        config.net.width,
+        config.net.stem_kernel,
+        config.net.stem_kernel,
+        config.net.stem_stride,
+        if config.net.stem_pool { " + pool" } else { "" },
+        config.net.hidden,
+        config.epochs,
+        config.batch_size,
+        config.lr
+    );
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "epoch {prefix} [{bar:30}] {pos}/{len} batches  {msg}  eta {eta}",
+        )
+        .map_err(|e| anyhow::anyhow!("progress template: {e}"))?
+        .progress_chars("=> "),
+    );
+    let report = estimator::train(&ds, &config, &args.out, args.resume, |p| {
+        if bar.length() != Some(p.batches as u64) {
+            bar.set_length(p.batches as u64);
+        }
+        bar.set_prefix(format!("{}/{}", p.epoch, p.epochs));
+        bar.set_position(p.batch as u64);
+        bar.set_message(format!("loss {:.4}  {:.0} img/s", p.loss, p.images_per_s));
+    })?;
+    bar.finish_and_clear();
+    for r in &report.log {
+        eprintln!(
+            "epoch {:3}: train {:.5}  val {:.5}  val MAE {:.3} mm {:.2}°  {:.1} s ({:.0} img/s)",
+            r.epoch,
+            r.train_loss,
+            r.val_loss,
+            r.val_mae_x_mm,
+            r.val_mae_yaw_deg,
+            r.seconds,
+            r.images_per_s
+        );
+    }
+    // Test-split MAE of the saved (best-validation) model.
+    let model = Model::load(&args.out)?;
+    let split = model.split()?;
+    let idx = ds.indices_of(&split.test)?;
+    let px: Vec<&[u8]> = idx
+        .iter()
+        .map(|&i| ds.samples[i].pixels.as_slice())
+        .collect();
+    let preds = model.predict_pixels(&px)?;
+    let n = idx.len().max(1) as f64;
+    let (mut mx, mut my) = (0.0, 0.0);
+    for (p, &i) in preds.iter().zip(&idx) {
+        mx += (p.x_mm - ds.samples[i].x_mm).abs() / n;
+        my += (p.yaw_deg - ds.samples[i].yaw_deg).abs() / n;
+    }
+    println!(
+        "best epoch {} (val MSE {:.5}); test MAE x {:.3} mm, yaw {:.2}° on {} images; model in {}",
+        report.best_epoch,
+        report.best_val_loss,
+        mx,
+        my,
+        idx.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// candle 0.11 runs element-wise ops on its own spin-waiting thread pool (sized by
+/// `CANDLE_NUM_THREADS`); on the shared 2-core machine the spinning cost more than it saved
+/// (training 2–3× slower under load). Unless the user set `CANDLE_NUM_THREADS`, use 1; the
+/// matmuls still run on the rayon pool. Call before the first tensor operation.
+pub fn quiet_candle_threads() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
 }

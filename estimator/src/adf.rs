@@ -1,0 +1,220 @@
+//! Assumed density filtering (Loquercio et al. 2020): every activation is an independent
+//! Gaussian per element, carried as a mean tensor and a variance tensor of the same shape.
+//!
+//! Rules (W weights, b bias, μ mean, σ² variance, ⊙ element-wise product, ∗ convolution):
+//! - linear / conv: mean `W∗μ + b`, variance `(W⊙W)∗σ²` (inputs assumed independent);
+//! - batch-norm (eval): the affine map `s·x + t` → mean `s·μ + t`, variance `s²·σ²`
+//!   (we fold it into the preceding convolution, so it is exact);
+//! - ReLU: Gaussian moment matching, α = μ/σ:
+//!   `E = μΦ(α) + σφ(α)`, `E[x²] = (μ²+σ²)Φ(α) + μσφ(α)`, variance `E[x²] − E²`;
+//! - 2×2 max-pool: Clark's moment matching of the max of two Gaussians, applied pairwise;
+//! - average pool over k elements: mean of means, variance `Σσ²/k²`;
+//! - residual add: means add, variances add;
+//! - dropout with keep mask m (0 or 1/(1−p)): mean `m·μ`, variance `m²·σ²`;
+//! - after every nonlinearity the variance is floored at `var_floor`.
+
+use crate::error::Result;
+use candle_core::Tensor;
+
+/// A tensor of independent Gaussians.
+#[derive(Debug, Clone)]
+pub struct Gaussian {
+    pub mean: Tensor,
+    pub var: Tensor,
+}
+
+const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
+
+/// Standard normal density φ(x).
+pub fn std_normal_pdf(x: f64) -> f64 {
+    INV_SQRT_2PI * (-0.5 * x * x).exp()
+}
+
+/// Standard normal CDF Φ(x), via erfc (W. J. Cody's rational approximation as in
+/// Numerical Recipes' `erfcc`: fractional error < 1.2e-7 everywhere).
+pub fn std_normal_cdf(x: f64) -> f64 {
+    0.5 * erfc(-x / std::f64::consts::SQRT_2)
+}
+
+fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let r = t
+        * (-z * z - 1.265_512_23
+            + t * (1.000_023_68
+                + t * (0.374_091_96
+                    + t * (0.096_784_18
+                        + t * (-0.186_288_06
+                            + t * (0.278_868_07
+                                + t * (-1.135_203_98
+                                    + t * (1.488_515_87
+                                        + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
+            .exp();
+    if x >= 0.0 {
+        r
+    } else {
+        2.0 - r
+    }
+}
+
+/// Mean and variance of ReLU(X) for X ~ N(m, v) (exact moments), variance floored.
+pub fn relu_moments(m: f64, v: f64, floor: f64) -> (f64, f64) {
+    let v = v.max(0.0);
+    let s = v.sqrt();
+    if s <= 1e-12 * (1.0 + m.abs()) {
+        let (mm, vv) = if m > 0.0 { (m, v) } else { (0.0, 0.0) };
+        return (mm, vv.max(floor));
+    }
+    let a = m / s;
+    let cdf = std_normal_cdf(a);
+    let pdf = std_normal_pdf(a);
+    let e1 = m * cdf + s * pdf;
+    let e2 = (m * m + v) * cdf + m * s * pdf;
+    (e1.max(0.0), (e2 - e1 * e1).max(floor))
+}
+
+/// Mean and variance of max(X1, X2) for independent Gaussians (Clark 1961).
+pub fn max_moments(m1: f64, v1: f64, m2: f64, v2: f64) -> (f64, f64) {
+    let theta2 = v1.max(0.0) + v2.max(0.0);
+    if theta2 <= 1e-24 {
+        return if m1 >= m2 { (m1, v1) } else { (m2, v2) };
+    }
+    let theta = theta2.sqrt();
+    let a = (m1 - m2) / theta;
+    let c = std_normal_cdf(a);
+    let cn = 1.0 - c;
+    let p = std_normal_pdf(a);
+    let e1 = m1 * c + m2 * cn + theta * p;
+    let e2 = (m1 * m1 + v1) * c + (m2 * m2 + v2) * cn + (m1 + m2) * theta * p;
+    (e1, (e2 - e1 * e1).max(0.0))
+}
+
+fn to_vecs(g: &Gaussian) -> Result<(Vec<f32>, Vec<f32>)> {
+    Ok((
+        g.mean.flatten_all()?.to_vec1::<f32>()?,
+        g.var.flatten_all()?.to_vec1::<f32>()?,
+    ))
+}
+
+/// ADF ReLU.
+pub fn relu(g: &Gaussian, floor: f64) -> Result<Gaussian> {
+    let (mut m, mut v) = to_vecs(g)?;
+    for (mi, vi) in m.iter_mut().zip(v.iter_mut()) {
+        let (a, b) = relu_moments(*mi as f64, *vi as f64, floor);
+        *mi = a as f32;
+        *vi = b as f32;
+    }
+    let shape = g.mean.shape().clone();
+    let dev = g.mean.device();
+    Ok(Gaussian {
+        mean: Tensor::from_vec(m, shape.clone(), dev)?,
+        var: Tensor::from_vec(v, shape, dev)?,
+    })
+}
+
+/// ADF 2×2 stride-2 max-pool on `[B, C, H, W]` (H, W even): max of the two rows' pairwise maxima.
+pub fn max_pool2x2(g: &Gaussian) -> Result<Gaussian> {
+    let (b, c, h, w) = g.mean.dims4()?;
+    let (m, v) = to_vecs(g)?;
+    let (ho, wo) = (h / 2, w / 2);
+    let mut om = vec![0f32; b * c * ho * wo];
+    let mut ov = vec![0f32; b * c * ho * wo];
+    for bc in 0..b * c {
+        let base = bc * h * w;
+        for i in 0..ho {
+            for j in 0..wo {
+                let at = |di: usize, dj: usize| {
+                    let k = base + (2 * i + di) * w + 2 * j + dj;
+                    (m[k] as f64, v[k] as f64)
+                };
+                let (a, b2, c2, d) = (at(0, 0), at(0, 1), at(1, 0), at(1, 1));
+                let top = max_moments(a.0, a.1, b2.0, b2.1);
+                let bot = max_moments(c2.0, c2.1, d.0, d.1);
+                let r = max_moments(top.0, top.1, bot.0, bot.1);
+                let o = bc * ho * wo + i * wo + j;
+                om[o] = r.0 as f32;
+                ov[o] = r.1 as f32;
+            }
+        }
+    }
+    let dev = g.mean.device();
+    Ok(Gaussian {
+        mean: Tensor::from_vec(om, (b, c, ho, wo), dev)?,
+        var: Tensor::from_vec(ov, (b, c, ho, wo), dev)?,
+    })
+}
+
+/// ADF convolution with weight `[C_out, C_in, k, k]`, optional bias `[C_out]`.
+/// `w2` must be `w ⊙ w` (pass it precomputed to save the square).
+pub fn conv2d(
+    g: &Gaussian,
+    w: &Tensor,
+    w2: &Tensor,
+    bias: Option<&Tensor>,
+    padding: usize,
+    stride: usize,
+) -> Result<Gaussian> {
+    let mut mean = g.mean.conv2d(w, padding, stride, 1, 1)?;
+    if let Some(b) = bias {
+        mean = mean.broadcast_add(&b.reshape((1, (), 1, 1))?)?;
+    }
+    let var = g.var.conv2d(w2, padding, stride, 1, 1)?;
+    Ok(Gaussian { mean, var })
+}
+
+/// ADF linear layer with weight `[out, in]` on `[B, in]`; `w2 = w ⊙ w`.
+pub fn linear(g: &Gaussian, w: &Tensor, w2: &Tensor, bias: Option<&Tensor>) -> Result<Gaussian> {
+    let mut mean = g.mean.matmul(&w.t()?)?;
+    if let Some(b) = bias {
+        mean = mean.broadcast_add(b)?;
+    }
+    let var = g.var.matmul(&w2.t()?)?;
+    Ok(Gaussian { mean, var })
+}
+
+/// ADF global average pool `[B, C, H, W] → [B, C]`.
+pub fn global_avg_pool(g: &Gaussian) -> Result<Gaussian> {
+    let (_, _, h, w) = g.mean.dims4()?;
+    let k = (h * w) as f64;
+    Ok(Gaussian {
+        mean: g.mean.flatten_from(2)?.mean(2)?,
+        var: (g.var.flatten_from(2)?.mean(2)? / k)?,
+    })
+}
+
+/// ADF residual add.
+pub fn add(a: &Gaussian, b: &Gaussian) -> Result<Gaussian> {
+    Ok(Gaussian {
+        mean: (&a.mean + &b.mean)?,
+        var: (&a.var + &b.var)?,
+    })
+}
+
+/// ADF dropout with a keep mask of the same shape (values 0 or 1/(1−p)).
+pub fn dropout(g: &Gaussian, mask: &Tensor) -> Result<Gaussian> {
+    Ok(Gaussian {
+        mean: g.mean.mul(mask)?,
+        var: g.var.mul(&mask.sqr()?)?,
+    })
+}
+
+/// Combine MC samples of per-sample (mean, data variance): mean of means, and total
+/// variance = mean data variance + variance of the means (population variance, 1/n).
+pub fn combine_mc(means: &[[f64; 2]], vars: &[[f64; 2]]) -> ([f64; 2], [f64; 2]) {
+    let n = means.len().max(1) as f64;
+    let mut mu = [0.0; 2];
+    let mut dv = [0.0; 2];
+    for (m, v) in means.iter().zip(vars) {
+        for j in 0..2 {
+            mu[j] += m[j] / n;
+            dv[j] += v[j] / n;
+        }
+    }
+    let mut mv = [0.0; 2];
+    for m in means {
+        for j in 0..2 {
+            mv[j] += (m[j] - mu[j]).powi(2) / n;
+        }
+    }
+    (mu, [dv[0] + mv[0], dv[1] + mv[1]])
+}

@@ -1,0 +1,244 @@
+//! Dataset folders: `DIR/images/NNNNNN.png` (128×128 8-bit gray) and `DIR/targets.csv` with at
+//! least the columns `sensor_image` (file name relative to `DIR/images`), `pose_x_mm` and
+//! `pose_yaw_deg` (the simulator also writes shear, contour position, shape and seed; they are
+//! ignored here). Images are held in memory as bytes (16 KiB each).
+
+use crate::config::IMAGE_SIZE;
+use crate::error::{EstimatorError, Result};
+use image::GrayImage;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// One labelled tactile image.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    /// File name relative to `DIR/images`.
+    pub name: String,
+    /// Edge-relative x in mm.
+    pub x_mm: f64,
+    /// Edge-relative yaw in degrees.
+    pub yaw_deg: f64,
+    /// 128·128 pixel bytes, row-major.
+    pub pixels: Vec<u8>,
+}
+
+/// A loaded dataset folder.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub dir: PathBuf,
+    pub samples: Vec<Sample>,
+}
+
+/// Check that a decoded image is 128×128 8-bit gray and return its bytes; `what` names it.
+pub fn check_image(img: &image::DynamicImage, what: &str) -> Result<Vec<u8>> {
+    let bad = |message: String| EstimatorError::BadImage {
+        what: what.to_string(),
+        message,
+    };
+    if img.width() as usize != IMAGE_SIZE || img.height() as usize != IMAGE_SIZE {
+        return Err(bad(format!(
+            "image is {}×{}, expected {IMAGE_SIZE}×{IMAGE_SIZE}",
+            img.width(),
+            img.height()
+        )));
+    }
+    match img {
+        image::DynamicImage::ImageLuma8(g) => Ok(g.as_raw().clone()),
+        other => Err(bad(format!(
+            "image has pixel format {:?}, expected 8-bit grayscale (1 channel)",
+            other.color()
+        ))),
+    }
+}
+
+/// Check a `GrayImage` handed in by a caller (size only: the type fixes the format).
+pub fn check_gray(img: &GrayImage, what: &str) -> Result<()> {
+    if img.width() as usize != IMAGE_SIZE || img.height() as usize != IMAGE_SIZE {
+        return Err(EstimatorError::BadImage {
+            what: what.to_string(),
+            message: format!(
+                "image is {}×{}, expected {IMAGE_SIZE}×{IMAGE_SIZE}",
+                img.width(),
+                img.height()
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Read and check one PNG file.
+pub fn load_image(path: &Path) -> Result<Vec<u8>> {
+    let bytes = std::fs::read(path).map_err(|e| EstimatorError::io(path, e))?;
+    let img = image::load_from_memory(&bytes).map_err(|e| EstimatorError::ImageDecode {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    check_image(&img, &path.display().to_string())
+}
+
+impl Dataset {
+    /// Load `dir/targets.csv` and every image it lists.
+    pub fn load(dir: &Path) -> Result<Self> {
+        let csv_path = dir.join("targets.csv");
+        let ds = |message: String| EstimatorError::Dataset {
+            path: csv_path.clone(),
+            message,
+        };
+        let file = std::fs::File::open(&csv_path).map_err(|e| EstimatorError::io(&csv_path, e))?;
+        let mut rdr = csv::Reader::from_reader(std::io::BufReader::new(file));
+        let headers = rdr
+            .headers()
+            .map_err(|e| ds(format!("cannot read header: {e}")))?
+            .clone();
+        let col = |name: &str| {
+            headers
+                .iter()
+                .position(|h| h.trim() == name)
+                .ok_or_else(|| ds(format!("missing column '{name}'")))
+        };
+        let (ci, cx, cy) = (
+            col("sensor_image")?,
+            col("pose_x_mm")?,
+            col("pose_yaw_deg")?,
+        );
+        let mut samples = Vec::new();
+        for (row, rec) in rdr.records().enumerate() {
+            let line = row + 2;
+            let rec = rec.map_err(|e| ds(format!("line {line}: {e}")))?;
+            let field = |c: usize, name: &str| {
+                rec.get(c)
+                    .map(str::trim)
+                    .ok_or_else(|| ds(format!("line {line}: missing field '{name}'")))
+            };
+            let num = |c: usize, name: &str| -> Result<f64> {
+                let s = field(c, name)?;
+                let v: f64 = s
+                    .parse()
+                    .map_err(|_| ds(format!("line {line}: {name} = '{s}' is not a number")))?;
+                if !v.is_finite() {
+                    return Err(ds(format!("line {line}: {name} = {s} is not finite")));
+                }
+                Ok(v)
+            };
+            let name = field(ci, "sensor_image")?.to_string();
+            if name.is_empty() {
+                return Err(ds(format!("line {line}: empty sensor_image")));
+            }
+            let x_mm = num(cx, "pose_x_mm")?;
+            let yaw_deg = num(cy, "pose_yaw_deg")?;
+            let pixels = load_image(&dir.join("images").join(&name))?;
+            samples.push(Sample {
+                name,
+                x_mm,
+                yaw_deg,
+                pixels,
+            });
+        }
+        if samples.is_empty() {
+            return Err(ds("no samples".into()));
+        }
+        Ok(Dataset {
+            dir: dir.to_path_buf(),
+            samples,
+        })
+    }
+
+    /// Indices of the samples named in `names`, in that order; errors on an unknown name.
+    pub fn indices_of(&self, names: &[String]) -> Result<Vec<usize>> {
+        let map: std::collections::HashMap<&str, usize> = self
+            .samples
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.name.as_str(), i))
+            .collect();
+        names
+            .iter()
+            .map(|n| {
+                map.get(n.as_str())
+                    .copied()
+                    .ok_or_else(|| EstimatorError::Dataset {
+                        path: self.dir.join("targets.csv"),
+                        message: format!("image '{n}' of the model's split is not in this dataset"),
+                    })
+            })
+            .collect()
+    }
+}
+
+/// The seeded train/validation/test split, saved as `split.json` (image names).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Split {
+    pub seed: u64,
+    pub train: Vec<String>,
+    pub val: Vec<String>,
+    pub test: Vec<String>,
+}
+
+impl Split {
+    /// Shuffle with `seed` and cut: `val_fraction` and `test_fraction` of the samples (at
+    /// least one each when there are ≥ 3 samples), the rest for training.
+    pub fn new(ds: &Dataset, seed: u64, val_fraction: f64, test_fraction: f64) -> Result<Self> {
+        for (name, f) in [
+            ("val_fraction", val_fraction),
+            ("test_fraction", test_fraction),
+        ] {
+            if !(0.0..0.5).contains(&f) {
+                return Err(EstimatorError::invalid(name, f, "must be in [0, 0.5)"));
+            }
+        }
+        let n = ds.samples.len();
+        if n < 3 {
+            return Err(EstimatorError::Dataset {
+                path: ds.dir.join("targets.csv"),
+                message: format!("{n} samples: need at least 3 for a train/val/test split"),
+            });
+        }
+        let mut idx: Vec<usize> = (0..n).collect();
+        idx.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_5EED));
+        let nv = ((n as f64 * val_fraction).round() as usize).max(1);
+        let nt = ((n as f64 * test_fraction).round() as usize).max(1);
+        let names = |r: &[usize]| r.iter().map(|&i| ds.samples[i].name.clone()).collect();
+        Ok(Split {
+            seed,
+            val: names(&idx[..nv]),
+            test: names(&idx[nv..nv + nt]),
+            train: names(&idx[nv + nt..]),
+        })
+    }
+}
+
+/// Write a small synthetic dataset in the `generate` format, for tests and demos (no physics):
+/// a bright disc whose column follows x (−4..4 mm) and whose row follows yaw (−30..30°), on a
+/// sparse dot pattern. Labels are drawn uniformly from `seed`.
+pub fn write_synthetic(dir: &Path, n: usize, seed: u64) -> Result<()> {
+    use rand::Rng;
+    let img_dir = dir.join("images");
+    std::fs::create_dir_all(&img_dir).map_err(|e| EstimatorError::io(&img_dir, e))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut csv = String::from(
+        "sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,contour_s_mm,shape,seed\n",
+    );
+    for i in 0..n {
+        let x: f64 = rng.random_range(-4.0..4.0);
+        let yaw: f64 = rng.random_range(-30.0..30.0);
+        let (cx, cy) = (64.0 + 10.0 * x, 64.0 + 1.2 * yaw);
+        let img = GrayImage::from_fn(IMAGE_SIZE as u32, IMAGE_SIZE as u32, |c, r| {
+            let (dx, dy) = (c as f64 - cx, r as f64 - cy);
+            let on = dx * dx + dy * dy < 18.0 * 18.0 || (c % 16 == 0 && r % 16 == 0);
+            image::Luma([if on { 255 } else { 0 }])
+        });
+        let name = format!("{i:06}.png");
+        let path = img_dir.join(&name);
+        img.save(&path)
+            .map_err(|e| EstimatorError::io(&path, std::io::Error::other(e.to_string())))?;
+        csv.push_str(&format!(
+            "{name},{x:.4},{yaw:.4},0,0,0,0,synthetic,{seed}\n"
+        ));
+    }
+    let p = dir.join("targets.csv");
+    std::fs::write(&p, csv).map_err(|e| EstimatorError::io(&p, e))
+}

@@ -1,0 +1,384 @@
+//! A trained model folder and the predictors built from it.
+//!
+//! Folder layout: `model.safetensors` (weights, names of `net.rs`), `model.json`
+//! ([`ModelInfo`]), `split.json` ([`crate::Split`]), `train_log.csv`, and after tuning
+//! `mc.json` ([`TunedMc`]).
+
+use crate::adf::combine_mc;
+use crate::config::{AdfConfig, DropoutPlacement, LabelRanges, McConfig, NetConfig};
+use crate::data::{check_gray, Split};
+use crate::error::{EstimatorError, Result};
+use crate::fused::{images_to_tensor, FusedNet};
+use crate::net::{fill_keep_mask, init_network};
+use candle_core::{Device, Tensor};
+use image::GrayImage;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Version of the model-folder format.
+pub const MODEL_FORMAT: u32 = 1;
+
+/// Contents of `model.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelInfo {
+    /// [`MODEL_FORMAT`].
+    pub format: u32,
+    pub net: NetConfig,
+    #[serde(default)]
+    pub adf: AdfConfig,
+    /// Label ranges mapped to [−1, 1] (from the training split).
+    pub labels: LabelRanges,
+    /// Epoch (1-based) of the saved (best-validation) weights.
+    pub epoch: usize,
+    /// Validation MSE (normalised units) of the saved weights.
+    pub val_loss: f64,
+}
+
+/// Contents of `mc.json`, written by `tune`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TunedMc {
+    pub mc: McConfig,
+    /// Validation Gaussian NLL per sample (nats, x in mm and yaw in degrees) at `mc`.
+    pub nll: f64,
+}
+
+/// One pose estimate: edge-relative x (mm) and yaw (degrees) with variances (mm², deg²).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PosePrediction {
+    pub x_mm: f64,
+    pub yaw_deg: f64,
+    pub var_x_mm2: f64,
+    pub var_yaw_deg2: f64,
+}
+
+#[derive(Debug)]
+struct Inner {
+    dir: PathBuf,
+    info: ModelInfo,
+    net: FusedNet,
+    tuned: Option<TunedMc>,
+}
+
+/// A loaded model (cheap to clone: shared, immutable).
+#[derive(Debug, Clone)]
+pub struct Model {
+    inner: Arc<Inner>,
+}
+
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let s = std::fs::read_to_string(path).map_err(|e| EstimatorError::io(path, e))?;
+    serde_json::from_str(&s).map_err(|e| EstimatorError::Config {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// Check that `map` holds exactly the tensors (names and shapes) that `config` needs.
+pub(crate) fn check_checkpoint(
+    config: &NetConfig,
+    map: &HashMap<String, Tensor>,
+    path: &Path,
+) -> Result<()> {
+    let (varmap, _) = init_network(config, 0)?;
+    let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
+    let err = |message: String| EstimatorError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let want = data[name].as_tensor().dims().to_vec();
+        match map.get(name) {
+            None => return Err(err(format!("tensor '{name}' is missing"))),
+            Some(t) if t.dims() != want.as_slice() => {
+                return Err(err(format!(
+                    "tensor '{name}' has shape {:?}, the config needs {:?}",
+                    t.dims(),
+                    want
+                )))
+            }
+            Some(_) => {}
+        }
+    }
+    if let Some(extra) = map.keys().find(|k| !data.contains_key(*k)) {
+        return Err(err(format!("unexpected tensor '{extra}'")));
+    }
+    Ok(())
+}
+
+impl Model {
+    /// Load a model folder (`model.json` + `model.safetensors`, and `mc.json` if tuned).
+    pub fn load(dir: &Path) -> Result<Model> {
+        let info: ModelInfo = read_json(&dir.join("model.json"))?;
+        let jp = dir.join("model.json");
+        if info.format != MODEL_FORMAT {
+            return Err(EstimatorError::Config {
+                path: jp,
+                message: format!("format {} (this build reads {MODEL_FORMAT})", info.format),
+            });
+        }
+        info.net.validate().map_err(|e| EstimatorError::Config {
+            path: jp.clone(),
+            message: e.to_string(),
+        })?;
+        info.adf.validate().map_err(|e| EstimatorError::Config {
+            path: jp.clone(),
+            message: e.to_string(),
+        })?;
+        let wp = dir.join("model.safetensors");
+        if !wp.exists() {
+            return Err(EstimatorError::io(
+                &wp,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+            ));
+        }
+        let map = candle_core::safetensors::load(&wp, &Device::Cpu).map_err(|e| {
+            EstimatorError::Checkpoint {
+                path: wp.clone(),
+                message: e.to_string().lines().next().unwrap_or("").to_string(),
+            }
+        })?;
+        Self::from_tensors(dir, info, &map, &wp)
+    }
+
+    /// Build from in-memory tensors (checked against the config).
+    pub(crate) fn from_tensors(
+        dir: &Path,
+        info: ModelInfo,
+        map: &HashMap<String, Tensor>,
+        wp: &Path,
+    ) -> Result<Model> {
+        check_checkpoint(&info.net, map, wp)?;
+        let net = FusedNet::new(&info.net, info.adf, map, wp)?;
+        let mp = dir.join("mc.json");
+        let tuned = if mp.exists() {
+            let t: TunedMc = read_json(&mp)?;
+            t.mc.validate().map_err(|e| EstimatorError::Config {
+                path: mp.clone(),
+                message: e.to_string(),
+            })?;
+            Some(t)
+        } else {
+            None
+        };
+        Ok(Model {
+            inner: Arc::new(Inner {
+                dir: dir.to_path_buf(),
+                info,
+                net,
+                tuned,
+            }),
+        })
+    }
+
+    /// The folder it was loaded from.
+    pub fn dir(&self) -> &Path {
+        &self.inner.dir
+    }
+    pub fn info(&self) -> &ModelInfo {
+        &self.inner.info
+    }
+    pub fn net(&self) -> &FusedNet {
+        &self.inner.net
+    }
+    /// The tuned MC settings from `mc.json`, or the paper's (n = 13, p = 0.11, head-only).
+    pub fn tuned_mc(&self) -> McConfig {
+        self.inner.tuned.as_ref().map(|t| t.mc).unwrap_or_default()
+    }
+    /// Whether `mc.json` exists.
+    pub fn is_tuned(&self) -> bool {
+        self.inner.tuned.is_some()
+    }
+
+    /// The split recorded at training time.
+    pub fn split(&self) -> Result<Split> {
+        read_json(&self.inner.dir.join("split.json"))
+    }
+
+    /// Deterministic predictions (dropout off; variances 0).
+    pub fn predict(&self, images: &[GrayImage]) -> Result<Vec<PosePrediction>> {
+        for (i, im) in images.iter().enumerate() {
+            check_gray(im, &format!("image {i}"))?;
+        }
+        let px: Vec<&[u8]> = images.iter().map(|i| i.as_raw().as_slice()).collect();
+        self.predict_pixels(&px)
+    }
+
+    /// Deterministic predictions from raw 128·128 pixel slices.
+    pub fn predict_pixels(&self, pixels: &[&[u8]]) -> Result<Vec<PosePrediction>> {
+        let mut out = Vec::with_capacity(pixels.len());
+        for chunk in pixels.chunks(64) {
+            let y = self.inner.net.forward(&images_to_tensor(chunk)?)?;
+            let y = y.to_vec2::<f32>()?;
+            for r in y {
+                out.push(self.to_physical([r[0] as f64, r[1] as f64], [0.0, 0.0])?);
+            }
+        }
+        Ok(out)
+    }
+
+    /// Normalised (mean, var) → physical units; errors on non-finite output.
+    pub(crate) fn to_physical(&self, m: [f64; 2], v: [f64; 2]) -> Result<PosePrediction> {
+        let l = &self.inner.info.labels;
+        let p = PosePrediction {
+            x_mm: l.x_mm.denormalise(m[0]),
+            yaw_deg: l.yaw_deg.denormalise(m[1]),
+            var_x_mm2: v[0] * l.x_mm.scale().powi(2),
+            var_yaw_deg2: v[1] * l.yaw_deg.scale().powi(2),
+        };
+        if ![p.x_mm, p.yaw_deg, p.var_x_mm2, p.var_yaw_deg2]
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            return Err(EstimatorError::Numerical(format!(
+                "non-finite prediction {p:?}"
+            )));
+        }
+        Ok(p)
+    }
+
+    /// An uncertainty-aware predictor (ADF + MC dropout). `seed` drives the dropout masks.
+    pub fn uncertain(&self, mc: McConfig, seed: u64) -> UncertainPredictor {
+        UncertainPredictor {
+            model: self.clone(),
+            mc,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            mask: Vec::new(),
+        }
+    }
+}
+
+/// ADF + MC-dropout predictor. Each call draws fresh masks from its seeded RNG.
+#[derive(Debug, Clone)]
+pub struct UncertainPredictor {
+    model: Model,
+    mc: McConfig,
+    rng: ChaCha8Rng,
+    mask: Vec<f32>,
+}
+
+impl UncertainPredictor {
+    pub fn mc(&self) -> McConfig {
+        self.mc
+    }
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// One image → mean and total variance.
+    pub fn predict(&mut self, image: &GrayImage) -> Result<PosePrediction> {
+        let mut v = self.predict_batch(std::slice::from_ref(image))?;
+        v.pop()
+            .ok_or_else(|| EstimatorError::Numerical("empty prediction".into()))
+    }
+
+    /// A batch of images.
+    pub fn predict_batch(&mut self, images: &[GrayImage]) -> Result<Vec<PosePrediction>> {
+        for (i, im) in images.iter().enumerate() {
+            check_gray(im, &format!("image {i}"))?;
+        }
+        let px: Vec<&[u8]> = images.iter().map(|i| i.as_raw().as_slice()).collect();
+        self.predict_pixels(&px)
+    }
+
+    /// Raw 128·128 pixel slices.
+    pub fn predict_pixels(&mut self, pixels: &[&[u8]]) -> Result<Vec<PosePrediction>> {
+        self.mc.validate()?;
+        let mut out = Vec::with_capacity(pixels.len());
+        for chunk in pixels.chunks(32) {
+            for (m, v) in self.normalised(chunk)? {
+                out.push(self.model.to_physical(m, v)?);
+            }
+        }
+        Ok(out)
+    }
+
+    /// Normalised-unit (mean, total variance) per image.
+    fn normalised(&mut self, pixels: &[&[u8]]) -> Result<Vec<([f64; 2], [f64; 2])>> {
+        let net = &self.model.inner.net;
+        let n = self.mc.samples;
+        let p = self.mc.p;
+        let hidden = net.config.hidden;
+        self.mask.resize(hidden, 1.0);
+        let mut out = Vec::with_capacity(pixels.len());
+        match self.mc.placement {
+            DropoutPlacement::HeadOnly => {
+                let g = net.adf_hidden(&images_to_tensor(pixels)?, None)?;
+                let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
+                let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
+                for b in 0..pixels.len() {
+                    let (m, v) = (
+                        &hm[b * hidden..(b + 1) * hidden],
+                        &hv[b * hidden..(b + 1) * hidden],
+                    );
+                    let mut means = Vec::with_capacity(n);
+                    let mut vars = Vec::with_capacity(n);
+                    for _ in 0..n {
+                        fill_keep_mask(&mut self.rng, p, &mut self.mask);
+                        let (sm, sv) = net.head_sample(m, v, Some(&self.mask));
+                        means.push(sm);
+                        vars.push(sv);
+                    }
+                    out.push(combine_mc(&means, &vars));
+                }
+            }
+            DropoutPlacement::EveryBlock => {
+                for px in pixels {
+                    let x = images_to_tensor(&[px])?.repeat((n, 1, 1, 1))?;
+                    let g = net.adf_hidden(&x, Some((&mut self.rng, p)))?;
+                    let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
+                    let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
+                    let mut means = Vec::with_capacity(n);
+                    let mut vars = Vec::with_capacity(n);
+                    for s in 0..n {
+                        fill_keep_mask(&mut self.rng, p, &mut self.mask);
+                        let r = s * hidden..(s + 1) * hidden;
+                        let (sm, sv) = net.head_sample(&hm[r.clone()], &hv[r], Some(&self.mask));
+                        means.push(sm);
+                        vars.push(sv);
+                    }
+                    out.push(combine_mc(&means, &vars));
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+impl Model {
+    /// An untrained model with seeded initial weights and labels in [−1, 1] (for benchmarks
+    /// and tests of the plumbing; its predictions are meaningless).
+    pub fn untrained(net: &NetConfig, adf: AdfConfig, seed: u64) -> Result<Model> {
+        let (varmap, _) = init_network(net, seed)?;
+        let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
+        let map: HashMap<String, Tensor> = data
+            .iter()
+            .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+            .collect();
+        drop(data);
+        let r = crate::config::Range {
+            min: -1.0,
+            max: 1.0,
+        };
+        let info = ModelInfo {
+            format: MODEL_FORMAT,
+            net: net.clone(),
+            adf,
+            labels: LabelRanges {
+                x_mm: r,
+                yaw_deg: r,
+            },
+            epoch: 0,
+            val_loss: f64::NAN,
+        };
+        let p = Path::new("<untrained>");
+        Model::from_tensors(p, info, &map, p)
+    }
+}

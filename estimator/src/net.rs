@@ -1,0 +1,281 @@
+//! The trainable ResNet (candle `Var`s in a `VarMap`, batch-norm in train or eval mode).
+//!
+//! Shapes: input `[B, 1, 128, 128]` f32 (pixel/255); output `[B, 2]` (x, yaw in [−1, 1]).
+//! Layer names (safetensors keys): `stem.conv.weight`, `stem.bn.{weight,bias,running_mean,
+//! running_var}`, `stage{1..4}.block{1,2}.{conv1,bn1,conv2,bn2}`,
+//! `stage{2..4}.block1.downsample.{conv,bn}`, `fc1.{weight,bias}`, `fc2.{weight,bias}`.
+//!
+//! One `train` flag drives both dropout (masks drawn from the caller's seeded RNG, since
+//! candle's CPU RNG cannot be seeded) and batch-norm (batch statistics + running-average
+//! update vs. running statistics).
+
+use crate::config::{DropoutPlacement, NetConfig};
+use crate::error::Result;
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{BatchNorm, Conv2d, Conv2dConfig, Linear, Module, VarBuilder, VarMap};
+use rand::RngCore;
+use rand_chacha::ChaCha8Rng;
+
+/// Batch-norm epsilon (PyTorch default).
+pub(crate) const BN_EPS: f64 = 1e-5;
+
+/// Fill `out` with an inverted-dropout keep mask: 0 with probability p, else 1/(1−p).
+///
+/// Uniforms are 16-bit (four per `u64`), so p is effectively rounded to a multiple of
+/// 1/65536; the keep scale uses that rounded p so the mask's expectation is exactly 1.
+/// For a fixed RNG state the same uniforms are used for every p ("common random numbers"),
+/// which keeps p sweeps smooth.
+pub fn fill_keep_mask(rng: &mut ChaCha8Rng, p: f64, out: &mut [f32]) {
+    let thr = (p.clamp(0.0, 1.0) * 65536.0).round() as u32;
+    let p_eff = thr as f64 / 65536.0;
+    let keep = if thr >= 65536 {
+        0.0
+    } else {
+        (1.0 / (1.0 - p_eff)) as f32
+    };
+    for chunk in out.chunks_mut(4) {
+        let r = rng.next_u64();
+        for (i, o) in chunk.iter_mut().enumerate() {
+            let u = ((r >> (16 * i)) & 0xffff) as u32;
+            *o = if u < thr { 0.0 } else { keep };
+        }
+    }
+}
+
+/// Dropout state for one forward pass in training mode.
+pub struct DropoutCtx<'a> {
+    pub rng: &'a mut ChaCha8Rng,
+    pub p: f64,
+}
+
+impl DropoutCtx<'_> {
+    fn apply(&mut self, x: &Tensor) -> Result<Tensor> {
+        if self.p <= 0.0 {
+            return Ok(x.clone());
+        }
+        let mut m = vec![0f32; x.elem_count()];
+        fill_keep_mask(self.rng, self.p, &mut m);
+        let mask = Tensor::from_vec(m, x.shape(), x.device())?;
+        Ok(x.mul(&mask)?)
+    }
+}
+
+/// Convolution (no bias) followed by batch-norm.
+#[derive(Debug)]
+pub(crate) struct ConvBn {
+    pub conv: Conv2d,
+    pub bn: BatchNorm,
+}
+
+impl ConvBn {
+    fn new(c_in: usize, c_out: usize, k: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
+        Self::named(c_in, c_out, k, stride, vb.clone(), "conv", "bn")
+    }
+    fn named(
+        c_in: usize,
+        c_out: usize,
+        k: usize,
+        stride: usize,
+        vb: VarBuilder,
+        conv: &str,
+        bn: &str,
+    ) -> Result<Self> {
+        let cfg = Conv2dConfig {
+            padding: k / 2,
+            stride,
+            dilation: 1,
+            groups: 1,
+            cudnn_fwd_algo: None,
+        };
+        Ok(ConvBn {
+            conv: candle_nn::conv2d_no_bias(c_in, c_out, k, cfg, vb.pp(conv))?,
+            bn: candle_nn::batch_norm(c_out, BN_EPS, vb.pp(bn))?,
+        })
+    }
+    fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let c = self.conv.config();
+        let y = crate::conv::conv2d(x, self.conv.weight(), c.stride, c.padding)?;
+        Ok(y.apply_t(&self.bn, train)?)
+    }
+}
+
+/// A ResNet basic block: conv-bn-relu-conv-bn + skip (1×1 conv-bn when the shape changes), relu.
+#[derive(Debug)]
+pub(crate) struct BasicBlock {
+    pub c1: ConvBn,
+    pub c2: ConvBn,
+    pub down: Option<ConvBn>,
+}
+
+impl BasicBlock {
+    fn new(c_in: usize, c_out: usize, stride: usize, vb: VarBuilder) -> Result<Self> {
+        let down = if stride != 1 || c_in != c_out {
+            Some(ConvBn::new(c_in, c_out, 1, stride, vb.pp("downsample"))?)
+        } else {
+            None
+        };
+        Ok(BasicBlock {
+            c1: ConvBn::named(c_in, c_out, 3, stride, vb.clone(), "conv1", "bn1")?,
+            c2: ConvBn::named(c_out, c_out, 3, 1, vb.clone(), "conv2", "bn2")?,
+            down,
+        })
+    }
+    fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let y = self.c1.forward_t(x, train)?.relu()?;
+        let y = self.c2.forward_t(&y, train)?;
+        let s = match &self.down {
+            Some(d) => d.forward_t(x, train)?,
+            None => x.clone(),
+        };
+        Ok((y + s)?.relu()?)
+    }
+}
+
+/// The trainable network.
+#[derive(Debug)]
+pub struct ResNet {
+    pub(crate) config: NetConfig,
+    pub(crate) stem: ConvBn,
+    /// `blocks[stage][block]`, stage 0..4, block 0..2.
+    pub(crate) blocks: Vec<Vec<BasicBlock>>,
+    pub(crate) fc1: Linear,
+    pub(crate) fc2: Linear,
+}
+
+/// Channel width of each stage.
+pub(crate) fn stage_widths(c: &NetConfig) -> [usize; 4] {
+    [c.width, 2 * c.width, 4 * c.width, 8 * c.width]
+}
+
+impl ResNet {
+    /// Build the layers over `vb` (names as in the module docs).
+    pub fn new(config: &NetConfig, vb: VarBuilder) -> Result<Self> {
+        config.validate()?;
+        let w = stage_widths(config);
+        let stem = ConvBn::new(
+            1,
+            w[0],
+            config.stem_kernel,
+            config.stem_stride,
+            vb.pp("stem"),
+        )?;
+        let mut blocks = Vec::new();
+        let mut c_in = w[0];
+        for (s, &c_out) in w.iter().enumerate() {
+            let stride = if s == 0 { 1 } else { 2 };
+            let vs = vb.pp(format!("stage{}", s + 1));
+            blocks.push(vec![
+                BasicBlock::new(c_in, c_out, stride, vs.pp("block1"))?,
+                BasicBlock::new(c_out, c_out, 1, vs.pp("block2"))?,
+            ]);
+            c_in = c_out;
+        }
+        let fc1 = candle_nn::linear(config.features(), config.hidden, vb.pp("fc1"))?;
+        let fc2 = candle_nn::linear(config.hidden, 2, vb.pp("fc2"))?;
+        Ok(ResNet {
+            config: config.clone(),
+            stem,
+            blocks,
+            fc1,
+            fc2,
+        })
+    }
+
+    /// Forward pass `[B,1,128,128] → [B,2]`. `train` switches batch-norm to batch statistics
+    /// (updating the running averages) and enables dropout, whose masks come from `dropout`
+    /// (required when `train` and p_tr > 0).
+    pub fn forward_t(
+        &self,
+        x: &Tensor,
+        train: bool,
+        mut dropout: Option<&mut DropoutCtx>,
+    ) -> Result<Tensor> {
+        let every = self.config.train_dropout == DropoutPlacement::EveryBlock;
+        let mut h = self.stem.forward_t(x, train)?.relu()?;
+        if self.config.stem_pool {
+            h = h.max_pool2d(2)?;
+        }
+        for stage in &self.blocks {
+            for b in stage {
+                h = b.forward_t(&h, train)?;
+                if train && every {
+                    if let Some(d) = dropout.as_deref_mut() {
+                        h = d.apply(&h)?;
+                    }
+                }
+            }
+        }
+        let h = h.flatten_from(2)?.mean(2)?;
+        let mut h = self.fc1.forward(&h)?.relu()?;
+        if train {
+            if let Some(d) = dropout {
+                h = d.apply(&h)?;
+            }
+        }
+        Ok(self.fc2.forward(&h)?)
+    }
+}
+
+/// Names of the trainable tensors (everything but the batch-norm running statistics).
+pub(crate) fn is_trainable(name: &str) -> bool {
+    !(name.ends_with("running_mean") || name.ends_with("running_var"))
+}
+
+/// Build a network with seeded initial weights: convolutions Kaiming-normal (fan-in, ReLU
+/// gain), linear weights and biases uniform ±1/√fan_in (PyTorch's defaults), batch-norm
+/// γ = 1, β = 0, running mean 0, variance 1.
+pub fn init_network(config: &NetConfig, seed: u64) -> Result<(VarMap, ResNet)> {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal, Uniform};
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let net = ResNet::new(config, vb)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let data = varmap.data().lock().map_err(|_| poisoned())?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    // fan-in of each linear layer, to initialise its bias.
+    let fan_in_of = |layer: &str| -> usize {
+        data.get(&format!("{layer}.weight"))
+            .map(|v| v.as_tensor().dims().iter().skip(1).product())
+            .unwrap_or(1)
+    };
+    for name in names {
+        let var: &Var = &data[name];
+        let dims = var.as_tensor().dims().to_vec();
+        let n: usize = dims.iter().product();
+        let vals: Vec<f32> = if name.ends_with("running_var") {
+            vec![1.0; n]
+        } else if name.ends_with("running_mean") {
+            vec![0.0; n]
+        } else if dims.len() == 4 {
+            let fan_in: usize = dims[1..].iter().product();
+            let std = (2.0 / fan_in as f64).sqrt();
+            let d = Normal::new(0.0, std)
+                .map_err(|e| crate::EstimatorError::Numerical(e.to_string()))?;
+            (0..n).map(|_| d.sample(&mut rng) as f32).collect()
+        } else if name.starts_with("fc") {
+            let layer = name.rsplit_once('.').map(|(l, _)| l).unwrap_or(name);
+            let fan_in = if dims.len() == 2 {
+                dims[1]
+            } else {
+                fan_in_of(layer)
+            };
+            let a = 1.0 / (fan_in as f64).sqrt();
+            let d = Uniform::new_inclusive(-a, a)
+                .map_err(|e| crate::EstimatorError::Numerical(e.to_string()))?;
+            (0..n).map(|_| d.sample(&mut rng) as f32).collect()
+        } else if name.ends_with("weight") {
+            vec![1.0; n]
+        } else {
+            vec![0.0; n]
+        };
+        var.set(&Tensor::from_vec(vals, dims, &Device::Cpu)?)?;
+    }
+    drop(data);
+    Ok((varmap, net))
+}
+
+pub(crate) fn poisoned() -> crate::EstimatorError {
+    crate::EstimatorError::Numerical("variable map lock poisoned".into())
+}

@@ -1,0 +1,540 @@
+//! Training: Adam on the MSE of normalised targets, seeded split, best-by-validation
+//! checkpoint, per-epoch log, exact resume.
+//!
+//! **Weight decay.** The paper trains with PyTorch's `Adam(lr=0.01, weight_decay=0.001)`, whose
+//! decay is *coupled* L2: `g ← g + wd·θ` before the moment updates. candle only ships AdamW
+//! (decoupled decay `θ ← θ(1 − lr·wd)`, a different regulariser) and keeps its moments
+//! private, which would make `--resume` inexact. So we implement Adam here (≈30 lines of
+//! tensor ops) with the coupled L2 term, applied to every trainable tensor (batch-norm γ/β and
+//! biases included, as PyTorch does with a single parameter group), and save its moments.
+//!
+//! **Determinism.** Initial weights, the split, the per-epoch shuffle and every dropout mask
+//! come from ChaCha8 streams derived from the seed (epoch e uses stream e + 1), so a run is a
+//! pure function of (data, config, seed, thread count); resuming after epoch k continues
+//! exactly as the uninterrupted run would.
+
+use crate::config::{AdfConfig, LabelRanges, NetConfig};
+use crate::data::{Dataset, Split};
+use crate::error::{EstimatorError, Result};
+use crate::fused::images_to_tensor;
+use crate::model::{read_json, ModelInfo, MODEL_FORMAT};
+use crate::net::{init_network, is_trainable, DropoutCtx, ResNet};
+use candle_core::{backprop::GradStore, Device, Tensor, Var};
+use candle_nn::VarMap;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+/// Training configuration (a TOML/JSON file for `train --config`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Network shape.
+    pub net: NetConfig,
+    /// ADF constants saved with the model.
+    pub adf: AdfConfig,
+    /// Number of epochs. Default 5 (≈ 6 min on 8k training images, 2 cores).
+    pub epochs: usize,
+    /// Minibatch size. Default 32.
+    pub batch_size: usize,
+    /// Adam learning rate (paper 0.01). Default 0.01.
+    pub lr: f64,
+    /// Coupled L2 weight decay (PyTorch Adam semantics; paper 0.001). Default 0.001.
+    pub weight_decay: f64,
+    /// Adam β1. Default 0.9.
+    pub beta1: f64,
+    /// Adam β2. Default 0.999.
+    pub beta2: f64,
+    /// Adam ε. Default 1e-8.
+    pub eps: f64,
+    /// Seed of the split, initial weights, shuffles and dropout masks. Default 0.
+    pub seed: u64,
+    /// Fraction of samples for validation (model selection, tuning). Default 0.1.
+    pub val_fraction: f64,
+    /// Fraction of samples for the test split (offline evaluation). Default 0.1.
+    pub test_fraction: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            net: NetConfig::default(),
+            adf: AdfConfig::default(),
+            epochs: 5,
+            batch_size: 32,
+            lr: 0.01,
+            weight_decay: 0.001,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            seed: 0,
+            val_fraction: 0.1,
+            test_fraction: 0.1,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Check every field.
+    pub fn validate(&self) -> Result<()> {
+        self.net.validate()?;
+        self.adf.validate()?;
+        if self.epochs == 0 {
+            return Err(EstimatorError::invalid(
+                "epochs",
+                self.epochs,
+                "must be ≥ 1",
+            ));
+        }
+        if self.batch_size < 2 {
+            return Err(EstimatorError::invalid(
+                "batch_size",
+                self.batch_size,
+                "must be ≥ 2 (batch-norm needs two samples)",
+            ));
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return Err(EstimatorError::invalid("lr", self.lr, "must be > 0"));
+        }
+        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
+            return Err(EstimatorError::invalid(
+                "weight_decay",
+                self.weight_decay,
+                "must be ≥ 0",
+            ));
+        }
+        for (n, b) in [("beta1", self.beta1), ("beta2", self.beta2)] {
+            if !(0.0..1.0).contains(&b) {
+                return Err(EstimatorError::invalid(n, b, "must be in [0, 1)"));
+            }
+        }
+        if self.eps.is_nan() || self.eps <= 0.0 {
+            return Err(EstimatorError::invalid("eps", self.eps, "must be > 0"));
+        }
+        Ok(())
+    }
+}
+
+/// Progress of one minibatch, for a progress bar.
+#[derive(Debug, Clone, Copy)]
+pub struct TrainProgress {
+    /// 1-based epoch.
+    pub epoch: usize,
+    pub epochs: usize,
+    /// Minibatches done in this epoch, of `batches`.
+    pub batch: usize,
+    pub batches: usize,
+    /// Running mean training loss of this epoch (normalised MSE).
+    pub loss: f64,
+    /// Training images per second in this epoch.
+    pub images_per_s: f64,
+}
+
+/// One row of `train_log.csv`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpochLog {
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub val_loss: f64,
+    pub val_mae_x_mm: f64,
+    pub val_mae_yaw_deg: f64,
+    pub seconds: f64,
+    pub images_per_s: f64,
+}
+
+/// What `train` returns.
+#[derive(Debug, Clone)]
+pub struct TrainReport {
+    pub log: Vec<EpochLog>,
+    pub best_epoch: usize,
+    pub best_val_loss: f64,
+    /// Epochs skipped because `resume` found them done.
+    pub resumed_from: usize,
+}
+
+/// Adam with coupled L2 decay (see module docs).
+struct Adam {
+    vars: Vec<(String, Var)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    t: usize,
+}
+
+impl Adam {
+    fn new(varmap: &VarMap) -> Result<Self> {
+        let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
+        let mut vars: Vec<(String, Var)> = data
+            .iter()
+            .filter(|(n, _)| is_trainable(n))
+            .map(|(n, v)| (n.clone(), v.clone()))
+            .collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let m = vars
+            .iter()
+            .map(|(_, v)| v.as_tensor().zeros_like())
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let v = m.clone();
+        Ok(Adam { vars, m, v, t: 0 })
+    }
+
+    fn step(&mut self, grads: &GradStore, c: &TrainConfig) -> Result<()> {
+        self.t += 1;
+        let bc1 = 1.0 - c.beta1.powi(self.t as i32);
+        let bc2 = 1.0 - c.beta2.powi(self.t as i32);
+        for (i, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let theta = var.as_tensor();
+            let g = if c.weight_decay > 0.0 {
+                (g + (theta * c.weight_decay)?)?
+            } else {
+                g.clone()
+            };
+            let m = ((&self.m[i] * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
+            let v = ((&self.v[i] * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
+            let denom = ((&v / bc2)?.sqrt()? + c.eps)?;
+            let upd = ((&m / bc1)?.div(&denom)? * c.lr)?;
+            var.set(&(theta - upd)?)?;
+            self.m[i] = m;
+            self.v[i] = v;
+        }
+        Ok(())
+    }
+}
+
+/// State of the last finished epoch, for `--resume` (`last.json` beside `last.safetensors`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ResumeState {
+    epochs_done: usize,
+    adam_t: usize,
+    best_epoch: usize,
+    best_val_loss: f64,
+    config: TrainConfig,
+    log: Vec<EpochLog>,
+}
+
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = tmp_path(path);
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(|e| EstimatorError::io(&tmp, e))?;
+        f.write_all(bytes)
+            .map_err(|e| EstimatorError::io(&tmp, e))?;
+    }
+    std::fs::rename(&tmp, path).map_err(|e| EstimatorError::io(path, e))
+}
+
+fn tmp_path(path: &Path) -> std::path::PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.tmp"))
+}
+
+fn save_tensors(map: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
+    let tmp = tmp_path(path);
+    candle_core::safetensors::save(map, &tmp)?;
+    std::fs::rename(&tmp, path).map_err(|e| EstimatorError::io(path, e))
+}
+
+fn json<T: Serialize>(v: &T) -> Result<Vec<u8>> {
+    serde_json::to_vec_pretty(v).map_err(|e| EstimatorError::Numerical(e.to_string()))
+}
+
+fn weights_map(varmap: &VarMap) -> Result<HashMap<String, Tensor>> {
+    let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
+    Ok(data
+        .iter()
+        .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+        .collect())
+}
+
+/// Normalised targets `[B, 2]`.
+fn targets(ds: &Dataset, idx: &[usize], labels: &LabelRanges) -> Result<Tensor> {
+    let mut t = Vec::with_capacity(idx.len() * 2);
+    for &i in idx {
+        let s = &ds.samples[i];
+        t.push(labels.x_mm.normalise(s.x_mm) as f32);
+        t.push(labels.yaw_deg.normalise(s.yaw_deg) as f32);
+    }
+    Ok(Tensor::from_vec(t, (idx.len(), 2), &Device::Cpu)?)
+}
+
+/// Validation: (MSE normalised, MAE x mm, MAE yaw deg), eval mode.
+pub(crate) fn evaluate_loss(
+    net: &ResNet,
+    ds: &Dataset,
+    idx: &[usize],
+    labels: &LabelRanges,
+) -> Result<(f64, f64, f64)> {
+    let (mut se, mut ax, mut ay) = (0.0, 0.0, 0.0);
+    for chunk in idx.chunks(64) {
+        let px: Vec<&[u8]> = chunk
+            .iter()
+            .map(|&i| ds.samples[i].pixels.as_slice())
+            .collect();
+        let y = net
+            .forward_t(&images_to_tensor(&px)?, false, None)?
+            .to_vec2::<f32>()?;
+        for (r, &i) in y.iter().zip(chunk) {
+            let s = &ds.samples[i];
+            let tx = labels.x_mm.normalise(s.x_mm);
+            let ty = labels.yaw_deg.normalise(s.yaw_deg);
+            se += (r[0] as f64 - tx).powi(2) + (r[1] as f64 - ty).powi(2);
+            ax += (labels.x_mm.denormalise(r[0] as f64) - s.x_mm).abs();
+            ay += (labels.yaw_deg.denormalise(r[1] as f64) - s.yaw_deg).abs();
+        }
+    }
+    let n = idx.len().max(1) as f64;
+    Ok((se / (2.0 * n), ax / n, ay / n))
+}
+
+/// Train on `ds`, writing the model folder `out` (see [`crate::model`] for its files).
+/// With `resume`, continue from `out/last.safetensors` (the config must equal the saved one,
+/// except that `epochs` may grow). `progress` is called after every minibatch.
+pub fn train(
+    ds: &Dataset,
+    config: &TrainConfig,
+    out: &Path,
+    resume: bool,
+    mut progress: impl FnMut(TrainProgress),
+) -> Result<TrainReport> {
+    config.validate()?;
+    std::fs::create_dir_all(out).map_err(|e| EstimatorError::io(out, e))?;
+    let last_w = out.join("last.safetensors");
+    let last_j = out.join("last.json");
+    let split_path = out.join("split.json");
+
+    let state: Option<ResumeState> = if resume && last_j.exists() && last_w.exists() {
+        let s: ResumeState = read_json(&last_j)?;
+        let mut a = s.config.clone();
+        a.epochs = config.epochs;
+        if a != *config {
+            return Err(EstimatorError::Config {
+                path: last_j.clone(),
+                message: "the saved training config differs from this one (only epochs may change on --resume)".into(),
+            });
+        }
+        Some(s)
+    } else {
+        None
+    };
+
+    let split = if state.is_some() {
+        read_json::<Split>(&split_path)?
+    } else {
+        let s = Split::new(ds, config.seed, config.val_fraction, config.test_fraction)?;
+        write_atomic(&split_path, &json(&s)?)?;
+        s
+    };
+    let train_idx = ds.indices_of(&split.train)?;
+    let val_idx = ds.indices_of(&split.val)?;
+    let labels = LabelRanges::from_labels(
+        train_idx
+            .iter()
+            .map(|&i| (ds.samples[i].x_mm, ds.samples[i].yaw_deg)),
+    );
+
+    let (varmap, net) = init_network(&config.net, config.seed)?;
+    let mut adam = Adam::new(&varmap)?;
+    let mut log = Vec::new();
+    let mut best = (0usize, f64::INFINITY);
+    let mut start = 0;
+    if let Some(s) = &state {
+        let map = candle_core::safetensors::load(&last_w, &Device::Cpu)?;
+        let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
+        for (name, var) in data.iter() {
+            let t = map.get(name).ok_or_else(|| EstimatorError::Checkpoint {
+                path: last_w.clone(),
+                message: format!("tensor '{name}' is missing"),
+            })?;
+            var.set(t)?;
+        }
+        drop(data);
+        for (i, (name, _)) in adam.vars.iter().enumerate() {
+            let get = |k: String| {
+                map.get(&k)
+                    .cloned()
+                    .ok_or_else(|| EstimatorError::Checkpoint {
+                        path: last_w.clone(),
+                        message: format!("tensor '{k}' is missing"),
+                    })
+            };
+            adam.m[i] = get(format!("adam.m.{name}"))?;
+            adam.v[i] = get(format!("adam.v.{name}"))?;
+        }
+        adam.t = s.adam_t;
+        log = s.log.clone();
+        best = (s.best_epoch, s.best_val_loss);
+        start = s.epochs_done;
+    }
+    let resumed_from = start;
+
+    let bs = config.batch_size;
+    let batches = train_idx.len().div_ceil(bs);
+    for epoch in start..config.epochs {
+        let t0 = Instant::now();
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        rng.set_stream(epoch as u64 + 1);
+        let mut order = train_idx.clone();
+        order.shuffle(&mut rng);
+        let (mut loss_sum, mut seen) = (0.0, 0usize);
+        for (b, chunk) in order.chunks(bs).enumerate() {
+            if chunk.len() < 2 {
+                continue; // batch-norm needs two samples
+            }
+            let px: Vec<&[u8]> = chunk
+                .iter()
+                .map(|&i| ds.samples[i].pixels.as_slice())
+                .collect();
+            let x = images_to_tensor(&px)?;
+            let y = targets(ds, chunk, &labels)?;
+            let mut ctx = DropoutCtx {
+                rng: &mut rng,
+                p: config.net.p_tr,
+            };
+            let pred = net.forward_t(&x, true, Some(&mut ctx))?;
+            let loss = (pred - y)?.sqr()?.mean_all()?;
+            let lv = loss.to_scalar::<f32>()? as f64;
+            if !lv.is_finite() {
+                return Err(EstimatorError::Numerical(format!(
+                    "training loss became {lv} in epoch {} (try a lower lr)",
+                    epoch + 1
+                )));
+            }
+            let grads = loss.backward()?;
+            adam.step(&grads, config)?;
+            loss_sum += lv * chunk.len() as f64;
+            seen += chunk.len();
+            progress(TrainProgress {
+                epoch: epoch + 1,
+                epochs: config.epochs,
+                batch: b + 1,
+                batches,
+                loss: loss_sum / seen as f64,
+                images_per_s: seen as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+            });
+        }
+        let train_secs = t0.elapsed().as_secs_f64();
+        let (val_loss, mx, my) = evaluate_loss(&net, ds, &val_idx, &labels)?;
+        let row = EpochLog {
+            epoch: epoch + 1,
+            train_loss: loss_sum / seen.max(1) as f64,
+            val_loss,
+            val_mae_x_mm: mx,
+            val_mae_yaw_deg: my,
+            seconds: t0.elapsed().as_secs_f64(),
+            images_per_s: seen as f64 / train_secs.max(1e-9),
+        };
+        log.push(row);
+        let weights = weights_map(&varmap)?;
+        if val_loss < best.1 || best.0 == 0 {
+            best = (epoch + 1, val_loss);
+            save_tensors(&weights, &out.join("model.safetensors"))?;
+            let info = ModelInfo {
+                format: MODEL_FORMAT,
+                net: config.net.clone(),
+                adf: config.adf,
+                labels,
+                epoch: epoch + 1,
+                val_loss,
+            };
+            write_atomic(&out.join("model.json"), &json(&info)?)?;
+        }
+        // Last-epoch checkpoint with the optimiser state, for --resume.
+        let mut full = weights;
+        for (i, (name, _)) in adam.vars.iter().enumerate() {
+            full.insert(format!("adam.m.{name}"), adam.m[i].clone());
+            full.insert(format!("adam.v.{name}"), adam.v[i].clone());
+        }
+        save_tensors(&full, &last_w)?;
+        write_atomic(&out.join("train_log.csv"), log_csv(&log).as_bytes())?;
+        let st = ResumeState {
+            epochs_done: epoch + 1,
+            adam_t: adam.t,
+            best_epoch: best.0,
+            best_val_loss: best.1,
+            config: config.clone(),
+            log: log.clone(),
+        };
+        write_atomic(&last_j, &json(&st)?)?;
+    }
+    Ok(TrainReport {
+        log,
+        best_epoch: best.0,
+        best_val_loss: best.1,
+        resumed_from,
+    })
+}
+
+fn log_csv(log: &[EpochLog]) -> String {
+    let mut s = String::from(
+        "epoch,train_loss,val_loss,val_mae_x_mm,val_mae_yaw_deg,seconds,images_per_s\n",
+    );
+    for r in log {
+        s.push_str(&format!(
+            "{},{:.6},{:.6},{:.4},{:.4},{:.2},{:.1}\n",
+            r.epoch,
+            r.train_loss,
+            r.val_loss,
+            r.val_mae_x_mm,
+            r.val_mae_yaw_deg,
+            r.seconds,
+            r.images_per_s
+        ));
+    }
+    s
+}
+
+/// Time `steps` training steps on random images (for benchmarks): images per second.
+pub fn training_throughput(config: &NetConfig, batch_size: usize, steps: usize) -> Result<f64> {
+    let tc = TrainConfig {
+        net: config.clone(),
+        batch_size,
+        ..Default::default()
+    };
+    tc.validate()?;
+    let (varmap, net) = init_network(config, 1)?;
+    let mut adam = Adam::new(&varmap)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let n = crate::config::IMAGE_SIZE * crate::config::IMAGE_SIZE;
+    let px: Vec<Vec<u8>> = (0..batch_size)
+        .map(|_| {
+            (0..n)
+                .map(|_| {
+                    if rand::Rng::random_bool(&mut rng, 0.3) {
+                        255
+                    } else {
+                        0
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let refs: Vec<&[u8]> = px.iter().map(|p| p.as_slice()).collect();
+    let x = images_to_tensor(&refs)?;
+    let y = Tensor::zeros((batch_size, 2), candle_core::DType::F32, &Device::Cpu)?;
+    let run = |adam: &mut Adam, rng: &mut ChaCha8Rng| -> Result<()> {
+        let mut ctx = DropoutCtx {
+            rng,
+            p: config.p_tr,
+        };
+        let pred = net.forward_t(&x, true, Some(&mut ctx))?;
+        let loss = (pred - &y)?.sqr()?.mean_all()?;
+        let grads = loss.backward()?;
+        adam.step(&grads, &tc)
+    };
+    run(&mut adam, &mut rng)?; // warm-up
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        run(&mut adam, &mut rng)?;
+    }
+    Ok((steps * batch_size) as f64 / t0.elapsed().as_secs_f64().max(1e-9))
+}
