@@ -35,6 +35,11 @@ pub trait Contour: Send + Sync + std::fmt::Debug {
     }
     /// Closest boundary point to `p` with its outward normal, tangent and arc length.
     fn closest(&self, p: Point2<f64>) -> BoundaryPoint;
+    /// [`Contour::closest`] and [`Contour::signed_distance`] of `p` together; polyline shapes
+    /// answer both from one search.
+    fn closest_with_distance(&self, p: Point2<f64>) -> (BoundaryPoint, f64) {
+        (self.closest(p), self.signed_distance(p))
+    }
     /// Boundary point at arc length `s` (any real `s`; wrapped into `[0, perimeter)`).
     fn point_at(&self, s: f64) -> BoundaryPoint;
     /// Arc length of the boundary point closest to `p`.

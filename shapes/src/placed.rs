@@ -66,6 +66,10 @@ impl Contour for Placed {
     fn closest(&self, p: Point2<f64>) -> BoundaryPoint {
         self.to_world(self.inner.closest(self.to_inner(p)))
     }
+    fn closest_with_distance(&self, p: Point2<f64>) -> (BoundaryPoint, f64) {
+        let (b, d) = self.inner.closest_with_distance(self.to_inner(p));
+        (self.to_world(b), d)
+    }
     fn point_at(&self, s: f64) -> BoundaryPoint {
         self.to_world(self.inner.point_at(s))
     }

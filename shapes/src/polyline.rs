@@ -393,6 +393,11 @@ impl PolylineCore {
         self.boundary_point(i, t)
     }
 
+    pub(crate) fn closest_with_distance(&self, p: Point2<f64>) -> (BoundaryPoint, f64) {
+        let (i, t, d2) = self.nearest(p);
+        (self.boundary_point(i, t), self.sign(p, i, t) * d2.sqrt())
+    }
+
     pub(crate) fn point_at(&self, s: f64) -> BoundaryPoint {
         let per = self.perimeter();
         let s = if s.is_finite() {

@@ -91,10 +91,10 @@ impl EdgePose {
 
     /// The edge-relative pose of `sensor` against `contour`.
     pub fn of(contour: &dyn Contour, sensor: &Pose2) -> EdgePose {
-        let b = contour.closest(sensor.position());
+        let (b, x_mm) = contour.closest_with_distance(sensor.position());
         let normal_deg = b.normal.y.atan2(b.normal.x).to_degrees();
         EdgePose {
-            x_mm: contour.signed_distance(sensor.position()),
+            x_mm,
             yaw_deg: wrap_deg(sensor.yaw_deg - normal_deg),
         }
     }

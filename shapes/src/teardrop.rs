@@ -113,6 +113,9 @@ impl Contour for Teardrop {
     fn closest(&self, p: Point2<f64>) -> BoundaryPoint {
         self.core.closest(p)
     }
+    fn closest_with_distance(&self, p: Point2<f64>) -> (BoundaryPoint, f64) {
+        self.core.closest_with_distance(p)
+    }
     fn point_at(&self, s: f64) -> BoundaryPoint {
         self.core.point_at(s)
     }

@@ -251,6 +251,10 @@ proptest! {
         prop_assert!(b.s >= 0.0 && b.s < c.perimeter());
         prop_assert!((b.normal.norm() - 1.0).abs() < 1e-12);
         prop_assert!((b.tangent - Vector2::new(-b.normal.y, b.normal.x)).norm() < 1e-12);
+        // The combined query answers exactly what the two separate ones do.
+        let (b2, d2) = c.closest_with_distance(Point2::new(x, y));
+        prop_assert_eq!(b2, b);
+        prop_assert_eq!(d2, c.signed_distance(Point2::new(x, y)));
     }
 
     #[test]
