@@ -15,6 +15,8 @@
 //! [`COVERAGE_SPACING_MM`] or finer.
 //!
 //! Every metric needs at least 3 points, all finite; S100 also needs non-zero area.
+//! S100 assumes one lap: a trajectory that goes round more than once, or doubles back,
+//! counts the overlap in both its perimeter and its (shoelace) area.
 
 use crate::{Contour, ShapeError};
 use nalgebra::Point2;
