@@ -199,41 +199,42 @@ pub fn plot_summary(
             let mut chart = ChartBuilder::on(area)
                 .caption(*name, ("sans-serif", 18))
                 .margin(10)
-                .x_label_area_size(70)
+                .x_label_area_size(40)
                 .y_label_area_size(55)
-                .build_cartesian_2d(0.0..bars.len() as f64, 0.0..top)
+                .build_cartesian_2d((0..bars.len() - 1).into_segmented(), 0.0..top)
                 .map_err(|e| draw_err(path, e))?;
             chart
                 .configure_mesh()
                 .disable_x_mesh()
-                .x_labels(bars.len() + 1)
-                .x_label_formatter(&|x| {
-                    let i = (x - 0.5).round();
-                    if (x - 0.5 - i).abs() < 1e-6 && i >= 0.0 {
-                        labels.get(i as usize).cloned().unwrap_or_default()
-                    } else {
-                        String::new()
-                    }
+                .x_labels(bars.len())
+                .x_label_formatter(&|v| match v {
+                    SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
+                    _ => String::new(),
                 })
                 .draw()
                 .map_err(|e| draw_err(path, e))?;
             for (i, b) in bars.iter().enumerate() {
-                let x0 = i as f64 + 0.15;
-                let x1 = i as f64 + 0.85;
                 let colour = PALETTE[i % PALETTE.len()];
                 if b.mean.is_finite() {
+                    let mut r = Rectangle::new(
+                        [
+                            (SegmentValue::Exact(i), 0.0),
+                            (SegmentValue::Exact(i + 1), b.mean),
+                        ],
+                        colour.filled(),
+                    );
+                    r.set_margin(0, 0, 8, 8);
                     chart
-                        .draw_series(std::iter::once(Rectangle::new(
-                            [(x0, 0.0), (x1, b.mean)],
-                            colour.filled(),
-                        )))
+                        .draw_series(std::iter::once(r))
                         .map_err(|e| draw_err(path, e))?;
                 }
                 if b.min.is_finite() && b.max.is_finite() {
-                    let xm = i as f64 + 0.5;
                     chart
                         .draw_series(std::iter::once(PathElement::new(
-                            vec![(xm, b.min), (xm, b.max)],
+                            vec![
+                                (SegmentValue::CenterOf(i), b.min),
+                                (SegmentValue::CenterOf(i), b.max),
+                            ],
                             BLACK.stroke_width(2),
                         )))
                         .map_err(|e| draw_err(path, e))?;
@@ -285,6 +286,7 @@ mod tests {
         let path = dir.path().join("s.png");
         plot_summary(&[("S100 (%)", &bars), ("distance (mm)", &bars)], &path, "x")?;
         assert!(image::open(&path)?.width() == 1040);
+        plot_summary(&[("one bar", &bars[..1])], &dir.path().join("one.png"), "x")?;
         let e = plot_summary(&[("S100", &[])], &dir.path().join("e.png"), "x");
         assert!(matches!(e, Err(ReportError::Empty { .. })));
         Ok(())
