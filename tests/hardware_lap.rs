@@ -129,7 +129,8 @@ fn emulated_lap_matches_the_direct_simulator_lap() {
     );
 }
 
-/// Each fault comes on move 40 (move 1 is the approach), so 39 steps are recorded first.
+/// Each fault comes on move 41 (moves 1 and 2 are the approach: across above the object,
+/// down), so 39 steps are recorded first.
 #[test]
 fn faults_mid_lap_end_the_run_with_the_records_so_far() {
     let disk: Arc<dyn Contour> = Arc::new(Disk::default());
@@ -142,7 +143,7 @@ fn faults_mid_lap_end_the_run_with_the_records_so_far() {
             "no complete reply within",
         ),
     ] {
-        let fault = Fault { on_move: 40, kind };
+        let fault = Fault { on_move: 41, kind };
         let (out, images) = lap_emulated(&disk, Some(fault));
         assert_eq!(out.status, ServoStatus::Failed, "{kind:?}");
         match &out.error {

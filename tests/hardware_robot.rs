@@ -156,9 +156,14 @@ fn limiter_refuses_out_of_bounds_before_a_byte_is_sent() -> Result<(), Box<dyn s
             other => panic!("{bad:?}: {other:?}"),
         }
     }
-    // The good move: x 1, y 0.5, yaw 0 at z −2 → move_linear with q = (0, 1, 0, 0).
+    // The good first move approaches from above: get_pose (the recorder says (0, 0, −2)),
+    // straight up to z 18 (contact −2 + approach 20), across to x 1, y 0.5 at yaw 0 (q = (0,
+    // 1, 0, 0)), down to z −2.
     arm.move_to(Pose2::new(1.0, 0.5, 0.0))?;
-    let good = hex("0002 3F800000 3F000000 C0000000 00000000 3F800000 00000000 00000000");
+    let good = hex("0009
+         0002 00000000 00000000 41900000 00000000 3F800000 00000000 00000000
+         0002 3F800000 3F000000 41900000 00000000 3F800000 00000000 00000000
+         0002 3F800000 3F000000 C0000000 00000000 3F800000 00000000 00000000");
     match arm.move_to(Pose2::new(4.0, 0.5, 0.0)) {
         Err(RobotError::Refused(why)) => assert!(why.contains("step"), "{why}"),
         other => panic!("{other:?}"),
@@ -253,7 +258,9 @@ fn emulator_bridges_moves_images_and_truth_through_the_client(
 }
 
 fn fault_on_second_move(kind: FaultKind) -> RobotError {
-    let (addr, _h) = spawn_emulator(Some(Fault { on_move: 2, kind }));
+    // The first move_to approaches in two moves (across at approach height, down: the home
+    // pose is already above it), so move 3 is the second move_to.
+    let (addr, _h) = spawn_emulator(Some(Fault { on_move: 3, kind }));
     let mut robot = AbbRobot::connect(&addr, config()).unwrap();
     robot.move_to(Pose2::new(1.0, 0.0, 0.0)).unwrap();
     robot.move_to(Pose2::new(1.5, 0.0, 0.0)).unwrap_err()
@@ -304,4 +311,52 @@ fn a_real_rapid_server_that_nacks_emulator_codes_is_reported_clearly() {
         e.contains("not the abb-emulator") && e.contains("source"),
         "{e}"
     );
+}
+
+#[test]
+fn tap_motion_lifts_moves_and_presses() -> Result<(), Box<dyn std::error::Error>> {
+    let (addr, log) = recording_server();
+    let cam = ImageSource::Device(Box::new(FixedCamera(GrayImage::new(128, 128))));
+    let mut cfg = config();
+    cfg.arm.motion = tactile_bench::hardware::config::MotionMode::Tap;
+    let mut robot = AbbRobot::connect_with(&addr, cfg, cam)?;
+    let setup = wait_for_len(&log, setup_bytes().len());
+    robot.move_to(Pose2::new(1.0, 0.5, 0.0))?; // approach: 0009 + 3 moves
+    let approach = wait_for_len(&log, setup.len() + 2 + 3 * 30)[setup.len()..].to_vec();
+    robot.move_to(Pose2::new(2.0, 0.5, 0.0))?;
+    robot.pose()?;
+    let all = wait_for_len(&log, setup.len() + approach.len() + 3 * 30 + 2);
+    // Up to z 3 (contact −2 + tap lift 5) at the last pose, across at z 3, down to −2.
+    let tap = hex(
+        "0002 3F800000 3F000000 40400000 00000000 3F800000 00000000 00000000
+         0002 40000000 3F000000 40400000 00000000 3F800000 00000000 00000000
+         0002 40000000 3F000000 C0000000 00000000 3F800000 00000000 00000000
+         0009",
+    );
+    assert_eq!(all[setup.len() + approach.len()..], tap[..]);
+    Ok(())
+}
+
+#[test]
+fn emulator_nacks_moves_below_the_contact_plane_and_tilted_contact_poses() {
+    use tactile_bench::hardware::AbbClient;
+    let (addr, h) = spawn_emulator(None);
+    let mut c = AbbClient::connect(&addr, fast_connection().timeouts()).unwrap();
+    // contact_z −2: z −3 is into the table.
+    let below = ArmPose::new([0.0, 0.0, -3.0], [0.0, 1.0, 0.0, 0.0]);
+    assert!(matches!(
+        c.move_linear(&below),
+        Err(tactile_bench::hardware::AbbError::Nack { .. })
+    ));
+    // At contact height with the tool tilted 90° (q = identity: tool z up): not level.
+    let tilted = ArmPose::new([0.0, 0.0, -2.0], [1.0, 0.0, 0.0, 0.0]);
+    assert!(c.move_linear(&tilted).is_err());
+    // In the air, any orientation is fine; move_joints has no arm model: nack.
+    let air = ArmPose::new([0.0, 0.0, 30.0], [1.0, 0.0, 0.0, 0.0]);
+    c.move_linear(&air).unwrap();
+    assert_eq!(c.get_pose().unwrap(), air);
+    assert!(c.move_joints([0.0; 6]).is_err());
+    c.close().unwrap();
+    let emu = h.join().unwrap();
+    assert_eq!(emu.robot().moves, 0, "nothing reached the simulated sensor");
 }

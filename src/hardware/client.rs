@@ -74,6 +74,11 @@ pub enum AbbError {
         got: usize,
         expected: usize,
     },
+    #[error("{command}: could not send the request within {waited_ms} ms")]
+    WriteTimeout {
+        command: &'static str,
+        waited_ms: u128,
+    },
     #[error("{command}: the robot closed the connection")]
     Disconnected { command: &'static str },
     #[error("{command}: {source}")]
@@ -98,6 +103,7 @@ impl AbbError {
         matches!(
             self,
             AbbError::Timeout { .. }
+                | AbbError::WriteTimeout { .. }
                 | AbbError::ShortReply { .. }
                 | AbbError::Disconnected { .. }
                 | AbbError::Io { .. }
@@ -300,7 +306,13 @@ impl AbbClient {
         self.stream
             .write_all(&bytes)
             .and_then(|()| self.stream.flush())
-            .map_err(|e| io_error(command, e))?;
+            .map_err(|e| match is_timeout(&e) {
+                true => AbbError::WriteTimeout {
+                    command,
+                    waited_ms: self.timeouts.write.as_millis(),
+                },
+                false => io_error(command, e),
+            })?;
         let shape = req.reply_shape();
         if shape == ReplyShape::None {
             return Ok(Reply::Ack);
@@ -466,12 +478,6 @@ fn io_error(command: &'static str, e: std::io::Error) -> AbbError {
         | ErrorKind::ConnectionAborted
         | ErrorKind::BrokenPipe
         | ErrorKind::UnexpectedEof => AbbError::Disconnected { command },
-        _ if is_timeout(&e) => AbbError::Timeout {
-            command,
-            waited_ms: 0,
-            got: 0,
-            expected: 0,
-        },
         _ => AbbError::Io { command, source: e },
     }
 }

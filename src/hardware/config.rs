@@ -105,6 +105,10 @@ pub struct ArmConfig {
     pub motion: MotionMode,
     /// Lift height above contact for "tap" motion (mm). Default 5.
     pub tap_lift_mm: f64,
+    /// The first move of a run (and the first after a failed move) approaches from above:
+    /// up to this height above contact where the arm is, across, then down (mm).
+    /// Default 20.
+    pub approach_lift_mm: f64,
 }
 
 /// How `move_to` takes the sensor from one pose to the next.
@@ -128,6 +132,7 @@ impl Default for ArmConfig {
             zone: [0.0; 3],
             motion: MotionMode::Slide,
             tap_lift_mm: 5.0,
+            approach_lift_mm: 20.0,
         }
     }
 }
@@ -276,6 +281,7 @@ impl HardwareConfig {
             ("arm.linear_speed_mm_s", a.linear_speed_mm_s),
             ("arm.angular_speed_deg_s", a.angular_speed_deg_s),
             ("arm.tap_lift_mm", a.tap_lift_mm),
+            ("arm.approach_lift_mm", a.approach_lift_mm),
             ("frame.level_tolerance_deg", self.frame.level_tolerance_deg),
         ] {
             if !(v.is_finite() && v > 0.0) {

@@ -4,11 +4,12 @@
 //! ([`super::AbbRobot`]) on loopback.
 //!
 //! What it does with each command:
-//! - `move_linear`: the pose (work frame) becomes a planar pose through the same
-//!   [`FrameConfig`] the client uses; at contact height (`contact_z_mm`, ±1e-3 mm) the robot
-//!   is moved there (the simulator: the first move places and presses, later ones slide);
-//!   above it the arm pose is tracked but the simulated sensor is not touched (the emulator
-//!   does not model lifting). A pose that is not level is nacked.
+//! - `move_linear`: at contact height (`contact_z_mm`, ±1e-3 mm) the pose (work frame)
+//!   becomes a planar pose through the same [`FrameConfig`] the client uses and the robot is
+//!   moved there (the simulator: the first move places and presses, later ones slide); a
+//!   contact pose that is not level is nacked. Above contact height any orientation is
+//!   accepted and tracked, but the simulated sensor is not touched: the emulator does not
+//!   model lifting, so "tap" motion slides in the simulator. Below it: nack.
 //! - `get_pose`: the last commanded pose, exactly as received (so the f32 round trip of the
 //!   wire is the only change); before any move, the home pose (planar origin, 50 mm above
 //!   contact).
@@ -260,16 +261,21 @@ impl<R: Robot> Emulator<R> {
             Some(FaultKind::Nack) => return Action::Reply(encode_nack()),
             _ => {}
         }
-        let Ok(planar) = self.config.frame.to_planar(p) else {
-            return Action::Reply(encode_nack());
-        };
-        if !p.is_finite() {
+        if checked(p).is_none() {
             return Action::Reply(encode_nack());
         }
-        if (p.z_mm - self.config.frame.contact_z_mm).abs() <= CONTACT_TOLERANCE_MM
-            && self.robot.move_to(planar).is_err()
-        {
+        let contact = self.config.frame.contact_z_mm;
+        if p.z_mm < contact - CONTACT_TOLERANCE_MM {
+            // Below the contact plane: the arm would push into the table.
             return Action::Reply(encode_nack());
+        }
+        if p.z_mm <= contact + CONTACT_TOLERANCE_MM {
+            let Ok(planar) = self.config.frame.to_planar(p) else {
+                return Action::Reply(encode_nack());
+            };
+            if self.robot.move_to(planar).is_err() {
+                return Action::Reply(encode_nack());
+            }
         }
         self.state.pose = *p;
         match fault {

@@ -4,6 +4,7 @@
 use super::client::{AbbClient, AbbError};
 use super::config::{HardwareConfig, MotionMode, SensorSource};
 use super::frames::FrameError;
+use super::protocol::ArmPose;
 use super::sensor::{SensorError, TactileCamera};
 use crate::estimate::TruthCell;
 use controller::{Robot, RobotError};
@@ -57,6 +58,9 @@ pub struct AbbRobot {
     /// Where the emulator's true edge pose is published after every move (for an oracle
     /// estimator); `None` on real hardware.
     truth_cell: Option<TruthCell>,
+    /// Whether the sensor is on the object after a successful move (else the next move
+    /// approaches from above).
+    in_contact: bool,
 }
 
 impl AbbRobot {
@@ -82,6 +86,7 @@ impl AbbRobot {
             last: None,
             truth: None,
             truth_cell: None,
+            in_contact: false,
         };
         robot.setup()?;
         Ok(robot)
@@ -140,6 +145,32 @@ impl AbbRobot {
         self.client.close()
     }
 
+    fn move_inner(&mut self, pose: &Pose2) -> Result<(), RobotError> {
+        let z = self.config.frame.contact_z_mm;
+        let from = self.last.filter(|_| self.in_contact);
+        match (from, self.config.arm.motion) {
+            (None, _) => {
+                // Approach: straight up where the arm is (keeping its orientation), across
+                // above the object, down onto the target. Never a first move along the table.
+                let up = z + self.config.arm.approach_lift_mm;
+                let here = self.client.get_pose().map_err(arm_err)?;
+                if here.z_mm < up {
+                    let lifted = ArmPose { z_mm: up, ..here };
+                    self.client.move_linear(&lifted).map_err(arm_err)?;
+                }
+                self.send(pose, up)?;
+                self.send(pose, z)
+            }
+            (Some(_), MotionMode::Slide) => self.send(pose, z),
+            (Some(from), MotionMode::Tap) => {
+                let up = z + self.config.arm.tap_lift_mm;
+                self.send(&from, up)?;
+                self.send(pose, up)?;
+                self.send(pose, z)
+            }
+        }
+    }
+
     fn send(&mut self, pose: &Pose2, z_mm: f64) -> Result<(), RobotError> {
         let arm = self.config.frame.to_arm(pose, z_mm).map_err(frame_err)?;
         self.client.move_linear(&arm).map_err(arm_err)
@@ -169,20 +200,9 @@ impl Robot for AbbRobot {
         if !pose.is_finite() {
             return Err(RobotError::Refused(format!("non-finite pose {pose:?}")));
         }
-        let z = self.config.frame.contact_z_mm;
-        match self.config.arm.motion {
-            MotionMode::Slide => self.send(&pose, z)?,
-            MotionMode::Tap => {
-                let up = z + self.config.arm.tap_lift_mm;
-                let from = match self.last {
-                    Some(p) => p,
-                    None => self.pose()?,
-                };
-                self.send(&from, up)?;
-                self.send(&pose, up)?;
-                self.send(&pose, z)?;
-            }
-        }
+        let moved = self.move_inner(&pose);
+        self.in_contact = moved.is_ok();
+        moved?;
         self.last = Some(pose);
         if matches!(self.images, ImageSource::Emulator) {
             self.truth = self.client.emu_edge_pose().map_err(arm_err)?;
