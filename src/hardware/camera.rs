@@ -106,7 +106,23 @@ impl V4l2Camera {
 }
 
 impl TactileCamera for V4l2Camera {
+    /// A frame exposed after the call: first every frame the driver already holds (taken
+    /// while the arm moved) is dropped, then `discard_frames` more (the one being exposed
+    /// when the call came), then one is kept and preprocessed.
     fn capture(&mut self) -> Result<GrayImage, SensorError> {
+        let path = self.path.clone();
+        let dev = |e: std::io::Error| SensorError::Device {
+            path: path.clone(),
+            detail: format!("capture: {e}"),
+        };
+        // At most the stream's buffer count (2) are ready; the bound guards a driver that
+        // never reports "would block".
+        for _ in 0..16 {
+            if self.stream.will_block().map_err(dev)? {
+                break;
+            }
+            self.raw_frame()?;
+        }
         for _ in 0..self.discard {
             self.raw_frame()?;
         }

@@ -175,8 +175,9 @@ pub struct SensorConfig {
     /// Requested capture size `[width, height]` (the driver may pick another). Default
     /// [640, 480].
     pub capture_size: [u32; 2],
-    /// Frames dropped before each image: the driver queues frames taken during the
-    /// motion. Default 2.
+    /// Frames dropped before each image, after the frames the driver already holds (which
+    /// were taken during the motion and are always dropped): the frame being exposed when
+    /// the image is asked for. Default 1.
     pub discard_frames: u32,
     /// Dataset folder for "replay" (`images/NNNNNN.png` + `targets.csv`). Default none.
     pub replay_dir: Option<PathBuf>,
@@ -196,7 +197,7 @@ impl Default for SensorConfig {
             source: SensorSource::Emulator,
             device: PathBuf::from("/dev/video0"),
             capture_size: [640, 480],
-            discard_frames: 2,
+            discard_frames: 1,
             replay_dir: None,
         }
     }

@@ -174,6 +174,17 @@ mod tests {
     }
 
     #[test]
+    fn negated_quaternion_is_the_same_pose() {
+        // RAPID may report q or −q; both are the same orientation.
+        let f = FrameConfig::default();
+        let p = Pose2::new(3.0, 4.0, 135.0);
+        let a = f.to_arm_contact(&p).unwrap();
+        let neg = ArmPose::new([a.x_mm, a.y_mm, a.z_mm], [-a.qw, -a.qx, -a.qy, -a.qz]);
+        let back = f.to_planar(&neg).unwrap();
+        assert!(wrap_deg(back.yaw_deg - p.yaw_deg).abs() < 1e-9, "{back:?}");
+    }
+
+    #[test]
     fn tilted_pose_is_refused() {
         let f = FrameConfig::default();
         let tilt = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 5f64.to_radians());
