@@ -66,10 +66,12 @@ fn lap_emulated(disk: &Arc<dyn Contour>, fault: Option<Fault>) -> (ServoOutcome,
     let addr = listener.local_addr().unwrap().to_string();
     let robot = sim_robot(disk);
     let mut cfg = HardwareConfig::default();
-    // Short enough for a fast stall test, long enough for one simulated move on a busy
-    // 2-core machine (a move takes about a millisecond).
-    cfg.connection.motion_timeout_ms = 300;
-    cfg.connection.read_timeout_ms = 300;
+    // With a fault: short enough for a fast stall test, and still hundreds of times one
+    // simulated move (about a millisecond). Without: generous, so a busy machine never
+    // trips it.
+    let timeout_ms = if fault.is_some() { 500 } else { 5000 };
+    cfg.connection.motion_timeout_ms = timeout_ms;
+    cfg.connection.read_timeout_ms = timeout_ms;
     let emu_cfg = EmulatorConfig {
         frame: cfg.frame,
         fault,
@@ -139,7 +141,7 @@ fn faults_mid_lap_end_the_run_with_the_records_so_far() {
         (FaultKind::Nack, "nack"),
         (FaultKind::ShortReply, "short reply"),
         (
-            FaultKind::Stall(Duration::from_millis(1000)),
+            FaultKind::Stall(Duration::from_millis(1500)),
             "no complete reply within",
         ),
     ] {
