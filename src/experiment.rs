@@ -604,7 +604,7 @@ pub fn run_servo_job(
 
     let spec = match job.backend {
         BackendChoice::Sim => BackendSpec::Sim {
-            sensor: job.sensor.clone(),
+            sensor: Box::new(job.sensor.clone()),
             object: Arc::clone(&contour),
             options: SimRobotOptions {
                 image_noise: job.sim.image_noise,

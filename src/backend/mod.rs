@@ -19,7 +19,7 @@ use thiserror::Error;
 pub enum BackendSpec {
     /// The simulated TacTip over `object`.
     Sim {
-        sensor: SensorConfig,
+        sensor: Box<SensorConfig>,
         object: Arc<dyn Contour>,
         options: SimRobotOptions,
     },
@@ -105,7 +105,7 @@ mod tests {
     fn opens_the_simulator_with_a_truth_cell() -> Result<(), Box<dyn std::error::Error>> {
         let disk: Arc<dyn Contour> = Arc::new(Disk::default());
         let spec = BackendSpec::Sim {
-            sensor: SensorConfig::default(),
+            sensor: Box::default(),
             object: Arc::clone(&disk),
             options: SimRobotOptions::default(),
         };
