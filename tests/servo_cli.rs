@@ -398,3 +398,18 @@ fn shards_merge_into_the_full_summary() -> R {
     assert_eq!(m, std::fs::read_to_string(merged2.join("summary.csv"))?);
     Ok(())
 }
+
+#[test]
+fn the_shipped_configs_expand() -> Result<(), Box<dyn std::error::Error>> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let paper = tactile_bench::experiment::plan_experiment_file(&root.join("paper.toml"))?;
+    assert_eq!(paper.runs.len(), 3 * 2 * 3);
+    assert!(paper.runs.iter().all(|r| r.job.servo
+        == controller::ServoConfig {
+            use_filter: r.job.servo.use_filter,
+            ..controller::ServoConfig::default()
+        }));
+    let quick = tactile_bench::experiment::plan_experiment_file(&root.join("quick.toml"))?;
+    assert_eq!(quick.runs.len(), 12);
+    Ok(())
+}
