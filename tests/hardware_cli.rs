@@ -6,7 +6,7 @@
 use controller::Robot;
 use shapes::{Contour, Disk, EdgePose, Pose2};
 use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use tactile_bench::hardware::config::HardwareConfig;
 use tactile_bench::hardware::AbbRobot;
@@ -15,11 +15,13 @@ fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
 }
 
-#[test]
-fn emulator_process_serves_one_client_and_exits() -> Result<(), Box<dyn std::error::Error>> {
+/// Start `abb-emulator` on a free loopback port with `extra` arguments; returns the child
+/// and the address from its banner. The rest of its stderr is drained by a thread (a
+/// closed pipe would make its last message fail).
+fn spawn_emulator(extra: &[&str]) -> Result<(Child, String), Box<dyn std::error::Error>> {
     let mut child = bin()
         .args(["abb-emulator", "--addr", "127.0.0.1:0", "--clients", "1"])
-        .args(["--shape", "disk", "--seed", "3"])
+        .args(extra)
         .stderr(Stdio::piped())
         .stdout(Stdio::null())
         .spawn()?;
@@ -31,7 +33,29 @@ fn emulator_process_serves_one_client_and_exits() -> Result<(), Box<dyn std::err
         .find(|w| w.starts_with("127.0.0.1:"))
         .ok_or_else(|| format!("no address in {banner:?}"))?
         .to_string();
+    std::thread::spawn(move || lines.for_each(drop));
+    Ok((child, addr))
+}
 
+/// Wait (bounded) for `child` to exit on its own; kill it (by its handle) past 10 s.
+fn wait_bounded(child: &mut Child) -> Result<Option<std::process::ExitStatus>, std::io::Error> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(s) = child.try_wait()? {
+            return Ok(Some(s));
+        }
+        if t0.elapsed() > Duration::from_secs(10) {
+            child.kill()?;
+            let _ = child.wait();
+            return Ok(None);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn emulator_process_serves_one_client_and_exits() -> Result<(), Box<dyn std::error::Error>> {
+    let (mut child, addr) = spawn_emulator(&["--shape", "disk", "--seed", "3"])?;
     let run = || -> Result<(), Box<dyn std::error::Error>> {
         let mut robot = AbbRobot::connect(&addr, HardwareConfig::default())?;
         assert!(robot.info().contains("abb-emulator"));
@@ -52,19 +76,7 @@ fn emulator_process_serves_one_client_and_exits() -> Result<(), Box<dyn std::err
         Ok(())
     };
     let res = run();
-    // Wait (bounded) for the process to exit on its own after its one client.
-    let t0 = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait()? {
-            break Some(s);
-        }
-        if t0.elapsed() > Duration::from_secs(10) {
-            child.kill()?;
-            let _ = child.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = wait_bounded(&mut child)?;
     res?;
     let status = status.ok_or("the emulator did not exit after its client")?;
     assert!(status.success(), "{status:?}");
@@ -96,5 +108,83 @@ fn emulator_bad_arguments_are_one_line_errors() -> Result<(), Box<dyn std::error
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("not-an-address"), "{err}");
+    Ok(())
+}
+
+const TINY_TRAIN: &str = r#"
+epochs = 1
+batch_size = 8
+lr = 0.003
+seed = 3
+val_fraction = 0.2
+test_fraction = 0.2
+[net]
+width = 4
+stem_stride = 4
+hidden = 32
+"#;
+
+/// `servo --backend abb` through the emulator process: the whole CLI path (job config,
+/// backend, limiter, the TCP client, images rendered by the emulator's simulator, a
+/// network estimator). The emulator drops the connection on its 5th move, so the run
+/// fails with a connection error, exit 2, and the trajectory so far on disk.
+#[test]
+fn servo_through_the_emulator_saves_the_trajectory_when_the_arm_drops_out(
+) -> Result<(), Box<dyn std::error::Error>> {
+    let tmp = tempfile::tempdir()?;
+    let data = tmp.path().join("data");
+    estimator::data::write_synthetic(&data, 30, 5)?;
+    let cfg = tmp.path().join("tiny.toml");
+    std::fs::write(&cfg, TINY_TRAIN)?;
+    let model = tmp.path().join("model");
+    let p = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    let out = bin()
+        .args([
+            "train",
+            "--data",
+            &p(&data),
+            "--out",
+            &p(&model),
+            "--config",
+            &p(&cfg),
+        ])
+        .output()?;
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    // Moves 1–2 approach the start; moves 3, 4 follow steps 0, 1; move 5 is dropped
+    // after step 2's image: three steps recorded.
+    let (mut emu, addr) = spawn_emulator(&["--fault", "drop", "--fault-on-move", "5"])?;
+    let run = tmp.path().join("run");
+    let out = bin()
+        .args([
+            "servo",
+            "--backend",
+            "abb",
+            "--robot",
+            &addr,
+            "--shape",
+            "disk",
+        ])
+        .args(["--model", &p(&model), "--out", &p(&run)])
+        .output()?;
+    let status = wait_bounded(&mut emu)?;
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("error:"))
+        .ok_or_else(|| format!("no error line in {err}"))?;
+    assert!(
+        line.contains("closed the connection") && line.contains("trajectory so far saved"),
+        "{line}"
+    );
+    let csv = std::fs::read_to_string(run.join("trajectory.csv"))?;
+    assert_eq!(csv.lines().count(), 1 + 3, "{csv}");
+    assert!(!run.join("metrics.json").exists());
+    assert!(status.ok_or("the emulator did not exit")?.success());
     Ok(())
 }

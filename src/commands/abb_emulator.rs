@@ -30,12 +30,31 @@ pub struct Args {
     /// Stop after serving this many clients (default: serve until killed).
     #[arg(long)]
     pub clients: Option<usize>,
+    /// Misbehave on purpose (to test a client's error handling): on the `--fault-on-move`-th
+    /// move_linear, drop the connection, nack, send a short reply, or stall `--stall-ms`.
+    #[arg(long, value_enum)]
+    pub fault: Option<FaultArg>,
+    /// Which move_linear (from 1) the fault hits.
+    #[arg(long, default_value_t = 1)]
+    pub fault_on_move: usize,
+    /// How long a `stall` fault waits before the ack, ms.
+    #[arg(long, default_value_t = 5000)]
+    pub stall_ms: u64,
+}
+
+/// `--fault` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FaultArg {
+    Drop,
+    Nack,
+    ShortReply,
+    Stall,
 }
 
 #[cfg(feature = "hardware")]
 pub fn run(args: Args) -> anyhow::Result<()> {
     use crate::backend::{SimRobot, SimRobotOptions};
-    use crate::hardware::emulator::{Emulator, EmulatorConfig};
+    use crate::hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
     use crate::hardware::HardwareConfig;
     use anyhow::Context;
 
@@ -58,23 +77,41 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let listener = std::net::TcpListener::bind(&args.addr)
         .with_context(|| format!("cannot listen on {}", args.addr))?;
     let local = listener.local_addr()?;
-    eprintln!(
+    // Status lines go to stderr and must not fail the server if nobody reads them.
+    use std::io::Write;
+    let mut err = std::io::stderr();
+    let _ = writeln!(
+        err,
         "abb-emulator: listening on {local} (shape {}, seed {}, noise {}); Ctrl-C to stop",
         args.shape,
         args.seed,
         if args.no_noise { "off" } else { "on" }
     );
+    if args.fault.is_some() && args.fault_on_move == 0 {
+        anyhow::bail!("--fault-on-move counts from 1, got 0");
+    }
+    let fault = args.fault.map(|f| Fault {
+        on_move: args.fault_on_move,
+        kind: match f {
+            FaultArg::Drop => FaultKind::Drop,
+            FaultArg::Nack => FaultKind::Nack,
+            FaultArg::ShortReply => FaultKind::ShortReply,
+            FaultArg::Stall => FaultKind::Stall(std::time::Duration::from_millis(args.stall_ms)),
+        },
+    });
     let mut emu = Emulator::new(
         robot,
         EmulatorConfig {
             frame: hw.frame,
+            fault,
             ..EmulatorConfig::default()
         },
     );
     emu.serve(&listener, args.clients)
         .with_context(|| format!("serving on {local}"))?;
     let s = emu.state();
-    eprintln!(
+    let _ = writeln!(
+        err,
         "abb-emulator: done ({} requests, {} moves)",
         s.requests, s.moves
     );
