@@ -360,3 +360,15 @@ fn emulator_nacks_moves_below_the_contact_plane_and_tilted_contact_poses() {
     let emu = h.join().unwrap();
     assert_eq!(emu.robot().moves, 0, "nothing reached the simulated sensor");
 }
+
+#[test]
+fn an_invalid_config_is_refused_before_connecting() {
+    // Nothing listens on the address: the config error must come first.
+    let mut cfg = config();
+    cfg.arm.linear_speed_mm_s = 1000.0;
+    let cam = ImageSource::Device(Box::new(FixedCamera(GrayImage::new(128, 128))));
+    let e = AbbRobot::connect_with("127.0.0.1:1", cfg, cam)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("arm.linear_speed_mm_s"), "{e}");
+}

@@ -77,6 +77,7 @@ impl AbbRobot {
         config: HardwareConfig,
         images: ImageSource,
     ) -> Result<Self, HardwareError> {
+        config.validate(std::path::Path::new("hardware config"))?;
         let client = AbbClient::connect(addr, config.connection.timeouts())?;
         let mut robot = Self {
             client,
