@@ -24,7 +24,7 @@ use controller::{
 };
 use estimator::{McConfig, Model};
 use serde::{Deserialize, Serialize};
-use shapes::{wrap_deg, Contour, TrajectoryMetrics};
+use shapes::{wrap_deg, Contour};
 use sim::SensorConfig;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -478,24 +478,66 @@ pub struct RunMetrics {
 }
 
 impl RunMetrics {
-    /// Metrics of an outcome against its contour.
+    /// Metrics of an outcome against its contour. Each metric is computed on its own, so
+    /// one that cannot be (S100 of a straight path, MAE of a non-circle) leaves the others.
     pub fn of(outcome: &ServoOutcome, contour: &dyn Contour) -> Self {
+        use shapes::metrics;
         let traj = outcome.trajectory();
-        let (m, note) = match TrajectoryMetrics::compute(contour, &traj) {
-            Ok(m) => (Some(m), None),
-            Err(e) => (None, Some(format!("metrics: {e}"))),
+        let mut notes: Vec<String> = Vec::new();
+        let mut keep = |r: Result<f64, shapes::ShapeError>, what: &str| match r {
+            Ok(v) => Some(v),
+            Err(e) => {
+                let msg = format!("{what}: {e}");
+                if !notes.contains(&msg) {
+                    notes.push(msg);
+                }
+                None
+            }
+        };
+        let radial = contour
+            .circle()
+            .map(|(c, r)| metrics::radial_errors(&traj, c, r));
+        let (mae_mm, mse_mm2) = match radial {
+            Some(Ok((mae, mse))) => (Some(mae), Some(mse)),
+            Some(Err(e)) => {
+                keep(Err(e), "mae/mse");
+                (None, None)
+            }
+            None => (None, None),
+        };
+        let dist = metrics::contour_distances(contour, &traj);
+        let (mean_d, max_d) = match dist {
+            Ok((a, b)) => (Some(a), Some(b)),
+            Err(e) => {
+                keep(Err(e), "contour distance");
+                (None, None)
+            }
+        };
+        let s100 = keep(metrics::s100_percent(contour, &traj), "s100");
+        let cov = keep(
+            metrics::coverage(contour, &traj, metrics::COVERAGE_RADIUS_MM),
+            "coverage",
+        );
+        let note = (!notes.is_empty()).then(|| notes.join("; "));
+        let m = MetricValues {
+            mae_mm,
+            mse_mm2,
+            s100_percent: s100,
+            mean_contour_distance_mm: mean_d,
+            max_contour_distance_mm: max_d,
+            coverage: cov,
         };
         let err_mean = |f: &dyn Fn(&ServoRecord) -> Option<f64>| {
             let v: Vec<f64> = outcome.records.iter().filter_map(f).collect();
             (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
         };
         Self {
-            mae_mm: m.and_then(|m| m.mae_mm),
-            mse_mm2: m.and_then(|m| m.mse_mm2),
-            s100_percent: m.map(|m| m.s100_percent),
-            mean_contour_distance_mm: m.map(|m| m.mean_contour_distance_mm),
-            max_contour_distance_mm: m.map(|m| m.max_contour_distance_mm),
-            coverage: m.map(|m| m.coverage),
+            mae_mm: m.mae_mm,
+            mse_mm2: m.mse_mm2,
+            s100_percent: m.s100_percent,
+            mean_contour_distance_mm: m.mean_contour_distance_mm,
+            max_contour_distance_mm: m.max_contour_distance_mm,
+            coverage: m.coverage,
             status: outcome.status,
             steps: outcome.records.len(),
             mean_step_ms: outcome.mean_step_ms(),
@@ -510,6 +552,15 @@ impl RunMetrics {
             note: outcome.error.as_ref().map(|e| e.to_string()).or(note),
         }
     }
+}
+
+struct MetricValues {
+    mae_mm: Option<f64>,
+    mse_mm2: Option<f64>,
+    s100_percent: Option<f64>,
+    mean_contour_distance_mm: Option<f64>,
+    max_contour_distance_mm: Option<f64>,
+    coverage: Option<f64>,
 }
 
 /// The header of `trajectory.csv`.
@@ -1356,6 +1407,46 @@ mod tests {
             assert!(bad.parse::<Shard>().is_err(), "{bad}");
         }
         Ok(())
+    }
+
+    fn outcome(poses: &[shapes::Pose2]) -> ServoOutcome {
+        ServoOutcome {
+            records: poses
+                .iter()
+                .enumerate()
+                .map(|(step, &pose)| ServoRecord {
+                    step,
+                    pose,
+                    true_edge: None,
+                    raw: None,
+                    filtered: None,
+                    progress_mm: 0.0,
+                    step_ms: 2.0,
+                })
+                .collect(),
+            status: ServoStatus::LostOffContour,
+            error: None,
+            perimeter_mm: 1.0,
+        }
+    }
+
+    #[test]
+    fn metrics_that_cannot_be_computed_leave_the_others() {
+        let disk = shapes::Disk::default();
+        // A straight path: no area, so no S100; the distances still exist.
+        let line: Vec<shapes::Pose2> = (0..5)
+            .map(|i| shapes::Pose2::new(50.0, i as f64, 0.0))
+            .collect();
+        let m = RunMetrics::of(&outcome(&line), &disk);
+        assert!(m.s100_percent.is_none());
+        assert!(m.note.as_deref().is_some_and(|n| n.contains("s100")));
+        assert!(m.mae_mm.is_some() && m.mean_contour_distance_mm.is_some());
+        assert_eq!(m.steps, 5);
+        assert_eq!(m.mean_step_ms, 2.0);
+        assert!(m.raw_x_mae_mm.is_none());
+        // Too few points: every trajectory metric is missing, with a note.
+        let m = RunMetrics::of(&outcome(&line[..1]), &disk);
+        assert!(m.mae_mm.is_none() && m.coverage.is_none() && m.note.is_some());
     }
 
     #[test]
