@@ -50,8 +50,12 @@ pub struct ContactConfig {
     /// (a smoothstep of the contour's signed distance, centred on the edge), mm. Default 1.
     pub edge_width_mm: f64,
     /// In-plane force pushing a pin down the slope of the indentation field, per unit slope
-    /// (`F = −push_n · ∇δ`), N. This spreads pins away from the pressed region. Default 1.5.
+    /// (`F = −push_n · ∇δ`), N. This spreads pins away from the pressed region. Default 0.45.
     pub push_n: f64,
+    /// Half-width of the window across the edge over which the edge slope is averaged for
+    /// the push (anti-aliasing against the lattice; 0 = the slope at the pin), mm. Default 1.4
+    /// (half the pin spacing).
+    pub push_window_mm: f64,
     /// Pressing many steps: the depth is reached in this many equal increments, each
     /// settled, so that pins join the contact in order, as a real tap does. Default 2.
     pub press_increments: usize,
@@ -62,7 +66,8 @@ impl Default for ContactConfig {
         Self {
             depth_mm: 3.0,
             edge_width_mm: 1.0,
-            push_n: 1.5,
+            push_n: 0.45,
+            push_window_mm: 1.4,
             press_increments: 2,
         }
     }
@@ -75,7 +80,7 @@ impl Default for ContactConfig {
 pub struct SkinConfig {
     /// Spring from a pin to its rest anchor, N/mm. Default 1.
     pub anchor_stiffness_n_per_mm: f64,
-    /// Spring between hex neighbours, N/mm. Default 0.3.
+    /// Spring between hex neighbours, N/mm. Default 0.1.
     pub neighbour_stiffness_n_per_mm: f64,
     /// Pin mass, in N·s²/mm (relaxation parameter). Default 1.
     pub pin_mass: f64,
@@ -91,7 +96,7 @@ impl Default for SkinConfig {
     fn default() -> Self {
         Self {
             anchor_stiffness_n_per_mm: 1.0,
-            neighbour_stiffness_n_per_mm: 0.3,
+            neighbour_stiffness_n_per_mm: 0.1,
             pin_mass: 1.0,
             damping_per_s: 6.0,
             dt_s: 0.5,
@@ -163,7 +168,7 @@ pub struct RenderConfig {
     /// Drawn radius of a pin at rest, mm. Default 0.85.
     pub pin_radius_mm: f64,
     /// Relative growth of a pin's drawn radius per mm of indentation (closer to the lens),
-    /// 1/mm. Default 0.15.
+    /// 1/mm. Default 0.2.
     pub pin_growth_per_mm: f64,
 }
 
@@ -173,7 +178,7 @@ impl Default for RenderConfig {
             image_size_px: 128,
             field_radius_mm: 19.0,
             pin_radius_mm: 0.85,
-            pin_growth_per_mm: 0.15,
+            pin_growth_per_mm: 0.2,
         }
     }
 }
@@ -284,6 +289,7 @@ impl SensorConfig {
         }
         positive("contact.edge_width_mm", c.edge_width_mm)?;
         non_negative("contact.push_n", c.push_n)?;
+        non_negative("contact.push_window_mm", c.push_window_mm)?;
         if c.press_increments == 0 {
             return Err(SimError::invalid(
                 "contact.press_increments",

@@ -46,6 +46,8 @@ pub fn update_contact(world: &mut SimWorld) {
     let radius = world.config.geometry.dome_radius_mm;
     let width = world.config.contact.edge_width_mm;
     let push_n = world.config.contact.push_n;
+    let window = world.config.contact.push_window_mm;
+    let band = 0.5 * width + window;
     let h = world.depth_mm;
     let iso = world.base.isometry();
     let rot_inv = iso.rotation.inverse();
@@ -63,15 +65,23 @@ pub fn update_contact(world: &mut SimWorld) {
         // Signed distance of the anchor from the edge, queried only when it may lie in the
         // edge band; otherwise the cached value still decides g ∈ {0, 1} exactly.
         let (sd, fresh) = match c.cached_sd {
-            Some((sd, slack)) if sd.abs() - slack >= 0.5 * width => (sd, false),
+            Some((sd, slack)) if sd.abs() - slack >= band => (sd, false),
             _ => {
                 let sd = world.object.signed_distance(iso * q);
                 c.cached_sd = Some((sd, 0.0));
                 (sd, true)
             }
         };
-        let (g, dg) = edge_weight(sd, width);
+        let (g, dg_point) = edge_weight(sd, width);
         let delta = dome * g;
+        // The push uses the edge slope averaged over ±window across the edge (a box
+        // filter): a 1 mm band is narrower than the 2.8 mm lattice, and without this the
+        // push would hinge on whether a pin happens to sit inside the band.
+        let dg = if window > 0.0 {
+            (edge_weight(sd + window, width).0 - edge_weight(sd - window, width).0) / (2.0 * window)
+        } else {
+            dg_point
+        };
         let mut grad = if r > 0.0 {
             q.coords * (g * ddome / r)
         } else {

@@ -119,6 +119,12 @@ impl SimWorld {
     /// Build the world for a validated config. Pins start at rest, lifted, at `base`.
     pub fn new(config: SensorConfig, object: Arc<dyn Contour>, base: Pose2) -> Self {
         let (rest, edges) = hex_lattice(config.geometry.pin_rings, config.geometry.pin_spacing_mm);
+        // Rest anchors at the bodies' f32 precision, so a pin at rest has exactly zero
+        // displacement.
+        let rest: Vec<Point2<f64>> = rest
+            .into_iter()
+            .map(|p| Point2::new(p.x as f32 as f64, p.y as f32 as f64))
+            .collect();
         let mut bodies = RigidBodySet::new();
         let handles = rest
             .iter()
