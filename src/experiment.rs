@@ -715,6 +715,11 @@ pub fn run_servo_job(
         &trajectory_csv(&outcome, contour.as_ref()),
     )?;
     let traj = outcome.trajectory();
+    let png = dir.join("trajectory.png");
+    if traj.is_empty() && png.exists() {
+        // Do not leave an earlier attempt's plot beside this attempt's empty trajectory.
+        std::fs::remove_file(&png).map_err(|e| io_err(&png, e))?;
+    }
     if !traj.is_empty() {
         let title = format!(
             "{} — filter {} — seed {} — {}",
@@ -723,12 +728,7 @@ pub fn run_servo_job(
             job.seed,
             outcome.status
         );
-        plot_trajectories_titled(
-            contour.as_ref(),
-            &[("sensor", &traj)],
-            &dir.join("trajectory.png"),
-            &title,
-        )?;
+        plot_trajectories_titled(contour.as_ref(), &[("sensor", &traj)], &png, &title)?;
     }
     let metrics = RunMetrics::of(&outcome, contour.as_ref());
     if let Some(e) = &outcome.error {
