@@ -13,3 +13,4 @@ pub mod fsutil;
 #[cfg(feature = "hardware")]
 pub mod hardware;
 pub mod report;
+pub mod reproduce_report;

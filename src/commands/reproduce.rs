@@ -1,9 +1,336 @@
-//! `tactile-bench reproduce` (being built: see the open issues).
+//! `tactile-bench reproduce`: regenerate the paper's results into one folder.
+//!
+//! The stages are the bench's own commands, run in-process with the flags a user would type
+//! (so `reproduce` cannot drift from what the commands do): generate → train → tune →
+//! evaluate → servo (every shape × filter, both cores) → report. The stage sizes come from an
+//! embedded TOML config (`configs/reproduce.toml`, or `configs/reproduce-quick.toml` with
+//! `--quick`), or from `--config FILE`. The report, `OUT/README.md`, puts the paper's figure
+//! beside ours for every number in design.md §8.
 
-/// Arguments (none yet).
+use anyhow::{bail, Context, Result};
+use clap::ArgMatches;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::commands;
+use crate::fsutil::write_atomic;
+use crate::reproduce_report::{self as report, Summary};
+
+const PAPER_CONFIG: &str = include_str!("../../configs/reproduce.toml");
+const QUICK_CONFIG: &str = include_str!("../../configs/reproduce-quick.toml");
+
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The small variant (configs/reproduce-quick.toml): the whole pipeline in under 3 minutes.
+    #[arg(long)]
+    pub quick: bool,
+    /// Folder for README.md, tables and plots.
+    #[arg(long, default_value = "results")]
+    pub out: PathBuf,
+    /// A reproduce config (TOML) instead of the embedded one.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Folder for the dataset and the model (large; never committed). Default: OUT/work.
+    #[arg(long)]
+    pub work: Option<PathBuf>,
+    /// Keep a complete dataset and trained model found in the work folder instead of redoing them.
+    #[arg(long)]
+    pub resume: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("'reproduce' is not built yet")
+/// What `reproduce` runs. Every stage may pass extra flags to its command verbatim.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReproduceConfig {
+    /// A name for the report ("paper", "quick").
+    pub name: String,
+    /// Master seed: the dataset, the split, training, MC dropout and the servo noise all derive from it.
+    pub seed: u64,
+    pub generate: GenerateStage,
+    pub train: StageArgs,
+    pub tune: StageArgs,
+    pub evaluate: StageArgs,
+    pub servo: ServoStage,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct GenerateStage {
+    /// Number of training samples (paper: the disk dataset; we use 10 000).
+    pub samples: usize,
+    /// Shape the dataset is collected on (paper: part of the disk).
+    pub shape: String,
+    #[serde(default)]
+    pub args: Vec<String>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageArgs {
+    #[serde(default)]
+    pub args: Vec<String>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoStage {
+    pub shapes: Vec<String>,
+    pub filters: Vec<String>,
+    #[serde(default)]
+    pub args: Vec<String>,
+}
+
+impl ReproduceConfig {
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
+        let cfg: Self =
+            toml::from_str(text).with_context(|| format!("{origin}: invalid reproduce config"))?;
+        if cfg.generate.samples == 0 {
+            bail!("{origin}: generate.samples must be > 0");
+        }
+        if cfg.servo.shapes.is_empty() || cfg.servo.filters.is_empty() {
+            bail!("{origin}: servo.shapes and servo.filters must not be empty");
+        }
+        for f in &cfg.servo.filters {
+            if f != "kalman" && f != "none" {
+                bail!("{origin}: servo.filters: unknown filter '{f}' (kalman|none)");
+            }
+        }
+        Ok(cfg)
+    }
+}
+
+/// Parse `argv` (no program name) into a command's clap `Args`, exactly as the CLI would.
+fn parse_stage<A: clap::Args>(name: &'static str, argv: &[String]) -> Result<A> {
+    let cmd = A::augment_args(clap::Command::new(name).no_binary_name(true));
+    let matches: ArgMatches = cmd
+        .try_get_matches_from(argv)
+        .with_context(|| format!("reproduce: bad flags for '{name}': {}", argv.join(" ")))?;
+    Ok(A::from_arg_matches(&matches)?)
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+struct Stages {
+    total: usize,
+    done: usize,
+    started: Instant,
+    timings: Vec<(String, f64)>,
+}
+
+impl Stages {
+    fn run<T>(&mut self, name: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        self.done += 1;
+        eprintln!(
+            "[{}/{}] {name} (t = {:.0} s)",
+            self.done,
+            self.total,
+            self.started.elapsed().as_secs_f64()
+        );
+        let t = Instant::now();
+        let out = f().with_context(|| format!("reproduce stage '{name}'"))?;
+        let secs = t.elapsed().as_secs_f64();
+        eprintln!("      {name} done in {secs:.1} s");
+        self.timings.push((name.to_string(), secs));
+        Ok(out)
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let (text, origin) = match &args.config {
+        Some(p) => (
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            s(p),
+        ),
+        None if args.quick => (
+            QUICK_CONFIG.to_string(),
+            "configs/reproduce-quick.toml".into(),
+        ),
+        None => (PAPER_CONFIG.to_string(), "configs/reproduce.toml".into()),
+    };
+    let cfg = ReproduceConfig::from_toml(&text, &origin)?;
+    let out = args.out.clone();
+    let work = args.work.clone().unwrap_or_else(|| out.join("work"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::create_dir_all(&work).with_context(|| format!("creating {}", work.display()))?;
+    let data = work.join("data");
+    let model = work.join("model");
+    let seed = cfg.seed.to_string();
+
+    let mut stages = Stages {
+        total: 6,
+        done: 0,
+        started: Instant::now(),
+        timings: Vec::new(),
+    };
+
+    // 1. Data.
+    let data_complete = data.join("targets.csv").exists() && data.join("meta.json").exists();
+    stages.run("generate", || {
+        if args.resume && data_complete {
+            eprintln!("      keeping the dataset in {}", data.display());
+            return Ok(());
+        }
+        let mut argv = vec![
+            "--samples".to_string(),
+            cfg.generate.samples.to_string(),
+            "--seed".into(),
+            seed.clone(),
+            "--shape".into(),
+            cfg.generate.shape.clone(),
+            "--out".into(),
+            s(&data),
+        ];
+        argv.push(if data.exists() { "--resume" } else { "--force" }.into());
+        argv.extend(cfg.generate.args.iter().cloned());
+        commands::generate::run(parse_stage("generate", &argv)?)
+    })?;
+
+    // 2. Training.
+    let model_complete =
+        model.join("model.safetensors").exists() && model.join("model.json").exists();
+    stages.run("train", || {
+        if args.resume && model_complete {
+            eprintln!("      keeping the model in {}", model.display());
+            return Ok(());
+        }
+        if model.exists() {
+            std::fs::remove_dir_all(&model)
+                .with_context(|| format!("clearing {}", model.display()))?;
+        }
+        let mut argv = vec![
+            "--data".to_string(),
+            s(&data),
+            "--out".into(),
+            s(&model),
+            "--seed".into(),
+            seed.clone(),
+        ];
+        argv.extend(cfg.train.args.iter().cloned());
+        commands::train::run(parse_stage("train", &argv)?)
+    })?;
+
+    // 3. Tuning p_MC by NLL on the validation split.
+    stages.run("tune", || {
+        let mut argv = vec!["--model".to_string(), s(&model), "--data".into(), s(&data)];
+        argv.extend(cfg.tune.args.iter().cloned());
+        commands::tune::run(parse_stage("tune", &argv)?)?;
+        report::copy_tune_outputs(&model, &out.join("tune"))
+    })?;
+
+    // 4. Offline evaluation with the Kalman filter (paper Fig. 4).
+    let offline_dir = out.join("offline");
+    stages.run("evaluate", || {
+        let mut argv = vec![
+            "--model".to_string(),
+            s(&model),
+            "--data".into(),
+            s(&data),
+            "--out".into(),
+            s(&offline_dir),
+        ];
+        argv.extend(cfg.evaluate.args.iter().cloned());
+        commands::evaluate::run(parse_stage("evaluate", &argv)?)
+    })?;
+
+    // 5. Closed-loop servoing: every shape × filter, two runs at a time.
+    let servo_dir = out.join("servo");
+    let jobs: Vec<(String, String)> = cfg
+        .servo
+        .shapes
+        .iter()
+        .flat_map(|sh| {
+            cfg.servo
+                .filters
+                .iter()
+                .map(move |f| (sh.clone(), f.clone()))
+        })
+        .collect();
+    stages.run("servo", || {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .context("building the servo thread pool")?;
+        let results: Vec<Result<()>> = pool.install(|| {
+            use rayon::prelude::*;
+            jobs.par_iter()
+                .map(|(shape, filter)| {
+                    let dir = servo_dir.join(report::run_name(shape, filter));
+                    let mut argv = vec![
+                        "--model".to_string(),
+                        s(&model),
+                        "--shape".into(),
+                        shape.clone(),
+                        "--filter".into(),
+                        filter.clone(),
+                        "--seed".into(),
+                        seed.clone(),
+                        "--out".into(),
+                        s(&dir),
+                    ];
+                    argv.extend(cfg.servo.args.iter().cloned());
+                    commands::servo::run(parse_stage("servo", &argv)?)
+                        .with_context(|| format!("servo {shape} / {filter}"))
+                })
+                .collect()
+        });
+        results.into_iter().collect::<Result<Vec<()>>>().map(|_| ())
+    })?;
+
+    // 6. Latency, tables, plots, README.
+    let timings = stages.timings.clone();
+    let started = stages.started;
+    stages.run("report", || {
+        let latency = report::measure_latency(&model, &data, 40)?;
+        let summary = Summary::collect(
+            &cfg,
+            &model,
+            &data,
+            &offline_dir,
+            &servo_dir,
+            &jobs,
+            latency,
+            timings,
+            started.elapsed().as_secs_f64(),
+        )?;
+        report::plot_servo_overlays(&summary, &servo_dir, &out)?;
+        let json = serde_json::to_vec_pretty(&summary)?;
+        write_atomic(&out.join("summary.json"), &json)?;
+        let cfg_toml = toml::to_string_pretty(&cfg)?;
+        write_atomic(&out.join("reproduce-config.toml"), cfg_toml.as_bytes())?;
+        write_atomic(
+            &out.join("README.md"),
+            report::markdown(&summary).as_bytes(),
+        )?;
+        Ok(())
+    })?;
+    eprintln!(
+        "reproduce: finished in {:.0} s; report in {}",
+        stages.started.elapsed().as_secs_f64(),
+        out.join("README.md").display()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_configs_parse() -> Result<()> {
+        let p = ReproduceConfig::from_toml(PAPER_CONFIG, "paper")?;
+        let q = ReproduceConfig::from_toml(QUICK_CONFIG, "quick")?;
+        assert_eq!(p.generate.samples, 10_000);
+        assert!(q.generate.samples < p.generate.samples);
+        Ok(())
+    }
+
+    #[test]
+    fn unknown_key_is_an_error() {
+        let bad = QUICK_CONFIG.replace("[generate]", "[generate]\nsamplez = 3");
+        let e = ReproduceConfig::from_toml(&bad, "x").unwrap_err();
+        assert!(format!("{e:#}").contains("samplez"), "{e:#}");
+    }
 }

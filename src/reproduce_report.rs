@@ -1,0 +1,513 @@
+//! The report `reproduce` writes: numbers gathered from the stages' own output files
+//! (`offline.json`, each run's `metrics.json`, the model's `mc.json`), the paper's figures beside
+//! them, and the plots.
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+use std::time::Instant;
+
+use crate::commands::reproduce::ReproduceConfig;
+
+/// The paper's figures we compare against (Vázquez & Lepora), quoted from its text.
+pub mod paper {
+    pub const MAE_X_MM: f64 = 0.325;
+    pub const MAE_YAW_DEG: f64 = 3.17;
+    pub const MAE_X_MM_FILTERED: f64 = 0.13;
+    pub const MAE_YAW_DEG_FILTERED: f64 = 1.39;
+    pub const SIGMA_CENTRE: (f64, f64) = (0.3, 1.0);
+    pub const SIGMA_EXTREMES: (f64, f64) = (0.75, 2.5);
+    pub const P_MC: f64 = 0.11;
+    pub const N_MC: usize = 13;
+    pub const DISK_MAE_MM: (f64, f64) = (0.24, 0.14);
+    pub const DISK_S100: (f64, f64) = (93.0, 98.0);
+    pub const DET_LATENCY_MS: f64 = 160.0;
+    pub const PROB_LATENCY_MS: f64 = 400.0;
+}
+
+/// Folder name of one servo run.
+pub fn run_name(shape: &str, filter: &str) -> String {
+    let stem = Path::new(shape)
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| shape.to_string());
+    format!("{stem}-{filter}")
+}
+
+/// Copy what `tune` left in the model folder (tune.csv, plots, mc.json) into `dest`.
+pub fn copy_tune_outputs(model: &Path, dest: &Path) -> Result<()> {
+    std::fs::create_dir_all(dest).with_context(|| format!("creating {}", dest.display()))?;
+    let entries =
+        std::fs::read_dir(model).with_context(|| format!("reading {}", model.display()))?;
+    for e in entries {
+        let path = e?.path();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let wanted = name.starts_with("tune") || name == "mc.json";
+        if wanted && path.is_file() {
+            std::fs::copy(&path, dest.join(&name))
+                .with_context(|| format!("copying {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Batch-1 latency of the deterministic and the probabilistic (tuned ADF + MC) prediction.
+#[derive(Debug, Clone, Serialize)]
+pub struct Latency {
+    pub deterministic_ms: f64,
+    pub probabilistic_ms: f64,
+    pub ratio: f64,
+    pub images: usize,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    if v.is_empty() {
+        f64::NAN
+    } else if v.len() % 2 == 1 {
+        v[v.len() / 2]
+    } else {
+        0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+    }
+}
+
+/// Median batch-1 latency over the first `count` images of the dataset.
+pub fn measure_latency(model_dir: &Path, data: &Path, count: usize) -> Result<Latency> {
+    let model = estimator::Model::load(model_dir)?;
+    let mut names: Vec<_> = std::fs::read_dir(data.join("images"))
+        .with_context(|| format!("reading {}", data.join("images").display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "png"))
+        .collect();
+    names.sort();
+    names.truncate(count.max(1));
+    let images = names
+        .iter()
+        .map(|p| {
+            image::open(p)
+                .map(|i| i.to_luma8())
+                .with_context(|| format!("reading {}", p.display()))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let mut predictor = model.uncertain(model.tuned_mc(), 0);
+    // Warm up both paths once.
+    model.predict(&images[..1])?;
+    predictor.predict(&images[0])?;
+    let mut det = Vec::new();
+    let mut prob = Vec::new();
+    for img in &images {
+        let t = Instant::now();
+        model.predict(std::slice::from_ref(img))?;
+        det.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        predictor.predict(img)?;
+        prob.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let d = median(&mut det);
+    let p = median(&mut prob);
+    Ok(Latency {
+        deterministic_ms: d,
+        probabilistic_ms: p,
+        ratio: p / d,
+        images: images.len(),
+    })
+}
+
+/// One servo run's numbers, read from its `metrics.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct ServoRun {
+    pub shape: String,
+    pub filter: String,
+    pub dir: String,
+    pub metrics: serde_json::Value,
+}
+
+impl ServoRun {
+    fn num(&self, key: &str) -> Option<f64> {
+        self.metrics.get(key).and_then(|v| v.as_f64())
+    }
+    fn text(&self, key: &str) -> String {
+        match self.metrics.get(key) {
+            Some(serde_json::Value::String(s)) => s.clone(),
+            Some(v) => v.to_string(),
+            None => "—".into(),
+        }
+    }
+}
+
+/// Everything the report shows.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub config: ReproduceConfig,
+    pub samples: usize,
+    pub p_mc: f64,
+    pub n_mc: usize,
+    pub placement: String,
+    pub net: serde_json::Value,
+    pub offline: serde_json::Value,
+    pub sigma: SigmaProfile,
+    pub latency: Latency,
+    pub servo: Vec<ServoRun>,
+    pub stage_seconds: Vec<(String, f64)>,
+    pub total_seconds: f64,
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+impl Summary {
+    #[allow(clippy::too_many_arguments)]
+    pub fn collect(
+        config: &ReproduceConfig,
+        model_dir: &Path,
+        _data: &Path,
+        offline_dir: &Path,
+        servo_dir: &Path,
+        jobs: &[(String, String)],
+        latency: Latency,
+        stage_seconds: Vec<(String, f64)>,
+        total_seconds: f64,
+    ) -> Result<Self> {
+        let model = estimator::Model::load(model_dir)?;
+        let mc = model.tuned_mc();
+        let net = serde_json::to_value(&model.info().net)?;
+        let offline = read_json(&offline_dir.join("offline.json"))?;
+        let sigma = SigmaProfile::from_predictions(&offline_dir.join("predictions.csv"))?;
+        let servo = jobs
+            .iter()
+            .map(|(shape, filter)| {
+                let dir = servo_dir.join(run_name(shape, filter));
+                Ok(ServoRun {
+                    shape: shape.clone(),
+                    filter: filter.clone(),
+                    metrics: read_json(&dir.join("metrics.json"))?,
+                    dir: dir.display().to_string(),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            config: config.clone(),
+            samples: config.generate.samples,
+            p_mc: mc.p,
+            n_mc: mc.samples,
+            placement: format!("{:?}", mc.placement),
+            net,
+            offline,
+            sigma,
+            latency,
+            servo,
+            stage_seconds,
+            total_seconds,
+        })
+    }
+
+    fn offline_num(&self, key: &str) -> Option<f64> {
+        match key {
+            "sigma_x_mm_centre" => Some(self.sigma.x_centre_mm),
+            "sigma_x_mm_ends" => Some(self.sigma.x_ends_mm),
+            "sigma_yaw_deg_centre" => Some(self.sigma.yaw_centre_deg),
+            "sigma_yaw_deg_ends" => Some(self.sigma.yaw_ends_deg),
+            _ => self.offline.get(key).and_then(|v| v.as_f64()),
+        }
+    }
+}
+
+/// Mean predicted σ in the middle fifth of each label range and in its outer fifths
+/// (paper: (0.3 mm, 1°) in the middle, (0.75 mm, 2.5°) at the ends).
+#[derive(Debug, Clone, Serialize)]
+pub struct SigmaProfile {
+    pub x_centre_mm: f64,
+    pub x_ends_mm: f64,
+    pub yaw_centre_deg: f64,
+    pub yaw_ends_deg: f64,
+}
+
+impl SigmaProfile {
+    /// From `evaluate`'s `predictions.csv` (label and σ columns).
+    pub fn from_predictions(path: &Path) -> Result<Self> {
+        let mut rdr =
+            csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+        let headers = rdr.headers()?.clone();
+        let col = |name: &str| {
+            headers
+                .iter()
+                .position(|h| h == name)
+                .with_context(|| format!("{}: no column '{name}'", path.display()))
+        };
+        let (cx, cy, sx, sy) = (
+            col("x_mm")?,
+            col("yaw_deg")?,
+            col("sigma_x_mm")?,
+            col("sigma_yaw_deg")?,
+        );
+        let mut rows: Vec<[f64; 4]> = Vec::new();
+        for (i, rec) in rdr.records().enumerate() {
+            let rec = rec?;
+            let get = |c: usize| -> Result<f64> {
+                rec.get(c)
+                    .and_then(|v| v.trim().parse::<f64>().ok())
+                    .with_context(|| format!("{}: line {}: bad number", path.display(), i + 2))
+            };
+            rows.push([get(cx)?, get(cy)?, get(sx)?, get(sy)?]);
+        }
+        let band = |label: usize, sigma: usize, centre: bool| -> f64 {
+            let lo = rows.iter().map(|r| r[label]).fold(f64::INFINITY, f64::min);
+            let hi = rows
+                .iter()
+                .map(|r| r[label])
+                .fold(f64::NEG_INFINITY, f64::max);
+            let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+            let sel: Vec<f64> = rows
+                .iter()
+                .filter(|r| {
+                    let u = (r[label] - mid).abs() / half.max(f64::MIN_POSITIVE);
+                    if centre {
+                        u <= 0.2
+                    } else {
+                        u >= 0.8
+                    }
+                })
+                .map(|r| r[sigma])
+                .collect();
+            sel.iter().sum::<f64>() / sel.len().max(1) as f64
+        };
+        Ok(Self {
+            x_centre_mm: band(0, 2, true),
+            x_ends_mm: band(0, 2, false),
+            yaw_centre_deg: band(1, 3, true),
+            yaw_ends_deg: band(1, 3, false),
+        })
+    }
+}
+
+/// Overlay the unfiltered and filtered trajectories of each shape on its contour.
+pub fn plot_servo_overlays(summary: &Summary, _servo_dir: &Path, out: &Path) -> Result<()> {
+    let mut shapes_seen: Vec<&str> = Vec::new();
+    for run in &summary.servo {
+        if !shapes_seen.contains(&run.shape.as_str()) {
+            shapes_seen.push(&run.shape);
+        }
+    }
+    for shape in shapes_seen {
+        let contour = shapes::load_shape(shape)?;
+        let mut traj = Vec::new();
+        for run in summary.servo.iter().filter(|r| r.shape == shape) {
+            let path = Path::new(&run.dir).join("trajectory.csv");
+            let pts = shapes::read_trajectory_csv(&path)?;
+            traj.push((
+                format!(
+                    "{} ({})",
+                    run.filter,
+                    fmt_opt(run.num("s100_percent"), 1, " % S100")
+                ),
+                pts,
+            ));
+        }
+        let runs: Vec<(&str, &[shapes::Point2<f64>])> = traj
+            .iter()
+            .map(|(l, p)| (l.as_str(), p.as_slice()))
+            .collect();
+        let name = run_name(shape, "trajectories");
+        crate::report::plot_trajectories(
+            contour.as_ref(),
+            &runs,
+            &out.join(format!("{name}.png")),
+        )?;
+    }
+    Ok(())
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize, unit: &str) -> String {
+    match v {
+        Some(x) if x.is_finite() => format!("{x:.digits$}{unit}"),
+        _ => "—".into(),
+    }
+}
+
+/// The report as Markdown.
+pub fn markdown(s: &Summary) -> String {
+    let mut md = String::new();
+    let f = |v: Option<f64>, d: usize| fmt_opt(v, d, "");
+    let _ = writeln!(
+        md,
+        "# Reproduction of Vázquez & Lepora — `{}` run\n",
+        s.config.name
+    );
+    let _ = writeln!(
+        md,
+        "Generated by `tactile-bench reproduce{}` (config `reproduce-config.toml` beside this file, \
+         master seed {}). Every number below was measured by that run; the paper's figure is beside it.\n",
+        if s.config.name == "quick" { " --quick" } else { "" },
+        s.config.seed
+    );
+    let _ = writeln!(
+        md,
+        "Dataset: {} simulated samples on the `{}`; network: `{}`; MC dropout: n = {}, p_MC = {:.2} ({}).\n",
+        s.samples, s.config.generate.shape, s.net, s.n_mc, s.p_mc, s.placement
+    );
+
+    let _ = writeln!(md, "## Offline pose estimation (paper Fig. 4)\n");
+    let _ = writeln!(md, "| quantity | paper | ours |\n|---|---|---|");
+    let rows = [
+        ("MAE x, raw (mm)", paper::MAE_X_MM, "mae_x_mm", 3),
+        ("MAE yaw, raw (deg)", paper::MAE_YAW_DEG, "mae_yaw_deg", 2),
+        (
+            "MAE x, Kalman-filtered (mm)",
+            paper::MAE_X_MM_FILTERED,
+            "mae_x_mm_filtered",
+            3,
+        ),
+        (
+            "MAE yaw, Kalman-filtered (deg)",
+            paper::MAE_YAW_DEG_FILTERED,
+            "mae_yaw_deg_filtered",
+            2,
+        ),
+    ];
+    for (label, p, key, d) in rows {
+        let _ = writeln!(md, "| {label} | {p} | {} |", f(s.offline_num(key), d));
+    }
+    let ratio = |raw: &str, filt: &str| match (s.offline_num(raw), s.offline_num(filt)) {
+        (Some(r), Some(fv)) if r > 0.0 => Some(fv / r),
+        _ => None,
+    };
+    let _ = writeln!(
+        md,
+        "| filtered / raw MAE, x | {:.2} | {} |",
+        paper::MAE_X_MM_FILTERED / paper::MAE_X_MM,
+        f(ratio("mae_x_mm", "mae_x_mm_filtered"), 2)
+    );
+    let _ = writeln!(
+        md,
+        "| filtered / raw MAE, yaw | {:.2} | {} |",
+        paper::MAE_YAW_DEG_FILTERED / paper::MAE_YAW_DEG,
+        f(ratio("mae_yaw_deg", "mae_yaw_deg_filtered"), 2)
+    );
+    for (label, key, paper_v) in [
+        (
+            "σ at the centre of the range, x (mm)",
+            "sigma_x_mm_centre",
+            Some(paper::SIGMA_CENTRE.0),
+        ),
+        (
+            "σ at the ends of the range, x (mm)",
+            "sigma_x_mm_ends",
+            Some(paper::SIGMA_EXTREMES.0),
+        ),
+        (
+            "σ at the centre of the range, yaw (deg)",
+            "sigma_yaw_deg_centre",
+            Some(paper::SIGMA_CENTRE.1),
+        ),
+        (
+            "σ at the ends of the range, yaw (deg)",
+            "sigma_yaw_deg_ends",
+            Some(paper::SIGMA_EXTREMES.1),
+        ),
+        ("Gaussian NLL (nats)", "nll", None),
+        ("errors within 1σ (expected 0.68)", "coverage_1sigma", None),
+        ("errors within 2σ (expected 0.95)", "coverage_2sigma", None),
+    ] {
+        if let Some(v) = s.offline_num(key) {
+            let _ = writeln!(md, "| {label} | {} | {v:.3} |", f(paper_v, 2));
+        }
+    }
+    let _ = writeln!(
+        md,
+        "| p_MC (tuned by NLL) | {} | {:.2} |",
+        paper::P_MC,
+        s.p_mc
+    );
+    let _ = writeln!(md, "| MC samples n | {} | {} |\n", paper::N_MC, s.n_mc);
+    let _ = writeln!(
+        md,
+        "Plots: [`offline/`](offline/), tuning curve in [`tune/`](tune/).\n"
+    );
+
+    let _ = writeln!(md, "## Closed-loop servoing (paper Figs. 7–8)\n");
+    let _ = writeln!(
+        md,
+        "| shape | filter | MAE (mm) | MSE (mm²) | S100 (%) | paper S100 | mean / max contour dist. (mm) | coverage | status | steps | step (ms) |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &s.servo {
+        let paper_mae = if r.shape == "disk" {
+            let (raw, filt) = paper::DISK_MAE_MM;
+            Some(if r.filter == "kalman" { filt } else { raw })
+        } else {
+            None
+        };
+        let paper_s100 = if r.shape == "disk" {
+            let (raw, filt) = paper::DISK_S100;
+            Some(if r.filter == "kalman" { filt } else { raw })
+        } else {
+            None
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {}{} | {} | {} | {} | {} / {} | {} | {} | {} | {} |",
+            r.shape,
+            r.filter,
+            f(r.num("mae_mm"), 3),
+            paper_mae
+                .map(|p| format!(" (paper {p})"))
+                .unwrap_or_default(),
+            f(r.num("mse_mm2"), 3),
+            f(r.num("s100_percent"), 1),
+            f(paper_s100, 0),
+            f(r.num("mean_contour_distance_mm"), 2),
+            f(r.num("max_contour_distance_mm"), 2),
+            f(r.num("coverage"), 3),
+            r.text("status"),
+            r.text("steps"),
+            f(r.num("mean_step_ms"), 1),
+        );
+    }
+    let _ = writeln!(md);
+    let mut shapes_seen: Vec<&str> = Vec::new();
+    for r in &s.servo {
+        if !shapes_seen.contains(&r.shape.as_str()) {
+            shapes_seen.push(&r.shape);
+        }
+    }
+    for sh in shapes_seen {
+        let name = run_name(sh, "trajectories");
+        let _ = writeln!(md, "![{sh}]({name}.png)\n");
+    }
+
+    let _ = writeln!(md, "## Speed (this machine)\n");
+    let _ = writeln!(md, "| quantity | paper | ours |\n|---|---|---|");
+    let _ = writeln!(
+        md,
+        "| deterministic prediction, batch 1 (ms) | {} (GPU) | {:.2} |",
+        paper::DET_LATENCY_MS,
+        s.latency.deterministic_ms
+    );
+    let _ = writeln!(
+        md,
+        "| probabilistic prediction (ADF + {} MC), batch 1 (ms) | {} (GPU) | {:.2} |",
+        s.n_mc,
+        paper::PROB_LATENCY_MS,
+        s.latency.probabilistic_ms
+    );
+    let _ = writeln!(
+        md,
+        "| probabilistic / deterministic | {:.1} | {:.2} |",
+        paper::PROB_LATENCY_MS / paper::DET_LATENCY_MS,
+        s.latency.ratio
+    );
+    let _ = writeln!(md, "\nMedians over {} images.\n", s.latency.images);
+    let _ = writeln!(md, "| stage | seconds |\n|---|---|");
+    for (name, secs) in &s.stage_seconds {
+        let _ = writeln!(md, "| {name} | {secs:.1} |");
+    }
+    let _ = writeln!(md, "| **total** | {:.1} |", s.total_seconds);
+    md
+}
