@@ -14,9 +14,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut sensor = TactileSensor::new(&cfg.sensor, shape.clone())?;
     let pins = cfg.sensor.pin_count() as f64;
     let edges: Vec<f64> = (0..=10).map(|k| -5.0 + k as f64).collect();
-    let mut sum = vec![0.0; 10];
-    let mut sq = vec![0.0; 10];
-    let mut count = vec![0usize; 10];
+    let mut sum = [0.0; 10];
+    let mut sq = [0.0; 10];
+    let mut count = [0usize; 10];
     let mut cap_hits = 0;
     for i in 0..n {
         let plan = plan_sample(shape.as_ref(), &cfg.dataset, 1, i);
