@@ -3,8 +3,8 @@
 //! noise of known variance, reported as the measurement variance).
 
 use controller::{
-    run_servo, EstimateError, Limiter, LimiterConfig, Measurement, PoseEstimator, Robot,
-    RobotError, ServoConfig, ServoError, ServoStatus,
+    run_servo, run_servo_with, EstimateError, Limiter, LimiterConfig, Measurement, PoseEstimator,
+    Robot, RobotError, ServoConfig, ServoError, ServoStatus,
 };
 use image::GrayImage;
 use rand::SeedableRng;
@@ -327,4 +327,26 @@ fn bad_config_is_reported_not_run() {
     assert_eq!(out.status, ServoStatus::Failed);
     assert!(matches!(out.error, Some(ServoError::Config(_))));
     assert_eq!(robot.moves, 0);
+}
+
+#[test]
+fn on_step_sees_every_record_once_with_its_latency() {
+    let truth: Truth = Rc::default();
+    let c = disk();
+    let mut robot = KinematicRobot::new(c.clone(), truth.clone());
+    let mut est = Oracle::new(truth, 0.1, 1.0, 8);
+    let cfg = ServoConfig {
+        max_steps: 30,
+        ..ServoConfig::default()
+    };
+    let mut seen = Vec::new();
+    let out = run_servo_with(&mut robot, &mut est, c.as_ref(), &cfg, &mut |r| {
+        seen.push((r.step, r.step_ms))
+    });
+    assert_eq!(seen.len(), out.records.len());
+    for (i, (step, ms)) in seen.iter().enumerate() {
+        assert_eq!(*step, i);
+        assert!(*ms >= 0.0 && ms.is_finite());
+        assert_eq!(out.records[i].step_ms, *ms);
+    }
 }
