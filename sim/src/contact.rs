@@ -125,3 +125,56 @@ pub fn move_base(world: &mut SimWorld, to: Pose2) {
     }
     world.base = to;
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::SensorConfig;
+    use shapes::{Contour, EdgePose};
+    use std::sync::Arc;
+
+    /// The signed-distance cache must be transparent: after many small base motions the
+    /// indentation and push of every pin equal those computed from scratch at the final pose.
+    #[test]
+    fn cached_contact_field_equals_a_fresh_one() {
+        let object: Arc<dyn Contour> = shapes::builtin("clover").expect("clover");
+        let b = object.point_at(30.0);
+        let start = Pose2::from_edge(&b, EdgePose::new(-2.0, 10.0));
+        let mut w = SimWorld::new(SensorConfig::default(), object.clone(), start);
+        w.depth_mm = 3.0;
+        update_contact(&mut w);
+        let mut pose = start;
+        for k in 0..40 {
+            pose = pose.compose(&Pose2::new(0.05 * (k % 3) as f64, 0.2, 0.3));
+            move_base(&mut w, pose);
+            update_contact(&mut w);
+        }
+        let mut fresh = SimWorld::new(SensorConfig::default(), object, pose);
+        fresh.depth_mm = 3.0;
+        update_contact(&mut fresh);
+        let queried = w.contact.iter().filter(|c| c.cached_sd.is_some()).count();
+        assert!(queried > 20);
+        for (a, f) in w.contact.iter().zip(&fresh.contact) {
+            assert_eq!(a.indentation_mm, f.indentation_mm);
+            assert!(
+                (a.push - f.push).norm() < 1e-12,
+                "{:?} vs {:?}",
+                a.push,
+                f.push
+            );
+        }
+    }
+
+    #[test]
+    fn edge_weight_is_a_smoothstep_across_the_band() {
+        assert_eq!(edge_weight(-0.5, 1.0), (1.0, 0.0));
+        assert_eq!(edge_weight(0.5, 1.0), (0.0, 0.0));
+        let (g, dg) = edge_weight(0.0, 1.0);
+        assert!((g - 0.5).abs() < 1e-12 && (dg + 1.5).abs() < 1e-12);
+        let (d, dd) = dome_indentation(0.0, 3.0, 20.0);
+        assert!((d - 3.0).abs() < 1e-12 && dd == 0.0);
+        // Contact radius sqrt(R² − (R − h)²) ≈ 10.54 mm for R = 20, h = 3.
+        assert!(dome_indentation(10.5, 3.0, 20.0).0 > 0.0);
+        assert_eq!(dome_indentation(10.6, 3.0, 20.0).0, 0.0);
+    }
+}

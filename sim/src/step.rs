@@ -78,7 +78,7 @@ pub fn step(world: &mut SimWorld) -> Result<(), SimError> {
     for (h, f) in world.handles.iter().zip(force.iter()) {
         let b = &mut world.bodies[*h];
         b.reset_forces(false);
-        b.add_force(Vector::new(f.x as f32, f.y as f32), true);
+        b.add_force(Vector::new(f.x as f32, f.y as f32), false);
     }
     world.pipeline.step(
         Vector::ZERO,
