@@ -86,9 +86,11 @@ pub fn open_robot(spec: &BackendSpec) -> Result<OpenedRobot, BackendError> {
 
 #[cfg(feature = "hardware")]
 fn open_abb(addr: &str, config: Option<&std::path::Path>) -> Result<OpenedRobot, BackendError> {
-    let robot = crate::hardware::open_abb_robot(addr, config)
+    // The truth cell is filled only by the loopback emulator (a real arm has no true pose),
+    // so `--estimator oracle` works against the emulator and fails clearly on hardware.
+    let (robot, truth) = crate::hardware::open_abb_robot_with_truth(addr, config)
         .map_err(|e| BackendError::Hardware(format!("{e:#}")))?;
-    Ok(OpenedRobot { robot, truth: None })
+    Ok(OpenedRobot { robot, truth })
 }
 
 #[cfg(not(feature = "hardware"))]
