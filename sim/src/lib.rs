@@ -23,6 +23,24 @@
 //!   kinetic energy is below a tolerance or a step cap ([`SettleReport::hit_cap`] says which);
 //!   slides are sub-stepped so stick-slip can develop. No wall clock, no global RNG: image
 //!   noise is seeded per image.
+//!
+//! What is simplified, and why:
+//! - The skin is a 2D spring network in the image plane (no out-of-plane dynamics, no dome
+//!   curvature in the projection: pins sit on a flat hex grid). The camera sees in-plane pin
+//!   motion and apparent size, and that is what the estimator learns from.
+//! - The contact is a field, not contact mechanics: the indentation is geometric (dome depth
+//!   over the object region), evaluated at each pin's rest anchor rather than its displaced
+//!   position (displacements < 1 mm against a ≈ 10 mm contact radius), the normal load is
+//!   linear in it, and the in-plane push is its slope, with the edge part averaged over a
+//!   window of ±`contact.push_window_mm` across the edge so the 2.8 mm lattice samples the
+//!   1 mm edge band evenly (without it the field aliased badly under yaw).
+//! - Friction is one elastoplastic stick point per pin (a spring-slider: one μ, no separate
+//!   static and kinetic coefficients, no rate dependence).
+//! - Time is fictional: pin mass, step and damping are relaxation parameters chosen so every
+//!   lattice mode decays by half per step; slide sub-steps are relaxed for at most
+//!   `settle.substep_max_steps` steps each, then fully settled at the end.
+//! - The dataset generator skips the relaxation after the lift: the next sample's `place`
+//!   resets the pins, so it could not change any output.
 
 pub mod config;
 pub mod contact;
