@@ -4,7 +4,7 @@
 //!
 //! Why it is built this way:
 //! - **Data, steps, pixels apart** (after rapier and tacto): [`SimWorld`] is plain data (the
-//!   rapier sets, the pin lattice, per-pin contact state, the object); [`step`]/[`settle`]
+//!   rapier sets, the pin lattice, per-pin contact state, the object); [`step()`]/[`settle()`]
 //!   advance it; [`render`] reads pins and returns an image. [`TactileSensor`] is the thin API
 //!   the servo loop and the data generator drive: place, press, slide, lift, render.
 //! - **Physics where it matters, cheap where it does not**: each of the 127 pins is a rapier

@@ -1,6 +1,6 @@
 //! The simulated world as plain data: the rapier sets holding one dynamic body per pin, the
 //! pin lattice, the per-pin contact state and the object. Nothing here advances time; that is
-//! [`crate::step`]. Nothing here draws; that is [`crate::render`].
+//! [`crate::step()`]. Nothing here draws; that is [`crate::render`] (module).
 //!
 //! Frame: the world is simulated in the **sensor base's frame** (mm). The base is kinematic:
 //! it moves where it is told, and carrying the pins' rest anchors with it is the same as
