@@ -73,6 +73,70 @@ pub fn relu_moments(m: f64, v: f64, floor: f64) -> (f64, f64) {
     (e1.max(0.0), (e2 - e1 * e1).max(floor))
 }
 
+/// e^x for x ≤ 0 (clamped below at −80), branch-free so loops over it vectorise:
+/// 2^n · 2^f with n = round(x·log2 e), |f| ≤ ½ and a degree-6 Taylor polynomial for 2^f
+/// (relative error < 2e-7).
+#[inline(always)]
+fn exp_neg_f32(x: f32) -> f32 {
+    let y = (x * std::f32::consts::LOG2_E).max(-115.0);
+    let n = y.round();
+    let f = y - n;
+    const C: [f32; 6] = [
+        std::f32::consts::LN_2,
+        0.240_226_5,
+        0.055_504_11,
+        0.009_618_129,
+        0.001_333_355_8,
+        0.000_154_035_3,
+    ];
+    let p = 1.0 + f * (C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * C[5])))));
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    p * scale
+}
+
+/// Fast f32 version of [`relu_moments`] for the network's hot loop. Branch-free (selects
+/// only, so the loop vectorises): one exponential per element, Φ by Zelen & Severo's
+/// polynomial in φ (Abramowitz & Stegun 26.2.17, |error| < 7.5e-8), and the exact limits
+/// where |μ/σ| > 9 (Φ(−9) ≈ 1e-19) or σ = 0. The variance is computed in units of σ² as
+/// `σ²·[(1+α²)Φ + αφ − (αΦ + φ)²]`.
+#[inline(always)]
+pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
+    let v = v.max(0.0);
+    let s = v.sqrt().max(1e-30);
+    let a_raw = m / s;
+    let a = a_raw.clamp(-9.0, 9.0);
+    let pdf = 0.398_942_3 * exp_neg_f32(-0.5 * a * a);
+    let z = a.abs();
+    let t = 1.0 / (1.0 + 0.231_641_9 * z);
+    let poly = t
+        * (0.319_381_53
+            + t * (-0.356_563_78 + t * (1.781_477_9 + t * (-1.821_256 + t * 1.330_274_4))));
+    let upper = pdf * poly; // 1 − Φ(|a|)
+    let cdf = if a >= 0.0 { 1.0 - upper } else { upper };
+    let e1n = a * cdf + pdf; // E[ReLU]/σ
+    let e2n = (1.0 + a * a) * cdf + a * pdf; // E[ReLU²]/σ²
+    let mean = (s * e1n).max(0.0);
+    let var = v * (e2n - e1n * e1n);
+    // Limits: far above zero ReLU is the identity, far below it is 0.
+    let above = a_raw > 9.0;
+    let below = a_raw < -9.0;
+    let mean = if above {
+        m
+    } else if below {
+        0.0
+    } else {
+        mean
+    };
+    let var = if above {
+        v
+    } else if below {
+        0.0
+    } else {
+        var
+    };
+    (mean, var.max(floor))
+}
+
 /// Mean and variance of max(X1, X2) for independent Gaussians (Clark 1961).
 pub fn max_moments(m1: f64, v1: f64, m2: f64, v2: f64) -> (f64, f64) {
     let theta2 = v1.max(0.0) + v2.max(0.0);
@@ -99,10 +163,22 @@ fn to_vecs(g: &Gaussian) -> Result<(Vec<f32>, Vec<f32>)> {
 /// ADF ReLU.
 pub fn relu(g: &Gaussian, floor: f64) -> Result<Gaussian> {
     let (mut m, mut v) = to_vecs(g)?;
-    for (mi, vi) in m.iter_mut().zip(v.iter_mut()) {
-        let (a, b) = relu_moments(*mi as f64, *vi as f64, floor);
-        *mi = a as f32;
-        *vi = b as f32;
+    let floor = floor as f32;
+    let run = |m: &mut [f32], v: &mut [f32]| {
+        for (mi, vi) in m.iter_mut().zip(v.iter_mut()) {
+            let (a, b) = relu_moments_f32(*mi, *vi, floor);
+            *mi = a;
+            *vi = b;
+        }
+    };
+    // Two halves on the rayon pool when there is enough work to pay for the hand-off.
+    if m.len() >= 8192 {
+        let h = m.len() / 2;
+        let (m1, m2) = m.split_at_mut(h);
+        let (v1, v2) = v.split_at_mut(h);
+        rayon::join(|| run(m1, v1), || run(m2, v2));
+    } else {
+        run(&mut m, &mut v);
     }
     let shape = g.mean.shape().clone();
     let dev = g.mean.device();

@@ -35,9 +35,29 @@ impl Geometry {
         self.b * ho * wo
     }
 
-    /// Visit every (column-matrix index, image index) pair that is inside the image.
+    /// For output column index `ox` in `0..wo`, the range where the input column
+    /// `ox·stride + kx − pad` lies inside `0..w`.
     #[inline]
-    fn for_each(&self, mut f: impl FnMut(usize, usize)) {
+    fn valid_ox(&self, kx: usize, wo: usize) -> (usize, usize) {
+        let lo = if kx >= self.pad {
+            0
+        } else {
+            (self.pad - kx).div_ceil(self.stride)
+        };
+        let hi = if self.w + self.pad <= kx {
+            0
+        } else {
+            ((self.w - 1 + self.pad - kx) / self.stride + 1).min(wo)
+        };
+        (lo, hi.max(lo))
+    }
+
+    /// Walk the column matrix row by row; for every (row, image, output row) inside the
+    /// image call `f(dst_offset, src_offset, ox_lo, ox_hi)`: destination entries
+    /// `dst_offset + ox` map to source entries `src_offset + ox·stride` for ox in lo..hi
+    /// (`src_offset` may be "negative" by up to `pad`, so it is returned as `isize`).
+    #[inline]
+    fn for_each_run(&self, mut f: impl FnMut(usize, isize, usize, usize)) {
         let (ho, wo) = self.out_hw();
         let l = ho * wo;
         let ncols = self.b * l;
@@ -45,6 +65,10 @@ impl Geometry {
             for ky in 0..self.k {
                 for kx in 0..self.k {
                     let row = (ci * self.k + ky) * self.k + kx;
+                    let (lo, hi) = self.valid_ox(kx, wo);
+                    if lo >= hi {
+                        continue;
+                    }
                     for b in 0..self.b {
                         let img = (b * self.c + ci) * self.h * self.w;
                         for oy in 0..ho {
@@ -52,14 +76,9 @@ impl Geometry {
                             if iy < 0 || iy >= self.h as isize {
                                 continue;
                             }
-                            let src_row = img + iy as usize * self.w;
-                            let dst_row = row * ncols + b * l + oy * wo;
-                            for ox in 0..wo {
-                                let ix = (ox * self.stride + kx) as isize - self.pad as isize;
-                                if ix >= 0 && ix < self.w as isize {
-                                    f(dst_row + ox, src_row + ix as usize);
-                                }
-                            }
+                            let src = img as isize + iy * self.w as isize + kx as isize
+                                - self.pad as isize;
+                            f(row * ncols + b * l + oy * wo, src, lo, hi);
                         }
                     }
                 }
@@ -86,7 +105,18 @@ impl CustomOp1 for Im2Col {
         let g = self.0;
         let x = slice(s, l)?;
         let mut out = vec![0f32; g.rows() * g.cols()];
-        g.for_each(|d, s| out[d] = x[s]);
+        let st = g.stride;
+        g.for_each_run(|d, s, lo, hi| {
+            let s0 = (s + (lo * st) as isize) as usize;
+            let dst = &mut out[d + lo..d + hi];
+            if st == 1 {
+                dst.copy_from_slice(&x[s0..s0 + (hi - lo)]);
+            } else {
+                for (o, v) in dst.iter_mut().zip(x[s0..].iter().step_by(st)) {
+                    *o = *v;
+                }
+            }
+        });
         Ok((CpuStorage::F32(out), Shape::from((g.rows(), g.cols()))))
     }
     fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
@@ -104,7 +134,20 @@ impl CustomOp1 for Col2Im {
         let g = self.0;
         let cols = slice(s, l)?;
         let mut out = vec![0f32; g.b * g.c * g.h * g.w];
-        g.for_each(|d, s| out[s] += cols[d]);
+        let st = g.stride;
+        g.for_each_run(|d, s, lo, hi| {
+            let s0 = (s + (lo * st) as isize) as usize;
+            let src = &cols[d + lo..d + hi];
+            if st == 1 {
+                for (o, v) in out[s0..s0 + (hi - lo)].iter_mut().zip(src) {
+                    *o += *v;
+                }
+            } else {
+                for (o, v) in out[s0..].iter_mut().step_by(st).zip(src) {
+                    *o += *v;
+                }
+            }
+        });
         Ok((CpuStorage::F32(out), Shape::from((g.b, g.c, g.h, g.w))))
     }
 }

@@ -45,13 +45,26 @@ impl FConv {
         })
     }
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(x.conv2d(&self.w, self.pad, self.stride, 1, 1)?
-            .broadcast_add(&self.b)?)
+        Ok(crate::conv::conv2d(x, &self.w, self.stride, self.pad)?.broadcast_add(&self.b)?)
     }
+    /// The mean and variance convolutions are independent: they run concurrently on the
+    /// rayon pool (at batch 1 each is too small for gemm to use two threads by itself).
     fn adf(&self, g: &Gaussian) -> Result<Gaussian> {
-        let mean = self.fwd(&g.mean)?;
-        let var = g.var.conv2d(&self.w2, self.pad, self.stride, 1, 1)?;
-        Ok(Gaussian { mean, var })
+        let (mean, var) = rayon::join(
+            || self.fwd(&g.mean),
+            || -> Result<Tensor> {
+                Ok(crate::conv::conv2d(
+                    &g.var,
+                    &self.w2,
+                    self.stride,
+                    self.pad,
+                )?)
+            },
+        );
+        Ok(Gaussian {
+            mean: mean?,
+            var: var?,
+        })
     }
 }
 
@@ -291,27 +304,49 @@ impl FusedNet {
         let mut var = [0.0f64; 2];
         for j in 0..2 {
             let w = &self.fc2_host.w[j * h..(j + 1) * h];
-            let (mut sm, mut sv) = (0f32, 0f32);
-            match mask {
-                Some(mk) => {
-                    for i in 0..h {
-                        let wm = w[i] * mk[i];
-                        sm += wm * hm[i];
-                        sv += wm * wm * hv[i];
-                    }
-                }
-                None => {
-                    for i in 0..h {
-                        sm += w[i] * hm[i];
-                        sv += w[i] * w[i] * hv[i];
-                    }
-                }
-            }
+            let (sm, sv) = match mask {
+                Some(mk) => dot2(w, hm, hv, Some(mk)),
+                None => dot2(w, hm, hv, None),
+            };
             mean[j] += sm as f64;
             var[j] = (sv as f64).max(self.adf_cfg.var_floor);
         }
         (mean, var)
     }
+}
+
+/// `(Σ wᵢmᵢμᵢ, Σ (wᵢmᵢ)²σᵢ²)` with eight partial sums (so the loop vectorises).
+#[inline]
+fn dot2(w: &[f32], hm: &[f32], hv: &[f32], mask: Option<&[f32]>) -> (f32, f32) {
+    let mut am = [0f32; 8];
+    let mut av = [0f32; 8];
+    let n8 = w.len() / 8 * 8;
+    match mask {
+        Some(mk) => {
+            for i in (0..n8).step_by(8) {
+                for l in 0..8 {
+                    let wm = w[i + l] * mk[i + l];
+                    am[l] += wm * hm[i + l];
+                    av[l] += wm * wm * hv[i + l];
+                }
+            }
+        }
+        None => {
+            for i in (0..n8).step_by(8) {
+                for l in 0..8 {
+                    am[l] += w[i + l] * hm[i + l];
+                    av[l] += w[i + l] * w[i + l] * hv[i + l];
+                }
+            }
+        }
+    }
+    let (mut sm, mut sv) = (am.iter().sum::<f32>(), av.iter().sum::<f32>());
+    for i in n8..w.len() {
+        let wm = w[i] * mask.map_or(1.0, |m| m[i]);
+        sm += wm * hm[i];
+        sv += wm * wm * hv[i];
+    }
+    (sm, sv)
 }
 
 /// Convert images to the network input `[B, 1, 128, 128]` (pixel/255). Each image must be

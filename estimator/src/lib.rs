@@ -36,5 +36,5 @@ pub use config::{
 pub use data::{Dataset, Sample, Split};
 pub use error::{EstimatorError, Result};
 pub use model::{Model, ModelInfo, PosePrediction, TunedMc, UncertainPredictor};
-pub use train::{train, EpochLog, TrainConfig, TrainProgress, TrainReport};
+pub use train::{train, EpochLog, LrSchedule, TrainConfig, TrainProgress, TrainReport};
 pub use tune::{tune, TuneRow, TuneSpec};

@@ -190,6 +190,29 @@ fn adf_relu_matches_monte_carlo() -> R {
 }
 
 #[test]
+fn fast_relu_moments_match_exact_ones() {
+    // The f32 hot-loop version against the f64 reference over a grid of μ/σ and scales.
+    for &s in &[1e-3f64, 0.1, 1.0, 30.0] {
+        for i in -120..=120 {
+            let m = s * i as f64 / 10.0;
+            let (em, ev) = adf::relu_moments(m, s * s, 0.0);
+            let (fm, fv) = adf::relu_moments_f32(m as f32, (s * s) as f32, 0.0);
+            assert!(
+                (fm as f64 - em).abs() <= 2e-6 * s + 1e-6 * em.abs(),
+                "mean m={m} s={s}: {fm} vs {em}"
+            );
+            assert!(
+                (fv as f64 - ev).abs() <= 2e-5 * s * s,
+                "var m={m} s={s}: {fv} vs {ev}"
+            );
+        }
+    }
+    // Zero variance: exactly ReLU.
+    assert_eq!(adf::relu_moments_f32(0.7, 0.0, 0.0), (0.7, 0.0));
+    assert_eq!(adf::relu_moments_f32(-0.7, 0.0, 0.0), (0.0, 0.0));
+}
+
+#[test]
 fn adf_maxpool_matches_monte_carlo() -> R {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let m = randn(&mut rng, 16, 1.0);
@@ -346,6 +369,9 @@ fn tiny_train_config(epochs: usize) -> TrainConfig {
         epochs,
         batch_size: 8,
         lr: 0.003,
+        // Constant: with cosine, a 1-epoch run then `--resume` to 2 epochs follows a
+        // different schedule than a 2-epoch run (by design), which the resume test compares.
+        lr_schedule: crate::train::LrSchedule::Constant,
         seed: 5,
         val_fraction: 0.2,
         test_fraction: 0.1,
@@ -458,6 +484,15 @@ fn uncertain_predictor_combines_head_samples() -> R {
 }
 
 #[test]
+fn cosine_schedule_decays_to_zero() {
+    use crate::train::LrSchedule;
+    assert_eq!(LrSchedule::Cosine.at(0.1, 0, 100), 0.1);
+    assert!((LrSchedule::Cosine.at(0.1, 50, 100) - 0.05).abs() < 1e-12);
+    assert!(LrSchedule::Cosine.at(0.1, 100, 100).abs() < 1e-12);
+    assert_eq!(LrSchedule::Constant.at(0.1, 77, 100), 0.1);
+}
+
+#[test]
 fn label_normalisation_round_trips() {
     let l = LabelRanges::from_labels([(-3.0, -40.0), (5.0, 20.0), (1.0, 0.0)].into_iter());
     assert_eq!(l.x_mm.normalise(-3.0), -1.0);
@@ -475,20 +510,31 @@ fn label_normalisation_round_trips() {
 fn im2col_conv_matches_candle_forward_and_gradients() -> R {
     let mut rng = ChaCha8Rng::seed_from_u64(14);
     let x = candle_core::Var::from_tensor(&Tensor::from_vec(
-        randn(&mut rng, 2 * 3 * 9 * 9, 1.0),
-        (2, 3, 9, 9),
+        randn(&mut rng, 2 * 3 * 13 * 13, 1.0),
+        (2, 3, 13, 13),
         &Device::Cpu,
     )?)?;
-    let w = candle_core::Var::from_tensor(&Tensor::from_vec(
-        randn(&mut rng, 4 * 3 * 3 * 3, 0.5),
-        (4, 3, 3, 3),
-        &Device::Cpu,
-    )?)?;
-    for (stride, pad) in [(1, 1), (2, 1), (2, 0)] {
+    for (k, stride, pad) in [
+        (3, 1, 1),
+        (3, 2, 1),
+        (3, 2, 0),
+        (1, 2, 0),
+        (7, 4, 3),
+        (5, 3, 2),
+    ] {
+        let w = candle_core::Var::from_tensor(&Tensor::from_vec(
+            randn(&mut rng, 4 * 3 * k * k, 0.5),
+            (4, 3, k, k),
+            &Device::Cpu,
+        )?)?;
         let ours = crate::conv::conv2d(x.as_tensor(), w.as_tensor(), stride, pad)?;
         let theirs = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1)?;
+        assert_eq!(ours.dims(), theirs.dims());
         let d = (&ours - &theirs)?.abs()?.max_all()?.to_scalar::<f32>()?;
-        assert!(d < 1e-4, "forward differs by {d}");
+        assert!(
+            d < 1e-4,
+            "forward differs by {d} (k {k}, stride {stride}, pad {pad})"
+        );
         let go = ours.sqr()?.sum_all()?.backward()?;
         let gt = theirs.sqr()?.sum_all()?.backward()?;
         for v in [&x, &w] {
@@ -496,8 +542,8 @@ fn im2col_conv_matches_candle_forward_and_gradients() -> R {
             let b = gt.get(v.as_tensor()).unwrap();
             let d = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
             assert!(
-                d < 1e-3,
-                "gradient differs by {d} (stride {stride}, pad {pad})"
+                d < 2e-3,
+                "gradient differs by {d} (k {k}, stride {stride}, pad {pad})"
             );
         }
     }

@@ -42,8 +42,12 @@ pub struct TrainConfig {
     pub epochs: usize,
     /// Minibatch size. Default 32.
     pub batch_size: usize,
-    /// Adam learning rate (paper 0.01). Default 0.01.
+    /// Adam learning rate at the start. Default 0.001: the paper's 0.01 made the first
+    /// epoch diverge (train MSE 16.6 vs 0.64 at 0.001 on a 2k-sample dataset) and ended 2×
+    /// worse after 5 epochs; `--lr 0.01` restores it.
     pub lr: f64,
+    /// Learning-rate schedule over all steps of `epochs`. Default cosine.
+    pub lr_schedule: LrSchedule,
     /// Coupled L2 weight decay (PyTorch Adam semantics; paper 0.001). Default 0.001.
     pub weight_decay: f64,
     /// Adam β1. Default 0.9.
@@ -67,7 +71,8 @@ impl Default for TrainConfig {
             adf: AdfConfig::default(),
             epochs: 5,
             batch_size: 32,
-            lr: 0.01,
+            lr: 0.001,
+            lr_schedule: LrSchedule::Cosine,
             weight_decay: 0.001,
             beta1: 0.9,
             beta2: 0.999,
@@ -117,6 +122,29 @@ impl TrainConfig {
             return Err(EstimatorError::invalid("eps", self.eps, "must be > 0"));
         }
         Ok(())
+    }
+}
+
+/// How the learning rate evolves over the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// `lr` throughout (the paper).
+    Constant,
+    /// `lr · ½(1 + cos(π·t/T))` over the T steps of all epochs (reaches 0 at the end).
+    Cosine,
+}
+
+impl LrSchedule {
+    /// Learning rate at step `t` (0-based) of `total`.
+    pub fn at(self, lr: f64, t: usize, total: usize) -> f64 {
+        match self {
+            LrSchedule::Constant => lr,
+            LrSchedule::Cosine => {
+                let x = (t as f64 / total.max(1) as f64).min(1.0);
+                lr * 0.5 * (1.0 + (std::f64::consts::PI * x).cos())
+            }
+        }
     }
 }
 
@@ -182,7 +210,7 @@ impl Adam {
         Ok(Adam { vars, m, v, t: 0 })
     }
 
-    fn step(&mut self, grads: &GradStore, c: &TrainConfig) -> Result<()> {
+    fn step(&mut self, grads: &GradStore, c: &TrainConfig, lr: f64) -> Result<()> {
         self.t += 1;
         let bc1 = 1.0 - c.beta1.powi(self.t as i32);
         let bc2 = 1.0 - c.beta2.powi(self.t as i32);
@@ -190,17 +218,20 @@ impl Adam {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let theta = var.as_tensor();
+            // Detached: the gradients carry backprop history (they were computed from
+            // tracked tensors), and a moment that kept it would chain every step's graph.
+            let theta = var.as_detached_tensor();
+            let g = g.detach();
             let g = if c.weight_decay > 0.0 {
-                (g + (theta * c.weight_decay)?)?
+                (g + (&theta * c.weight_decay)?)?
             } else {
-                g.clone()
+                g
             };
             let m = ((&self.m[i] * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
             let v = ((&self.v[i] * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
             let denom = ((&v / bc2)?.sqrt()? + c.eps)?;
-            let upd = ((&m / bc1)?.div(&denom)? * c.lr)?;
-            var.set(&(theta - upd)?)?;
+            let upd = ((&m / bc1)?.div(&denom)? * lr)?;
+            var.set(&(&theta - upd)?)?;
             self.m[i] = m;
             self.v[i] = v;
         }
@@ -298,7 +329,9 @@ pub(crate) fn evaluate_loss(
 
 /// Train on `ds`, writing the model folder `out` (see [`crate::model`] for its files).
 /// With `resume`, continue from `out/last.safetensors` (the config must equal the saved one,
-/// except that `epochs` may grow). `progress` is called after every minibatch.
+/// except that `epochs` may grow; with the cosine schedule a changed `epochs` re-times the
+/// remaining decay, so only a resume with unchanged `epochs` is bit-identical to an
+/// uninterrupted run). `progress` is called after every minibatch.
 pub fn train(
     ds: &Dataset,
     config: &TrainConfig,
@@ -379,6 +412,9 @@ pub fn train(
 
     let bs = config.batch_size;
     let batches = train_idx.len().div_ceil(bs);
+    // Steps per epoch (a final batch of one sample is skipped).
+    let steps_per_epoch = train_idx.len() / bs + usize::from(train_idx.len() % bs >= 2);
+    let total_steps = steps_per_epoch * config.epochs;
     for epoch in start..config.epochs {
         let t0 = Instant::now();
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
@@ -410,7 +446,8 @@ pub fn train(
                 )));
             }
             let grads = loss.backward()?;
-            adam.step(&grads, config)?;
+            let lr = config.lr_schedule.at(config.lr, adam.t, total_steps);
+            adam.step(&grads, config, lr)?;
             loss_sum += lv * chunk.len() as f64;
             seen += chunk.len();
             progress(TrainProgress {
@@ -529,7 +566,7 @@ pub fn training_throughput(config: &NetConfig, batch_size: usize, steps: usize) 
         let pred = net.forward_t(&x, true, Some(&mut ctx))?;
         let loss = (pred - &y)?.sqr()?.mean_all()?;
         let grads = loss.backward()?;
-        adam.step(&grads, &tc)
+        adam.step(&grads, &tc, tc.lr)
     };
     run(&mut adam, &mut rng)?; // warm-up
     let t0 = Instant::now();
