@@ -78,9 +78,11 @@ pub fn relu_moments(m: f64, v: f64, floor: f64) -> (f64, f64) {
 /// (relative error < 2e-7).
 #[inline(always)]
 fn exp_neg_f32(x: f32) -> f32 {
-    let y = (x * std::f32::consts::LOG2_E).max(-115.0);
-    let n = y.round();
-    let f = y - n;
+    let y = (x * std::f32::consts::LOG2_E).clamp(-115.0, 0.0);
+    // Round to nearest for y ≤ 0 without `roundf` (a libm call on baseline x86-64, which
+    // would stop the loop from vectorising): truncation of y − ½ rounds toward zero.
+    let ni = (y - 0.5) as i32;
+    let f = y - ni as f32;
     const C: [f32; 6] = [
         std::f32::consts::LN_2,
         0.240_226_5,
@@ -90,7 +92,7 @@ fn exp_neg_f32(x: f32) -> f32 {
         0.000_154_035_3,
     ];
     let p = 1.0 + f * (C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * C[5])))));
-    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    let scale = f32::from_bits(((ni + 127) as u32) << 23);
     p * scale
 }
 

@@ -48,6 +48,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    // candle's matmuls size themselves from RAYON_NUM_THREADS, not from the current pool.
+    std::env::set_var("RAYON_NUM_THREADS", args.threads.max(1).to_string());
     crate::commands::train::quiet_candle_threads();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.max(1))

@@ -170,8 +170,16 @@ pub fn run(args: Args) -> Result<()> {
 /// `CANDLE_NUM_THREADS`); on the shared 2-core machine the spinning cost more than it saved
 /// (training 2–3× slower under load). Unless the user set `CANDLE_NUM_THREADS`, use 1; the
 /// matmuls still run on the rayon pool. Call before the first tensor operation.
+///
+/// Also pins `RAYON_NUM_THREADS` (to the available parallelism) when unset: candle asks for
+/// its thread count on every matmul and, without the variable, re-reads /proc/cpuinfo each
+/// time (≈ 18 % of a batch-1 forward pass in a profile).
 pub fn quiet_candle_threads() {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        std::env::set_var("RAYON_NUM_THREADS", n.to_string());
     }
 }

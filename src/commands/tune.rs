@@ -19,8 +19,10 @@ pub struct Args {
     /// The dataset the model was trained on (its validation split is used).
     #[arg(long)]
     pub data: PathBuf,
-    /// p_MC values: START:STOP:STEP (inclusive) or a comma list.
-    #[arg(long, default_value = "0.0:0.5:0.01")]
+    /// p_MC values: START:STOP:STEP (inclusive) or a comma list. The default reaches past
+    /// the paper's 0–0.5 because head-only dropout over 8192 hidden units needs a high rate
+    /// before its spread matches the errors (measured optimum ≈ 0.85 on a 10k dataset).
+    #[arg(long, default_value = "0.0:0.95:0.01")]
     pub p: String,
     /// MC samples per prediction.
     #[arg(long, default_value_t = 13)]
@@ -110,6 +112,10 @@ pub fn run(args: Args) -> Result<()> {
     }
     crate::fsutil::write_atomic(&args.model.join("tune.csv"), csv.as_bytes())?;
     let best = best_row(&rows).context("every p gave a non-finite NLL")?;
+    let pmax = rows.iter().map(|r| r.p).fold(f64::NEG_INFINITY, f64::max);
+    if rows.len() > 1 && best.p >= pmax {
+        eprintln!("warning: the best p_MC is the largest one swept ({pmax}); widen --p");
+    }
     plot(&rows, best.p, &args.model.join("tune.png"))?;
     let tuned = TunedMc {
         mc: McConfig::new(args.samples, best.p, args.placement)?,
@@ -177,6 +183,8 @@ where
     } else {
         (0.0, 1.0)
     };
+    // Keep the interesting part visible: NLL at p → 0 is orders of magnitude higher.
+    let hi = hi.min(lo + 4.0 * lo.abs() + 5.0);
     let pad = 0.05 * (hi - lo);
     let mut chart = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 20))
