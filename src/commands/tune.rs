@@ -202,7 +202,11 @@ where
     for (k, (name, pts)) in series.iter().enumerate() {
         let c = colours[k % 3];
         chart
-            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                // Points above the axis are left out (plotters would pin them to its top).
+                pts.iter().copied().filter(|p| p.1 <= hi + pad),
+                c.stroke_width(2),
+            ))
             .map_err(|e| anyhow::anyhow!("{e}"))?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], c));
