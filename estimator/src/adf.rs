@@ -164,30 +164,74 @@ fn to_vecs(g: &Gaussian) -> Result<(Vec<f32>, Vec<f32>)> {
 
 /// ADF ReLU.
 pub fn relu(g: &Gaussian, floor: f64) -> Result<Gaussian> {
-    let (mut m, mut v) = to_vecs(g)?;
-    let floor = floor as f32;
-    let run = |m: &mut [f32], v: &mut [f32]| {
-        for (mi, vi) in m.iter_mut().zip(v.iter_mut()) {
-            let (a, b) = relu_moments_f32(*mi, *vi, floor);
-            *mi = a;
-            *vi = b;
-        }
-    };
-    // Two halves on the rayon pool when there is enough work to pay for the hand-off.
-    if m.len() >= 8192 {
-        let h = m.len() / 2;
-        let (m1, m2) = m.split_at_mut(h);
-        let (v1, v2) = v.split_at_mut(h);
-        rayon::join(|| run(m1, v1), || run(m2, v2));
-    } else {
-        run(&mut m, &mut v);
-    }
     let shape = g.mean.shape().clone();
-    let dev = g.mean.device();
+    // One custom op reads both tensors in place and writes `[2, n]` (means, then
+    // variances); the two halves are contiguous views of it, so nothing is copied.
+    let out = g
+        .mean
+        .contiguous()?
+        .apply_op2_no_bwd(&g.var.contiguous()?, &AdfRelu(floor as f32))?;
     Ok(Gaussian {
-        mean: Tensor::from_vec(m, shape.clone(), dev)?,
-        var: Tensor::from_vec(v, shape, dev)?,
+        mean: out.narrow(0, 0, 1)?.reshape(shape.clone())?,
+        var: out.narrow(0, 1, 1)?.reshape(shape)?,
     })
+}
+
+struct AdfRelu(f32);
+
+impl candle_core::CustomOp2 for AdfRelu {
+    fn name(&self) -> &'static str {
+        "tactile-adf-relu"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+    ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let slice = |_s: &'_ candle_core::CpuStorage,
+                     l: &candle_core::Layout|
+         -> candle_core::Result<std::ops::Range<usize>> {
+            match l.contiguous_offsets() {
+                Some((a, b)) => Ok(a..b),
+                None => candle_core::bail!("adf relu: input must be contiguous"),
+            }
+        };
+        let (r1, r2) = (slice(s1, l1)?, slice(s2, l2)?);
+        let m = &s1.as_slice::<f32>()?[r1];
+        let v = &s2.as_slice::<f32>()?[r2];
+        if m.len() != v.len() {
+            candle_core::bail!("adf relu: mean and variance sizes differ");
+        }
+        let n = m.len();
+        let floor = self.0;
+        let mut out = vec![0f32; 2 * n];
+        let (om, ov) = out.split_at_mut(n);
+        let run = |m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32]| {
+            for i in 0..m.len() {
+                let (a, b) = relu_moments_f32(m[i], v[i], floor);
+                om[i] = a;
+                ov[i] = b;
+            }
+        };
+        // Two halves on the rayon pool when there is enough work to pay for the hand-off.
+        if n >= 8192 {
+            let h = n / 2;
+            let (om1, om2) = om.split_at_mut(h);
+            let (ov1, ov2) = ov.split_at_mut(h);
+            rayon::join(
+                || run(&m[..h], &v[..h], om1, ov1),
+                || run(&m[h..], &v[h..], om2, ov2),
+            );
+        } else {
+            run(m, v, om, ov);
+        }
+        Ok((
+            candle_core::CpuStorage::F32(out),
+            candle_core::Shape::from((2, n)),
+        ))
+    }
 }
 
 /// ADF 2×2 stride-2 max-pool on `[B, C, H, W]` (H, W even): max of the two rows' pairwise maxima.
