@@ -79,10 +79,12 @@ pub fn relu_moments(m: f64, v: f64, floor: f64) -> (f64, f64) {
 #[inline(always)]
 fn exp_neg_f32(x: f32) -> f32 {
     let y = (x * std::f32::consts::LOG2_E).clamp(-115.0, 0.0);
-    // Round to nearest for y ≤ 0 without `roundf` (a libm call on baseline x86-64, which
-    // would stop the loop from vectorising): truncation of y − ½ rounds toward zero.
-    let ni = (y - 0.5) as i32;
-    let f = y - ni as f32;
+    // Round to nearest with the 1.5·2²³ trick instead of `roundf` (a libm call on baseline
+    // x86-64) or an `as i32` cast (saturating, scalarised): both would stop vectorisation.
+    const MAGIC: f32 = 12_582_912.0;
+    let t = y + MAGIC;
+    let f = y - (t - MAGIC);
+    let ni = t.to_bits().wrapping_sub(MAGIC.to_bits()) as i32;
     const C: [f32; 6] = [
         std::f32::consts::LN_2,
         0.240_226_5,
