@@ -75,6 +75,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Before any tensor exists: one candle worker per op (matmuls still use rayon), and a
+    // fixed rayon size so candle does not re-read /proc/cpuinfo on every matmul.
+    commands::train::quiet_candle_threads();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

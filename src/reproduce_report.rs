@@ -331,6 +331,92 @@ fn fmt_opt(v: Option<f64>, digits: usize, unit: &str) -> String {
     }
 }
 
+/// The fidelity checks of design.md §8, each stated from this run's numbers.
+fn findings(md: &mut String, s: &Summary) {
+    let _ = writeln!(md, "## Fidelity checks (design.md §8)\n");
+    let yes = |b: bool| if b { "yes" } else { "**no**" };
+    if let (Some(x), Some(y)) = (s.offline_num("mae_x_mm"), s.offline_num("mae_yaw_deg")) {
+        let _ = writeln!(
+            md,
+            "- Raw errors in the paper's band (x 0.2–0.5 mm, yaw 2–5°): {} (x {x:.3} mm, yaw {y:.2}°).",
+            yes((0.2..=0.5).contains(&x) && (2.0..=5.0).contains(&y))
+        );
+    }
+    let sg = &s.sigma;
+    let _ = writeln!(
+        md,
+        "- Larger σ at the ends of the ranges than in the middle: x {} ({:.3} → {:.3} mm), yaw {} ({:.2} → {:.2}°).",
+        yes(sg.x_ends_mm > sg.x_centre_mm),
+        sg.x_centre_mm,
+        sg.x_ends_mm,
+        yes(sg.yaw_ends_deg > sg.yaw_centre_deg),
+        sg.yaw_centre_deg,
+        sg.yaw_ends_deg
+    );
+    for (name, raw, filt) in [
+        ("x", "mae_x_mm", "mae_x_mm_filtered"),
+        ("yaw", "mae_yaw_deg", "mae_yaw_deg_filtered"),
+    ] {
+        if let (Some(r), Some(f)) = (s.offline_num(raw), s.offline_num(filt)) {
+            let cut = 100.0 * (1.0 - f / r);
+            let _ = writeln!(
+                md,
+                "- Kalman filter cuts offline MAE about in half ({name}): {} ({cut:.0} % lower; paper {:.0} %).",
+                yes(cut >= 40.0),
+                if name == "x" {
+                    100.0 * (1.0 - paper::MAE_X_MM_FILTERED / paper::MAE_X_MM)
+                } else {
+                    100.0 * (1.0 - paper::MAE_YAW_DEG_FILTERED / paper::MAE_YAW_DEG)
+                }
+            );
+        }
+    }
+    let disk = |filter: &str| {
+        s.servo
+            .iter()
+            .find(|r| r.shape == "disk" && r.filter == filter)
+    };
+    if let (Some(raw), Some(filt)) = (disk("none"), disk("kalman")) {
+        if let (Some(m0), Some(m1)) = (raw.num("mae_mm"), filt.num("mae_mm")) {
+            let _ = writeln!(
+                md,
+                "- Disk: filtered trajectory more accurate: {} (MAE {m0:.3} → {m1:.3} mm; paper 0.24 → 0.14).",
+                yes(m1 < m0)
+            );
+        }
+        if let (Some(a), Some(b)) = (raw.num("s100_percent"), filt.num("s100_percent")) {
+            let _ = writeln!(
+                md,
+                "- Disk: filtered trajectory smoother: {} (S100 {a:.1} → {b:.1} %; paper 93 → 98 %).",
+                yes(b > a)
+            );
+        }
+    }
+    let _ = writeln!(md);
+}
+
+/// "ResNet18 family, width 8, stem 7×7/4, hidden 8192, p_tr 0.1" from model.json's `net`.
+fn describe_net(net: &serde_json::Value) -> String {
+    let g = |k: &str| {
+        net.get(k)
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| "?".into())
+    };
+    let pool = if net.get("stem_pool").and_then(|v| v.as_bool()) == Some(true) {
+        " + 2×2 pool"
+    } else {
+        ""
+    };
+    format!(
+        "ResNet18 family, base width {}, stem {k}×{k}/{}{pool}, FC hidden {}, p_tr {}",
+        g("width"),
+        g("stem_stride"),
+        g("hidden"),
+        g("p_tr"),
+        k = g("stem_kernel"),
+    )
+}
+
 /// The report as Markdown.
 pub fn markdown(s: &Summary) -> String {
     let mut md = String::new();
@@ -349,8 +435,8 @@ pub fn markdown(s: &Summary) -> String {
     );
     let _ = writeln!(
         md,
-        "Dataset: {} simulated samples on the `{}`; network: `{}`; MC dropout: n = {}, p_MC = {:.2} ({}).\n",
-        s.samples, s.config.generate.shape, s.net, s.n_mc, s.p_mc, s.placement
+        "Dataset: {} simulated samples on the `{}`; network: {}; MC dropout: n = {}, p_MC = {:.2} ({}).\n",
+        s.samples, s.config.generate.shape, describe_net(&s.net), s.n_mc, s.p_mc, s.placement
     );
 
     let _ = writeln!(md, "## Offline pose estimation (paper Fig. 4)\n");
@@ -481,6 +567,8 @@ pub fn markdown(s: &Summary) -> String {
         let name = run_name(sh, "trajectories");
         let _ = writeln!(md, "![{sh}]({name}.png)\n");
     }
+
+    findings(&mut md, s);
 
     let _ = writeln!(md, "## Speed (this machine)\n");
     let _ = writeln!(md, "| quantity | paper | ours |\n|---|---|---|");
