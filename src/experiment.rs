@@ -381,7 +381,8 @@ fn write(path: &Path, bytes: &[u8]) -> Result<(), ExperimentError> {
     write_atomic(path, bytes).map_err(|e| io_err(path, format!("{e:#}")))
 }
 
-fn toml_error(origin: &str, text: &str, e: &toml::de::Error) -> ExperimentError {
+/// A TOML parse error as one line naming the file and line (reused by `reproduce`).
+pub fn toml_error(origin: &str, text: &str, e: &toml::de::Error) -> ExperimentError {
     let line = e
         .span()
         .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);

@@ -84,7 +84,7 @@ pub struct ServoStage {
 impl ReproduceConfig {
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
         let cfg: Self =
-            toml::from_str(text).with_context(|| format!("{origin}: invalid reproduce config"))?;
+            toml::from_str(text).map_err(|e| crate::experiment::toml_error(origin, text, &e))?;
         if cfg.generate.samples == 0 {
             bail!("{origin}: generate.samples must be > 0");
         }
