@@ -392,6 +392,18 @@ fn findings(md: &mut String, s: &Summary) {
             );
         }
     }
+    for r in s.servo.iter().filter(|r| r.shape == "disk") {
+        if r.filter == "none" || r.filter == "kalman" {
+            continue;
+        }
+        let _ = writeln!(
+            md,
+            "- Beyond the paper, disk with `{}`: MAE {} mm, S100 {} %.",
+            r.filter,
+            fmt_opt(r.num("mae_mm"), 3, ""),
+            fmt_opt(r.num("s100_percent"), 1, ""),
+        );
+    }
     let _ = writeln!(md);
 }
 
@@ -524,18 +536,13 @@ pub fn markdown(s: &Summary) -> String {
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &s.servo {
-        let paper_mae = if r.shape == "disk" {
-            let (raw, filt) = paper::DISK_MAE_MM;
-            Some(if r.filter == "kalman" { filt } else { raw })
-        } else {
-            None
+        let paper_of = |(raw, filt): (f64, f64)| match (r.shape.as_str(), r.filter.as_str()) {
+            ("disk", "none") => Some(raw),
+            ("disk", "kalman") => Some(filt),
+            _ => None,
         };
-        let paper_s100 = if r.shape == "disk" {
-            let (raw, filt) = paper::DISK_S100;
-            Some(if r.filter == "kalman" { filt } else { raw })
-        } else {
-            None
-        };
+        let paper_mae = paper_of(paper::DISK_MAE_MM);
+        let paper_s100 = paper_of(paper::DISK_S100);
         let _ = writeln!(
             md,
             "| {} | {} | {}{} | {} | {} | {} | {} / {} | {} | {} | {} | {} |",

@@ -32,6 +32,10 @@ args = []
 shapes = ["disk"]
 filters = ["none", "kalman"]
 args = ["--config", "{}"]
+[[servo.variants]]
+name = "kalman-compensated"
+filter = "kalman"
+servo = {{ compensate_motion = true, max_steps = 25 }}
 "#,
             job.display()
         ),
@@ -61,6 +65,7 @@ fn tiny_reproduce_writes_the_report() -> TestResult {
         "MAE x, raw (mm) | 0.325 |",
         "| disk | none |",
         "| disk | kalman |",
+        "| disk | kalman-compensated |",
         "## Fidelity checks",
         "probabilistic / deterministic",
     ] {
@@ -68,7 +73,10 @@ fn tiny_reproduce_writes_the_report() -> TestResult {
     }
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json"))?)?;
-    assert_eq!(summary["servo"].as_array().map(Vec::len), Some(2));
+    assert_eq!(summary["servo"].as_array().map(Vec::len), Some(3));
+    let variant: String =
+        std::fs::read_to_string(out.join("servo/disk-kalman-compensated/config.toml"))?;
+    assert!(variant.contains("compensate_motion = true"), "{variant}");
     assert!(summary["offline"]["mae_x_mm"].as_f64().is_some());
     for f in [
         "disk-trajectories.png",

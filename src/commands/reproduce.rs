@@ -79,6 +79,23 @@ pub struct ServoStage {
     pub filters: Vec<String>,
     #[serde(default)]
     pub args: Vec<String>,
+    /// Extra runs per shape beyond the paper's filter on/off, each with its own overrides of
+    /// the servo job config (the `[servo]` table of `tactile-bench servo --config`).
+    #[serde(default)]
+    pub variants: Vec<ServoVariant>,
+}
+
+/// A named servo variant: a filter choice plus job-config overrides.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoVariant {
+    /// Label in the report and run-folder suffix (`disk-<name>`).
+    pub name: String,
+    /// `kalman` or `none`.
+    pub filter: String,
+    /// Keys of the job config's `[servo]` table, e.g. `{ compensate_motion = true }`.
+    #[serde(default)]
+    pub servo: toml::Table,
 }
 
 impl ReproduceConfig {
@@ -91,9 +108,18 @@ impl ReproduceConfig {
         if cfg.servo.shapes.is_empty() || cfg.servo.filters.is_empty() {
             bail!("{origin}: servo.shapes and servo.filters must not be empty");
         }
-        for f in &cfg.servo.filters {
+        let variant_filters = cfg.servo.variants.iter().map(|v| &v.filter);
+        for f in cfg.servo.filters.iter().chain(variant_filters) {
             if f != "kalman" && f != "none" {
-                bail!("{origin}: servo.filters: unknown filter '{f}' (kalman|none)");
+                bail!("{origin}: servo: unknown filter '{f}' (kalman|none)");
+            }
+        }
+        for v in &cfg.servo.variants {
+            if v.name.is_empty() || cfg.servo.filters.contains(&v.name) {
+                bail!(
+                    "{origin}: servo.variants: name '{}' must be non-empty and differ from the filters",
+                    v.name
+                );
             }
         }
         Ok(cfg)
@@ -237,17 +263,30 @@ pub fn run(args: Args) -> Result<()> {
 
     // 5. Closed-loop servoing: every shape × filter, two runs at a time.
     let servo_dir = out.join("servo");
-    let jobs: Vec<(String, String)> = cfg
-        .servo
-        .shapes
-        .iter()
-        .flat_map(|sh| {
-            cfg.servo
-                .filters
-                .iter()
-                .map(move |f| (sh.clone(), f.clone()))
-        })
-        .collect();
+    // Each run: (shape, label, filter, job config file). Labels are the filter names, plus
+    // one per variant, whose overrides go into a job config in the work folder.
+    // A `--config JOB.toml` among the stage's args is the base every variant extends.
+    let (base_job, stage_args) = split_config_arg(&cfg.servo.args)?;
+    let mut runs: Vec<(String, String, String, Option<PathBuf>)> = Vec::new();
+    for sh in &cfg.servo.shapes {
+        for f in &cfg.servo.filters {
+            runs.push((sh.clone(), f.clone(), f.clone(), base_job.1.clone()));
+        }
+        for v in &cfg.servo.variants {
+            let mut job = base_job.0.clone();
+            job.insert("shape".into(), toml::Value::String(sh.clone()));
+            let mut servo = match job.remove("servo") {
+                Some(toml::Value::Table(t)) => t,
+                _ => toml::Table::new(),
+            };
+            servo.extend(v.servo.clone());
+            job.insert("servo".into(), toml::Value::Table(servo));
+            let path = work.join(format!("servo-{}.toml", report::run_name(sh, &v.name)));
+            write_atomic(&path, toml::to_string_pretty(&job)?.as_bytes())?;
+            runs.push((sh.clone(), v.name.clone(), v.filter.clone(), Some(path)));
+        }
+    }
+    let jobs: Vec<(String, String)> = runs.iter().map(|r| (r.0.clone(), r.1.clone())).collect();
     stages.run("servo", || {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(2)
@@ -255,9 +294,9 @@ pub fn run(args: Args) -> Result<()> {
             .context("building the servo thread pool")?;
         let results: Vec<Result<()>> = pool.install(|| {
             use rayon::prelude::*;
-            jobs.par_iter()
-                .map(|(shape, filter)| {
-                    let dir = servo_dir.join(report::run_name(shape, filter));
+            runs.par_iter()
+                .map(|(shape, label, filter, job)| {
+                    let dir = servo_dir.join(report::run_name(shape, label));
                     let mut argv = vec![
                         "--model".to_string(),
                         s(&model),
@@ -270,9 +309,12 @@ pub fn run(args: Args) -> Result<()> {
                         "--out".into(),
                         s(&dir),
                     ];
-                    argv.extend(cfg.servo.args.iter().cloned());
+                    argv.extend(stage_args.iter().cloned());
+                    if let Some(job) = job {
+                        argv.extend(["--config".to_string(), s(job)]);
+                    }
                     commands::servo::run(parse_stage("servo", &argv)?)
-                        .with_context(|| format!("servo {shape} / {filter}"))
+                        .with_context(|| format!("servo {shape} / {label}"))
                 })
                 .collect()
         });
@@ -312,6 +354,33 @@ pub fn run(args: Args) -> Result<()> {
         out.join("README.md").display()
     );
     Ok(())
+}
+
+/// The job config named by `--config FILE` in `args` (its table and path, or empty), and
+/// the other args.
+type BaseJob = (toml::Table, Option<PathBuf>);
+fn split_config_arg(args: &[String]) -> Result<(BaseJob, Vec<String>)> {
+    let mut rest = Vec::new();
+    let mut base: BaseJob = (toml::Table::new(), None);
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        let path = if a == "--config" {
+            it.next().cloned()
+        } else {
+            a.strip_prefix("--config=").map(str::to_string)
+        };
+        match path {
+            Some(p) => {
+                let text = std::fs::read_to_string(&p).with_context(|| format!("reading {p}"))?;
+                let table: toml::Table = toml::from_str(&text)
+                    .map_err(|e| crate::experiment::toml_error(&p, &text, &e))?;
+                base = (table, Some(PathBuf::from(p)));
+            }
+            None if a == "--config" => bail!("servo.args: --config needs a file"),
+            None => rest.push(a.clone()),
+        }
+    }
+    Ok((base, rest))
 }
 
 #[cfg(test)]
