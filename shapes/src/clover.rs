@@ -1,5 +1,5 @@
 use crate::polyline::{PolylineCore, VertexNormals};
-use crate::{Aabb, BoundaryPoint, Contour, ShapeError};
+use crate::ShapeError;
 use nalgebra::{Point2, Vector2};
 use std::f64::consts::TAU;
 
@@ -95,29 +95,4 @@ impl Default for Clover {
     }
 }
 
-impl Contour for Clover {
-    fn name(&self) -> &str {
-        "clover"
-    }
-    fn signed_distance(&self, p: Point2<f64>) -> f64 {
-        self.core.signed_distance(p)
-    }
-    fn closest(&self, p: Point2<f64>) -> BoundaryPoint {
-        self.core.closest(p)
-    }
-    fn closest_with_distance(&self, p: Point2<f64>) -> (BoundaryPoint, f64) {
-        self.core.closest_with_distance(p)
-    }
-    fn point_at(&self, s: f64) -> BoundaryPoint {
-        self.core.point_at(s)
-    }
-    fn perimeter(&self) -> f64 {
-        self.core.perimeter()
-    }
-    fn area(&self) -> f64 {
-        self.core.area()
-    }
-    fn bounding_box(&self) -> Aabb {
-        self.core.bounding_box()
-    }
-}
+crate::polyline::contour_via_core!(Clover, |_s| "clover");

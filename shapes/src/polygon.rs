@@ -1,5 +1,5 @@
 use crate::polyline::{signed_area, PolylineCore, VertexNormals, CORNER_TURN_DEG};
-use crate::{Aabb, BoundaryPoint, Contour, ShapeError};
+use crate::ShapeError;
 use nalgebra::Point2;
 use std::path::Path;
 
@@ -131,36 +131,12 @@ impl Polygon {
     }
 }
 
-impl Contour for Polygon {
-    fn name(&self) -> &str {
-        &self.name
-    }
-    fn signed_distance(&self, p: Point2<f64>) -> f64 {
-        self.core.signed_distance(p)
-    }
-    fn closest(&self, p: Point2<f64>) -> BoundaryPoint {
-        self.core.closest(p)
-    }
-    fn closest_with_distance(&self, p: Point2<f64>) -> (BoundaryPoint, f64) {
-        self.core.closest_with_distance(p)
-    }
-    fn point_at(&self, s: f64) -> BoundaryPoint {
-        self.core.point_at(s)
-    }
-    fn perimeter(&self) -> f64 {
-        self.core.perimeter()
-    }
-    fn area(&self) -> f64 {
-        self.core.area()
-    }
-    fn bounding_box(&self) -> Aabb {
-        self.core.bounding_box()
-    }
-}
+crate::polyline::contour_via_core!(Polygon, |s| &s.name);
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Contour;
 
     fn sq(cw: bool) -> Vec<Point2<f64>> {
         let mut v = vec![

@@ -495,6 +495,44 @@ fn segments_touch(a: Point2<f64>, b: Point2<f64>, c: Point2<f64>, d: Point2<f64>
         || (d4 == 0.0 && on_segment(a, b, d))
 }
 
+/// `impl Contour` for a shape whose geometry is the `PolylineCore` in its `core` field:
+/// every query goes to the core; only the name differs (`|s| expr` with `s: &Self`).
+macro_rules! contour_via_core {
+    ($ty:ty, |$s:ident| $name:expr) => {
+        impl $crate::Contour for $ty {
+            fn name(&self) -> &str {
+                let $s = self;
+                $name
+            }
+            fn signed_distance(&self, p: nalgebra::Point2<f64>) -> f64 {
+                self.core.signed_distance(p)
+            }
+            fn closest(&self, p: nalgebra::Point2<f64>) -> $crate::BoundaryPoint {
+                self.core.closest(p)
+            }
+            fn closest_with_distance(
+                &self,
+                p: nalgebra::Point2<f64>,
+            ) -> ($crate::BoundaryPoint, f64) {
+                self.core.closest_with_distance(p)
+            }
+            fn point_at(&self, s: f64) -> $crate::BoundaryPoint {
+                self.core.point_at(s)
+            }
+            fn perimeter(&self) -> f64 {
+                self.core.perimeter()
+            }
+            fn area(&self) -> f64 {
+                self.core.area()
+            }
+            fn bounding_box(&self) -> $crate::Aabb {
+                self.core.bounding_box()
+            }
+        }
+    };
+}
+pub(crate) use contour_via_core;
+
 #[cfg(test)]
 mod tests {
     use super::*;
