@@ -1,21 +1,11 @@
 //! End-to-end test of the estimator commands on a tiny synthetic dataset: train → predict →
 //! tune → evaluate, and the one-line / exit-code-2 contract for bad input.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
+use common::{bench, s};
+use std::process::Output;
 
 type R = Result<(), Box<dyn std::error::Error>>;
-
-fn bench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
-        .args(args)
-        .output()
-        .expect("running tactile-bench")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 fn assert_one_line_error(out: &Output, needle: &str) {
     let err = String::from_utf8_lossy(&out.stderr);

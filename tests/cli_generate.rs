@@ -1,21 +1,12 @@
 //! End-to-end tests of `generate`, `render` and `montage` through the binary: outputs,
 //! determinism across `--threads`, and one-line errors with exit code 2 for bad input.
 
+mod common;
+use common::{bench, s as p};
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 type R = Result<(), Box<dyn std::error::Error>>;
-
-fn bench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
-        .args(args)
-        .output()
-        .expect("the binary runs")
-}
-
-fn p(path: &Path) -> &str {
-    path.to_str().expect("utf-8 temp path")
-}
 
 /// Exit code 2 and a single `error:` line on stderr containing every one of `needles`.
 fn assert_fails_with(out: &Output, needles: &[&str]) {

@@ -2,23 +2,14 @@
 //! estimator (no network needed): output files, determinism, bad input (one-line error,
 //! exit 2), a robot error mid-run, resuming an interrupted experiment, shards and merge.
 
+mod common;
+use common::{bench, s};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, SystemTime};
 
 type R = Result<(), Box<dyn std::error::Error>>;
-
-fn bench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
-        .args(args)
-        .output()
-        .expect("running tactile-bench")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 fn ok(out: &Output) {
     assert!(

@@ -3,21 +3,11 @@
 //! writing every output file. (Takes ~15 s on the 2-core machine: generation, training and
 //! ~600 servo steps.)
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
+use common::{bench, s};
+use std::process::Output;
 
 type R = Result<(), Box<dyn std::error::Error>>;
-
-fn bench(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
-        .args(args)
-        .output()
-        .expect("running tactile-bench")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 fn ok(what: &str, out: &Output) {
     assert!(
