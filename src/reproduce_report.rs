@@ -76,8 +76,7 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 /// Median batch-1 latency over the first `count` images of the dataset.
-pub fn measure_latency(model_dir: &Path, data: &Path, count: usize) -> Result<Latency> {
-    let model = estimator::Model::load(model_dir)?;
+pub fn measure_latency(model: &estimator::Model, data: &Path, count: usize) -> Result<Latency> {
     let mut names: Vec<_> = std::fs::read_dir(data.join("images"))
         .with_context(|| format!("reading {}", data.join("images").display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -166,8 +165,7 @@ impl Summary {
     #[allow(clippy::too_many_arguments)]
     pub fn collect(
         config: &ReproduceConfig,
-        model_dir: &Path,
-        _data: &Path,
+        model: &estimator::Model,
         offline_dir: &Path,
         servo_dir: &Path,
         jobs: &[(String, String)],
@@ -175,7 +173,6 @@ impl Summary {
         stage_seconds: Vec<(String, f64)>,
         total_seconds: f64,
     ) -> Result<Self> {
-        let model = estimator::Model::load(model_dir)?;
         let mc = model.tuned_mc();
         let net = serde_json::to_value(&model.info().net)?;
         let offline = read_json(&offline_dir.join("offline.json"))?;
@@ -206,6 +203,17 @@ impl Summary {
             stage_seconds,
             total_seconds,
         })
+    }
+
+    /// The shapes of the servo runs, each once, in run order.
+    fn shapes(&self) -> Vec<&str> {
+        let mut seen: Vec<&str> = Vec::new();
+        for r in &self.servo {
+            if !seen.contains(&r.shape.as_str()) {
+                seen.push(&r.shape);
+            }
+        }
+        seen
     }
 
     fn offline_num(&self, key: &str) -> Option<f64> {
@@ -288,14 +296,8 @@ impl SigmaProfile {
 }
 
 /// Overlay the unfiltered and filtered trajectories of each shape on its contour.
-pub fn plot_servo_overlays(summary: &Summary, _servo_dir: &Path, out: &Path) -> Result<()> {
-    let mut shapes_seen: Vec<&str> = Vec::new();
-    for run in &summary.servo {
-        if !shapes_seen.contains(&run.shape.as_str()) {
-            shapes_seen.push(&run.shape);
-        }
-    }
-    for shape in shapes_seen {
+pub fn plot_servo_overlays(summary: &Summary, out: &Path) -> Result<()> {
+    for shape in summary.shapes() {
         let contour = shapes::load_shape(shape)?;
         let mut traj = Vec::new();
         for run in summary.servo.iter().filter(|r| r.shape == shape) {
@@ -564,13 +566,7 @@ pub fn markdown(s: &Summary) -> String {
         );
     }
     let _ = writeln!(md);
-    let mut shapes_seen: Vec<&str> = Vec::new();
-    for r in &s.servo {
-        if !shapes_seen.contains(&r.shape.as_str()) {
-            shapes_seen.push(&r.shape);
-        }
-    }
-    for sh in shapes_seen {
+    for sh in s.shapes() {
         let name = run_name(sh, "trajectories");
         let _ = writeln!(md, "![{sh}]({name}.png)\n");
     }

@@ -325,11 +325,11 @@ pub fn run(args: Args) -> Result<()> {
     let timings = stages.timings.clone();
     let started = stages.started;
     stages.run("report", || {
-        let latency = report::measure_latency(&model, &data, 40)?;
+        let trained = estimator::Model::load(&model)?;
+        let latency = report::measure_latency(&trained, &data, 40)?;
         let summary = Summary::collect(
             &cfg,
-            &model,
-            &data,
+            &trained,
             &offline_dir,
             &servo_dir,
             &jobs,
@@ -337,7 +337,7 @@ pub fn run(args: Args) -> Result<()> {
             timings,
             started.elapsed().as_secs_f64(),
         )?;
-        report::plot_servo_overlays(&summary, &servo_dir, &out)?;
+        report::plot_servo_overlays(&summary, &out)?;
         let json = serde_json::to_vec_pretty(&summary)?;
         write_atomic(&out.join("summary.json"), &json)?;
         let cfg_toml = toml::to_string_pretty(&cfg)?;
