@@ -14,3 +14,4 @@ pub mod fsutil;
 pub mod hardware;
 pub mod report;
 pub mod reproduce_report;
+pub mod stats;

@@ -64,17 +64,6 @@ pub struct Latency {
     pub images: usize,
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    if v.is_empty() {
-        f64::NAN
-    } else if v.len() % 2 == 1 {
-        v[v.len() / 2]
-    } else {
-        0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
-    }
-}
-
 /// Median batch-1 latency over the first `count` images of the dataset.
 pub fn measure_latency(model: &estimator::Model, data: &Path, count: usize) -> Result<Latency> {
     let mut names: Vec<_> = std::fs::read_dir(data.join("images"))
@@ -106,8 +95,8 @@ pub fn measure_latency(model: &estimator::Model, data: &Path, count: usize) -> R
         predictor.predict(img)?;
         prob.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    let d = median(&mut det);
-    let p = median(&mut prob);
+    let d = crate::stats::median(&mut det);
+    let p = crate::stats::median(&mut prob);
     Ok(Latency {
         deterministic_ms: d,
         probabilistic_ms: p,

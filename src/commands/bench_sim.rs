@@ -29,16 +29,6 @@ pub struct Args {
     pub config: Option<PathBuf>,
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
 pub fn run(args: Args) -> Result<()> {
     if args.samples == 0 || args.repeats == 0 {
         anyhow::bail!("--samples and --repeats must be ≥ 1");
@@ -95,7 +85,7 @@ pub fn run(args: Args) -> Result<()> {
             );
             println!(
                 "{t:>7} | {:>17.1} | {lo:>9.1} | {hi:>9.1} | {steps:>12.0}",
-                median(&mut rates)
+                crate::stats::median(&mut rates)
             );
         }
         Ok(())
