@@ -213,3 +213,61 @@ fn train_predict_tune_evaluate_and_errors() -> R {
     );
     Ok(())
 }
+
+#[test]
+fn bench_estimator_prints_the_table_and_rejects_a_bad_image() -> R {
+    let tmp = tempfile::tempdir()?;
+    // A tiny untrained network, a few repetitions: this checks the command, not the speed.
+    let out = bench(&[
+        "bench",
+        "estimator",
+        "--width",
+        "4",
+        "--iters",
+        "3",
+        "--samples",
+        "3",
+        "--no-train",
+        "--threads",
+        "1",
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains("simulated disk-edge image"), "{text}");
+    for row in [
+        "| deterministic |",
+        "head-only dropout |",
+        "every-block dropout |",
+    ] {
+        let line = text
+            .lines()
+            .find(|l| l.contains(row))
+            .unwrap_or_else(|| panic!("{row}: {text}"));
+        // Latency and ratio are positive numbers.
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        let latency: f64 = cells[2].parse()?;
+        let ratio: f64 = cells[3].parse()?;
+        assert!(latency > 0.0 && ratio > 0.0, "{line}");
+    }
+    let bad = tmp.path().join("small.png");
+    image::GrayImage::new(64, 64).save(&bad)?;
+    assert_one_line_error(
+        &bench(&[
+            "bench",
+            "estimator",
+            "--width",
+            "4",
+            "--iters",
+            "1",
+            "--no-train",
+            "--image",
+            s(&bad),
+        ]),
+        "small.png",
+    );
+    Ok(())
+}

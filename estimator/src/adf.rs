@@ -93,15 +93,29 @@ fn exp_neg_f32(x: f32) -> f32 {
         0.001_333_355_8,
         0.000_154_035_3,
     ];
-    let p = 1.0 + f * (C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * C[5])))));
+    let p = f.mul_add(C[5], C[4]);
+    let p = f.mul_add(p, C[3]);
+    let p = f.mul_add(p, C[2]);
+    let p = f.mul_add(p, C[1]);
+    let p = f.mul_add(p, C[0]);
+    let p = f.mul_add(p, 1.0);
     let scale = f32::from_bits(((ni + 127) as u32) << 23);
     p * scale
 }
 
+/// Whether N(m, v) lies more than 5σ from zero (μ² > 25σ², v ≥ 0). There the moments of
+/// ReLU are the limits (identity above, zero below) to within f32 precision: at |μ/σ| = 5
+/// the exact mean differs from the limit by 5.3e-8·σ and the variance by 5.5e-7 of σ² (and
+/// both errors fall like φ(μ/σ) beyond). False for NaN.
+#[inline(always)]
+fn saturated(m: f32, v: f32) -> bool {
+    m * m > 25.0 * v
+}
+
 /// Fast f32 version of [`relu_moments`] for the network's hot loop. Branch-free (selects
 /// only, so the loop vectorises): one exponential per element, Φ by Zelen & Severo's
-/// polynomial in φ (Abramowitz & Stegun 26.2.17, |error| < 7.5e-8), and the exact limits
-/// where |μ/σ| > 9 (Φ(−9) ≈ 1e-19) or σ = 0. The variance is computed in units of σ² as
+/// polynomial in φ (Abramowitz & Stegun 26.2.17, |error| < 7.5e-8), polynomials by fused
+/// multiply-add, and the limits where |μ/σ| > 5 ([`saturated`]) or σ = 0. The variance is computed in units of σ² as
 /// `σ²·[(1+α²)Φ + αφ − (αΦ + φ)²]`.
 #[inline(always)]
 pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
@@ -112,9 +126,11 @@ pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
     let pdf = 0.398_942_3 * exp_neg_f32(-0.5 * a * a);
     let z = a.abs();
     let t = 1.0 / (1.0 + 0.231_641_9 * z);
-    let poly = t
-        * (0.319_381_53
-            + t * (-0.356_563_78 + t * (1.781_477_9 + t * (-1.821_256 + t * 1.330_274_4))));
+    let poly = t.mul_add(1.330_274_4, -1.821_256);
+    let poly = t.mul_add(poly, 1.781_477_9);
+    let poly = t.mul_add(poly, -0.356_563_78);
+    let poly = t.mul_add(poly, 0.319_381_53);
+    let poly = t * poly;
     let upper = pdf * poly; // 1 − Φ(|a|)
     let cdf = if a >= 0.0 { 1.0 - upper } else { upper };
     let e1n = a * cdf + pdf; // E[ReLU]/σ
@@ -122,8 +138,9 @@ pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
     let mean = (s * e1n).max(0.0);
     let var = v * (e2n - e1n * e1n);
     // Limits: far above zero ReLU is the identity, far below it is 0.
-    let above = a_raw > 9.0;
-    let below = a_raw < -9.0;
+    let sat = saturated(m, v);
+    let above = sat && m > 0.0;
+    let below = sat && m <= 0.0;
     let mean = if above {
         m
     } else if below {
@@ -139,6 +156,78 @@ pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
         var
     };
     (mean, var.max(floor))
+}
+
+/// [`relu_moments_f32`] over slices, in two passes. Most inputs lie more than 5σ from zero
+/// (the input variance is small), where the moments are the limits: the first pass writes
+/// the limits everywhere and lists the other elements; the second gathers those, runs the
+/// full formula on them as contiguous (vectorised) loops and scatters the results. The
+/// output equals `relu_moments_f32` element for element.
+#[inline(always)]
+fn relu_slice(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) {
+    let n = m.len().min(v.len()).min(om.len()).min(ov.len());
+    let (m, v, om, ov) = (&m[..n], &v[..n], &mut om[..n], &mut ov[..n]);
+    // Pass 1, with a branch-free compaction of the unsaturated indices.
+    let mut idx = vec![0u32; n + 1];
+    let mut count = 0usize;
+    for (i, (((&m, &v), om), ov)) in m
+        .iter()
+        .zip(v)
+        .zip(om.iter_mut())
+        .zip(ov.iter_mut())
+        .enumerate()
+    {
+        let v = v.max(0.0);
+        let above = m > 0.0;
+        *om = if above { m } else { 0.0 };
+        *ov = if above { v } else { 0.0 }.max(floor);
+        idx[count] = i as u32;
+        count += !saturated(m, v) as usize;
+    }
+    let idx = &idx[..count];
+    // Pass 2 on the gathered elements, as two interleaved halves: the formula is one long
+    // dependency chain, and two independent chains per iteration keep the FPU busier.
+    let mut cm: Vec<f32> = idx.iter().map(|&i| m[i as usize]).collect();
+    let mut cv: Vec<f32> = idx.iter().map(|&i| v[i as usize]).collect();
+    let h = count / 2;
+    {
+        let (m1, m2) = cm.split_at_mut(h);
+        let (v1, v2) = cv.split_at_mut(h);
+        for (((a, b), c), d) in m1
+            .iter_mut()
+            .zip(v1.iter_mut())
+            .zip(m2.iter_mut())
+            .zip(v2.iter_mut())
+        {
+            (*a, *b) = relu_moments_f32(*a, *b, floor);
+            (*c, *d) = relu_moments_f32(*c, *d, floor);
+        }
+    }
+    if count % 2 == 1 {
+        let last = count - 1;
+        (cm[last], cv[last]) = relu_moments_f32(cm[last], cv[last], floor);
+    }
+    for ((&i, a), b) in idx.iter().zip(cm).zip(cv) {
+        om[i as usize] = a;
+        ov[i as usize] = b;
+    }
+}
+
+struct ReluSlice<'a> {
+    m: &'a [f32],
+    v: &'a [f32],
+    om: &'a mut [f32],
+    ov: &'a mut [f32],
+    floor: f32,
+}
+
+impl pulp::WithSimd for ReluSlice<'_> {
+    type Output = ();
+    // inline(always) so the loop is compiled inside pulp's `#[target_feature]` wrapper.
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        relu_slice(self.m, self.v, self.om, self.ov, self.floor)
+    }
 }
 
 /// Mean and variance of max(X1, X2) for independent Gaussians (Clark 1961).
@@ -211,14 +300,16 @@ impl candle_core::CustomOp2 for AdfRelu {
         let mut out = vec![0f32; 2 * n];
         let (om, ov) = out.split_at_mut(n);
         let run = |m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32]| {
-            for i in 0..m.len() {
-                let (a, b) = relu_moments_f32(m[i], v[i], floor);
-                om[i] = a;
-                ov[i] = b;
-            }
+            pulp::Arch::new().dispatch(ReluSlice {
+                m,
+                v,
+                om,
+                ov,
+                floor,
+            })
         };
         // Two halves on the rayon pool when there is enough work to pay for the hand-off.
-        if n >= 8192 {
+        if n >= 2048 {
             let h = n / 2;
             let (om1, om2) = om.split_at_mut(h);
             let (ov1, ov2) = ov.split_at_mut(h);

@@ -95,6 +95,24 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     }
 }
 
+/// The column matrix `[C·k·k, B·H_o·W_o]` of `x` (zero where the kernel overhangs).
+fn im2col(g: &Geometry, x: &[f32]) -> Vec<f32> {
+    let mut out = vec![0f32; g.rows() * g.cols()];
+    let st = g.stride;
+    g.for_each_run(|d, s, lo, hi| {
+        let s0 = (s + (lo * st) as isize) as usize;
+        let dst = &mut out[d + lo..d + hi];
+        if st == 1 {
+            dst.copy_from_slice(&x[s0..s0 + (hi - lo)]);
+        } else {
+            for (o, v) in dst.iter_mut().zip(x[s0..].iter().step_by(st)) {
+                *o = *v;
+            }
+        }
+    });
+    out
+}
+
 struct Im2Col(Geometry);
 
 impl CustomOp1 for Im2Col {
@@ -103,20 +121,7 @@ impl CustomOp1 for Im2Col {
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = self.0;
-        let x = slice(s, l)?;
-        let mut out = vec![0f32; g.rows() * g.cols()];
-        let st = g.stride;
-        g.for_each_run(|d, s, lo, hi| {
-            let s0 = (s + (lo * st) as isize) as usize;
-            let dst = &mut out[d + lo..d + hi];
-            if st == 1 {
-                dst.copy_from_slice(&x[s0..s0 + (hi - lo)]);
-            } else {
-                for (o, v) in dst.iter_mut().zip(x[s0..].iter().step_by(st)) {
-                    *o = *v;
-                }
-            }
-        });
+        let out = im2col(&g, slice(s, l)?);
         Ok((CpuStorage::F32(out), Shape::from((g.rows(), g.cols()))))
     }
     fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
@@ -176,4 +181,155 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tenso
     let cols = x.contiguous()?.apply_op1(Im2Col(g))?;
     let out = w.reshape((co, g.rows()))?.matmul(&cols)?;
     out.reshape((co, b, ho, wo))?.transpose(0, 1)
+}
+
+/// `out [M, N] = a [M, K] · b [K, N]` (row-major), single-threaded, without packing: for
+/// the convolutions here (M ≤ 64, N = the output pixels) the rows of `b` are already
+/// contiguous, and the kernel keeps a 4 × 16 block of `out` in registers while it walks `k`.
+/// Every output element is one fused multiply-add chain over `k` in order, so the result
+/// does not depend on the blocking or on the instruction set (AVX2 + FMA where the CPU has
+/// them, through `pulp`).
+pub(crate) fn sgemm(a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n: usize) {
+    assert!(a.len() >= m * k && b.len() >= k * n && out.len() >= m * n);
+    pulp::Arch::new().dispatch(Sgemm { a, b, out, m, k, n })
+}
+
+struct Sgemm<'a> {
+    a: &'a [f32],
+    b: &'a [f32],
+    out: &'a mut [f32],
+    m: usize,
+    k: usize,
+    n: usize,
+}
+
+impl pulp::WithSimd for Sgemm<'_> {
+    type Output = ();
+    // inline(always) so the kernel is compiled inside pulp's `#[target_feature]` wrapper.
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let Sgemm { a, b, out, m, k, n } = self;
+        let mut o = 0;
+        while o < m {
+            let rows = (m - o).min(4);
+            let mut j = 0;
+            while j + 16 <= n {
+                if rows == 4 {
+                    gemm_block::<4>(a, b, out, o, j, k, n);
+                } else {
+                    for r in o..o + rows {
+                        gemm_block::<1>(a, b, out, r, j, k, n);
+                    }
+                }
+                j += 16;
+            }
+            for r in o..o + rows {
+                for jj in j..n {
+                    let mut acc = 0f32;
+                    for kk in 0..k {
+                        acc = a[r * k + kk].mul_add(b[kk * n + jj], acc);
+                    }
+                    out[r * n + jj] = acc;
+                }
+            }
+            o += rows;
+        }
+    }
+}
+
+/// Rows `o..o+R`, columns `j..j+16` of `out`.
+#[inline(always)]
+fn gemm_block<const R: usize>(
+    a: &[f32],
+    b: &[f32],
+    out: &mut [f32],
+    o: usize,
+    j: usize,
+    k: usize,
+    n: usize,
+) {
+    let mut acc = [[0f32; 16]; R];
+    let a = &a[o * k..(o + R) * k];
+    for kk in 0..k {
+        let brow: &[f32; 16] = b[kk * n + j..kk * n + j + 16]
+            .try_into()
+            .expect("16 columns");
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let w = a[r * k + kk];
+            for l in 0..16 {
+                acc[l] = w.mul_add(brow[l], acc[l]);
+            }
+        }
+    }
+    for (r, acc) in acc.iter().enumerate() {
+        out[(o + r) * n + j..(o + r) * n + j + 16].copy_from_slice(acc);
+    }
+}
+
+/// A convolution for inference: weights `[C_out, C·k·k]` (row-major) and optional bias
+/// `[C_out]` on the host. Each image is one im2col and one single-threaded sgemm, and a
+/// batch runs its images in parallel on the rayon pool. At batch 1 this beats a gemm split
+/// over threads: the matrices (C_out ≤ 64 rows) are too small to pay for the hand-offs.
+#[derive(Debug, Clone)]
+pub struct InferConv {
+    pub(crate) w: Vec<f32>,
+    pub(crate) bias: Option<Vec<f32>>,
+    pub(crate) c_out: usize,
+    pub(crate) c_in: usize,
+    pub(crate) k: usize,
+    pub(crate) stride: usize,
+    pub(crate) pad: usize,
+}
+
+impl InferConv {
+    /// `x [B, C_in, H, W]` → `[B, C_out, H_o, W_o]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.contiguous()?.apply_op1_no_bwd(self)
+    }
+}
+
+impl CustomOp1 for InferConv {
+    fn name(&self) -> &'static str {
+        "tactile-infer-conv"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (b, c, h, w) = l.shape().dims4()?;
+        if c != self.c_in {
+            candle_core::bail!(
+                "conv: input has {c} channels, the kernel expects {}",
+                self.c_in
+            );
+        }
+        let x = slice(s, l)?;
+        let g = Geometry {
+            b: 1,
+            c,
+            h,
+            w,
+            k: self.k,
+            stride: self.stride,
+            pad: self.pad,
+        };
+        let (ho, wo) = g.out_hw();
+        let (img_in, img_out) = (c * h * w, self.c_out * ho * wo);
+        let mut out = vec![0f32; b * img_out];
+        let one = |(xi, oi): (&[f32], &mut [f32])| {
+            let cols = im2col(&g, xi);
+            sgemm(&self.w, &cols, oi, self.c_out, g.rows(), ho * wo);
+            if let Some(bias) = &self.bias {
+                for (o, bv) in oi.chunks_exact_mut(ho * wo).zip(bias) {
+                    o.iter_mut().for_each(|v| *v += bv);
+                }
+            }
+        };
+        if b == 1 {
+            one((x, &mut out));
+        } else {
+            use rayon::prelude::*;
+            x.par_chunks(img_in)
+                .zip(out.par_chunks_mut(img_out))
+                .for_each(one);
+        }
+        Ok((CpuStorage::F32(out), Shape::from((b, self.c_out, ho, wo))))
+    }
 }

@@ -6,7 +6,9 @@
 
 use crate::adf::{self, Gaussian};
 use crate::config::{AdfConfig, NetConfig, IMAGE_SIZE};
+use crate::conv::{sgemm, InferConv};
 use crate::error::{EstimatorError, Result};
+use crate::head::HeadTerms;
 use crate::net::fill_keep_mask;
 use crate::net::{stage_widths, BN_EPS};
 use candle_core::{Device, Tensor};
@@ -14,14 +16,12 @@ use rand_chacha::ChaCha8Rng;
 use std::collections::HashMap;
 use std::path::Path;
 
-/// A convolution with its batch-norm folded in.
+/// A convolution with its batch-norm folded in: `w` for the mean (with the folded bias),
+/// `w ⊙ w` for the variance.
 #[derive(Debug, Clone)]
 pub(crate) struct FConv {
-    w: Tensor,
-    w2: Tensor,
-    b: Tensor,
-    stride: usize,
-    pad: usize,
+    mean: InferConv,
+    var: InferConv,
 }
 
 impl FConv {
@@ -33,34 +33,32 @@ impl FConv {
         let rv = t.get(&format!("{bn}.running_var"))?;
         let s = gamma.div(&(rv + BN_EPS)?.sqrt()?)?;
         let b = (beta - rm.mul(&s)?)?;
-        let k = w.dim(2)?;
-        let w = w.broadcast_mul(&s.reshape(((), 1, 1, 1))?)?.contiguous()?;
-        let w2 = w.sqr()?;
-        Ok(FConv {
-            w,
-            w2,
-            b: b.reshape((1, (), 1, 1))?,
+        let (c_out, c_in, k, _) = w.dims4()?;
+        let w = w.broadcast_mul(&s.reshape(((), 1, 1, 1))?)?;
+        let w = w.flatten_all()?.to_vec1::<f32>()?;
+        let mean = InferConv {
+            w: w.clone(),
+            bias: Some(b.to_vec1::<f32>()?),
+            c_out,
+            c_in,
+            k,
             stride,
             pad: k / 2,
-        })
+        };
+        let var = InferConv {
+            w: w.iter().map(|v| v * v).collect(),
+            bias: None,
+            ..mean.clone()
+        };
+        Ok(FConv { mean, var })
     }
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(crate::conv::conv2d(x, &self.w, self.stride, self.pad)?.broadcast_add(&self.b)?)
+        Ok(self.mean.forward(x)?)
     }
     /// The mean and variance convolutions are independent: they run concurrently on the
-    /// rayon pool (at batch 1 each is too small for gemm to use two threads by itself).
+    /// rayon pool.
     fn adf(&self, g: &Gaussian) -> Result<Gaussian> {
-        let (mean, var) = rayon::join(
-            || self.fwd(&g.mean),
-            || -> Result<Tensor> {
-                Ok(crate::conv::conv2d(
-                    &g.var,
-                    &self.w2,
-                    self.stride,
-                    self.pad,
-                )?)
-            },
-        );
+        let (mean, var) = rayon::join(|| self.mean.forward(&g.mean), || self.var.forward(&g.var));
         Ok(Gaussian {
             mean: mean?,
             var: var?,
@@ -75,30 +73,56 @@ struct FBlock {
     down: Option<FConv>,
 }
 
+/// A linear layer with host weights, `[in, out]` row-major (transposed), for [`sgemm`].
 #[derive(Debug, Clone)]
 struct FLinear {
-    /// `[in, out]` (transposed, contiguous).
-    wt: Tensor,
-    w2t: Tensor,
-    b: Tensor,
+    wt: Vec<f32>,
+    w2t: Vec<f32>,
+    b: Vec<f32>,
+    n_in: usize,
+    n_out: usize,
 }
 
 impl FLinear {
     fn new(t: &Tensors, name: &str) -> Result<Self> {
         let w = t.get(&format!("{name}.weight"))?;
+        let (n_out, n_in) = w.dims2()?;
+        let wt = w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
         Ok(FLinear {
-            wt: w.t()?.contiguous()?,
-            w2t: w.sqr()?.t()?.contiguous()?,
-            b: t.get(&format!("{name}.bias"))?,
+            w2t: wt.iter().map(|v| v * v).collect(),
+            wt,
+            b: t.get(&format!("{name}.bias"))?.to_vec1::<f32>()?,
+            n_in,
+            n_out,
         })
     }
+    /// `x [B, in]` · `w` (`[in, out]`) → `[B, out]`, plus `bias` when given.
+    fn apply(&self, x: &Tensor, w: &[f32], bias: Option<&[f32]>) -> Result<Tensor> {
+        let (b, n_in) = x.dims2()?;
+        if n_in != self.n_in {
+            return Err(EstimatorError::Numerical(format!(
+                "linear layer: input has {n_in} features, expected {}",
+                self.n_in
+            )));
+        }
+        let xv = x.flatten_all()?.to_vec1::<f32>()?;
+        let mut out = vec![0f32; b * self.n_out];
+        sgemm(&xv, w, &mut out, b, n_in, self.n_out);
+        if let Some(bias) = bias {
+            for row in out.chunks_exact_mut(self.n_out) {
+                row.iter_mut().zip(bias).for_each(|(o, b)| *o += b);
+            }
+        }
+        Ok(Tensor::from_vec(out, (b, self.n_out), x.device())?)
+    }
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(x.matmul(&self.wt)?.broadcast_add(&self.b)?)
+        self.apply(x, &self.wt, Some(&self.b))
     }
     fn adf(&self, g: &Gaussian) -> Result<Gaussian> {
+        let (mean, var) = rayon::join(|| self.fwd(&g.mean), || self.apply(&g.var, &self.w2t, None));
         Ok(Gaussian {
-            mean: self.fwd(&g.mean)?,
-            var: g.var.matmul(&self.w2t)?,
+            mean: mean?,
+            var: var?,
         })
     }
 }
@@ -220,7 +244,7 @@ impl FusedNet {
                 (1, 1, IMAGE_SIZE, IMAGE_SIZE),
                 &Device::Cpu,
             )?;
-            Some(ones.conv2d(&self.stem.w2, self.stem.pad, self.stem.stride, 1, 1)?)
+            Some(self.stem.var.forward(&ones)?)
         } else {
             None
         };
@@ -260,6 +284,8 @@ impl FusedNet {
         mut block_dropout: Option<(&mut ChaCha8Rng, f64)>,
     ) -> Result<Gaussian> {
         let floor = self.adf_cfg.var_floor;
+        let t0 = std::time::Instant::now();
+        let (mut tc, mut tr, mut ta) = (0f64, 0f64, 0f64);
         let mean = self.stem.fwd(x)?;
         let var = match &self.stem_var {
             Some(v) => v.broadcast_as(mean.shape())?.contiguous()?,
@@ -269,14 +295,27 @@ impl FusedNet {
         if self.config.stem_pool {
             g = adf::max_pool2x2(&g)?;
         }
+        let tstem = t0.elapsed().as_secs_f64();
         for b in &self.blocks {
-            let y = adf::relu(&b.c1.adf(&g)?, floor)?;
+            let q = std::time::Instant::now();
+            let y = b.c1.adf(&g)?;
+            tc += q.elapsed().as_secs_f64();
+            let q = std::time::Instant::now();
+            let y = adf::relu(&y, floor)?;
+            tr += q.elapsed().as_secs_f64();
+            let q = std::time::Instant::now();
             let y = b.c2.adf(&y)?;
             let s = match &b.down {
                 Some(d) => d.adf(&g)?,
                 None => g.clone(),
             };
-            g = adf::relu(&adf::add(&y, &s)?, floor)?;
+            tc += q.elapsed().as_secs_f64();
+            let q = std::time::Instant::now();
+            let z = adf::add(&y, &s)?;
+            ta += q.elapsed().as_secs_f64();
+            let q = std::time::Instant::now();
+            g = adf::relu(&z, floor)?;
+            tr += q.elapsed().as_secs_f64();
             if let Some((rng, p)) = block_dropout.as_mut() {
                 if *p > 0.0 {
                     let mut m = vec![0f32; g.mean.elem_count()];
@@ -286,67 +325,29 @@ impl FusedNet {
                 }
             }
         }
+        let q = std::time::Instant::now();
         let f = adf::global_avg_pool(&g)?;
-        adf::relu(&self.fc1.adf(&f)?, floor)
+        let r = adf::relu(&self.fc1.adf(&f)?, floor);
+        let tf = q.elapsed().as_secs_f64();
+        if std::env::var("TB_PROF").is_ok() {
+            eprintln!(
+                "stem {:.0} conv {:.0} relu {:.0} add {:.0} fc1 {:.0} total {:.0} us",
+                tstem * 1e6,
+                tc * 1e6,
+                tr * 1e6,
+                ta * 1e6,
+                tf * 1e6,
+                t0.elapsed().as_secs_f64() * 1e6
+            );
+        }
+        r
     }
 
-    /// One head sample: dropout mask `mask` (len hidden, values 0 or 1/(1−p); None = no
-    /// dropout) on the hidden Gaussian (`hm`, `hv`), then `fc2`. Returns normalised
-    /// (mean, variance) of the 2 outputs, variance floored.
-    pub(crate) fn head_sample(
-        &self,
-        hm: &[f32],
-        hv: &[f32],
-        mask: Option<&[f32]>,
-    ) -> ([f64; 2], [f64; 2]) {
-        let h = self.fc2_host.hidden;
-        let mut mean = [self.fc2_host.b[0] as f64, self.fc2_host.b[1] as f64];
-        let mut var = [0.0f64; 2];
-        for j in 0..2 {
-            let w = &self.fc2_host.w[j * h..(j + 1) * h];
-            let (sm, sv) = match mask {
-                Some(mk) => dot2(w, hm, hv, Some(mk)),
-                None => dot2(w, hm, hv, None),
-            };
-            mean[j] += sm as f64;
-            var[j] = (sv as f64).max(self.adf_cfg.var_floor);
-        }
-        (mean, var)
+    /// The mask-independent `fc2` terms of one image's hidden Gaussian (`hm`, `hv`, length
+    /// `hidden`), for head sampling.
+    pub(crate) fn head_terms(&self, hm: &[f32], hv: &[f32]) -> HeadTerms {
+        HeadTerms::new(&self.fc2_host, hm, hv, self.adf_cfg.var_floor)
     }
-}
-
-/// `(Σ wᵢmᵢμᵢ, Σ (wᵢmᵢ)²σᵢ²)` with eight partial sums (so the loop vectorises).
-#[inline]
-fn dot2(w: &[f32], hm: &[f32], hv: &[f32], mask: Option<&[f32]>) -> (f32, f32) {
-    let mut am = [0f32; 8];
-    let mut av = [0f32; 8];
-    let n8 = w.len() / 8 * 8;
-    match mask {
-        Some(mk) => {
-            for i in (0..n8).step_by(8) {
-                for l in 0..8 {
-                    let wm = w[i + l] * mk[i + l];
-                    am[l] += wm * hm[i + l];
-                    av[l] += wm * wm * hv[i + l];
-                }
-            }
-        }
-        None => {
-            for i in (0..n8).step_by(8) {
-                for l in 0..8 {
-                    am[l] += w[i + l] * hm[i + l];
-                    av[l] += w[i + l] * w[i + l] * hv[i + l];
-                }
-            }
-        }
-    }
-    let (mut sm, mut sv) = (am.iter().sum::<f32>(), av.iter().sum::<f32>());
-    for i in n8..w.len() {
-        let wm = w[i] * mask.map_or(1.0, |m| m[i]);
-        sm += wm * hm[i];
-        sv += wm * wm * hv[i];
-    }
-    (sm, sv)
 }
 
 /// Convert images to the network input `[B, 1, 128, 128]` (pixel/255). Each image must be
@@ -391,7 +392,9 @@ impl FusedNet {
         let mut means = Vec::with_capacity(b);
         let mut vars = Vec::with_capacity(b);
         for i in 0..b {
-            let (m, v) = self.head_sample(&hm[i * h..(i + 1) * h], &hv[i * h..(i + 1) * h], None);
+            let (m, v) = self
+                .head_terms(&hm[i * h..(i + 1) * h], &hv[i * h..(i + 1) * h])
+                .full();
             means.push(m);
             vars.push(v);
         }

@@ -22,6 +22,7 @@ pub mod conv;
 pub mod data;
 mod error;
 pub mod fused;
+pub mod head;
 pub mod model;
 pub mod net;
 pub mod train;

@@ -9,10 +9,11 @@ use crate::config::{AdfConfig, DropoutPlacement, LabelRanges, McConfig, NetConfi
 use crate::data::{check_gray, Split};
 use crate::error::{EstimatorError, Result};
 use crate::fused::{images_to_tensor, FusedNet};
-use crate::net::{fill_keep_mask, init_network};
+use crate::head::{sample_uniforms, KeepRule};
+use crate::net::init_network;
 use candle_core::{Device, Tensor};
 use image::GrayImage;
-use rand::SeedableRng;
+use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -250,7 +251,6 @@ impl Model {
             model: self.clone(),
             mc,
             rng: ChaCha8Rng::seed_from_u64(seed),
-            mask: Vec::new(),
         }
     }
 }
@@ -261,7 +261,6 @@ pub struct UncertainPredictor {
     model: Model,
     mc: McConfig,
     rng: ChaCha8Rng,
-    mask: Vec<f32>,
 }
 
 impl UncertainPredictor {
@@ -306,7 +305,6 @@ impl UncertainPredictor {
         let n = self.mc.samples;
         let p = self.mc.p;
         let hidden = net.config.hidden;
-        self.mask.resize(hidden, 1.0);
         let mut out = Vec::with_capacity(pixels.len());
         match self.mc.placement {
             DropoutPlacement::HeadOnly => {
@@ -314,22 +312,14 @@ impl UncertainPredictor {
                 let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
                 let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
                 for b in 0..pixels.len() {
-                    let (m, v) = (
-                        &hm[b * hidden..(b + 1) * hidden],
-                        &hv[b * hidden..(b + 1) * hidden],
-                    );
-                    let mut means = Vec::with_capacity(n);
-                    let mut vars = Vec::with_capacity(n);
-                    for _ in 0..n {
-                        fill_keep_mask(&mut self.rng, p, &mut self.mask);
-                        let (sm, sv) = net.head_sample(m, v, Some(&self.mask));
-                        means.push(sm);
-                        vars.push(sv);
-                    }
-                    out.push(combine_mc(&means, &vars));
+                    let r = b * hidden..(b + 1) * hidden;
+                    let terms = net.head_terms(&hm[r.clone()], &hv[r]);
+                    out.push(terms.mc(&mut self.rng, p, n));
                 }
             }
             DropoutPlacement::EveryBlock => {
+                let rule = KeepRule::new(p);
+                let mut bits = vec![0u16; hidden];
                 for px in pixels {
                     let x = images_to_tensor(&[px])?.repeat((n, 1, 1, 1))?;
                     let g = net.adf_hidden(&x, Some((&mut self.rng, p)))?;
@@ -338,9 +328,9 @@ impl UncertainPredictor {
                     let mut means = Vec::with_capacity(n);
                     let mut vars = Vec::with_capacity(n);
                     for s in 0..n {
-                        fill_keep_mask(&mut self.rng, p, &mut self.mask);
                         let r = s * hidden..(s + 1) * hidden;
-                        let (sm, sv) = net.head_sample(&hm[r.clone()], &hv[r], Some(&self.mask));
+                        sample_uniforms(self.rng.next_u64(), &mut bits);
+                        let (sm, sv) = net.head_terms(&hm[r.clone()], &hv[r]).sample(&bits, rule);
                         means.push(sm);
                         vars.push(sv);
                     }

@@ -6,11 +6,12 @@ use crate::adf::{self, combine_mc, Gaussian};
 use crate::config::*;
 use crate::data::{write_synthetic, Dataset, Split};
 use crate::fused::{images_to_tensor, FusedNet};
+use crate::head::{sample_uniforms, KeepRule};
 use crate::model::Model;
 use crate::net::init_network;
 use crate::train::{evaluate_loss, train, TrainConfig};
 use candle_core::{Device, Tensor};
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -454,17 +455,29 @@ fn uncertain_predictor_combines_head_samples() -> R {
     let px = [ds.samples[0].pixels.as_slice()];
     let mc = McConfig::new(5, 0.3, DropoutPlacement::HeadOnly)?;
     let got = model.uncertain(mc, 42).predict_pixels(&px)?[0];
-    // Recompute by hand with the same seeded masks.
+    // Recompute by hand, in f64, from the same per-sample uniforms.
     let net = model.net();
     let g = net.adf_hidden(&images_to_tensor(&px)?, None)?;
     let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
     let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
+    let (w, b, h) = (&net.fc2_host.w, net.fc2_host.b, net.fc2_host.hidden);
+    let rule = KeepRule::new(0.3);
     let mut rng = ChaCha8Rng::seed_from_u64(42);
-    let mut mask = vec![0f32; hm.len()];
+    let mut bits = vec![0u16; h];
     let (mut ms, mut vs) = (vec![], vec![]);
     for _ in 0..5 {
-        crate::net::fill_keep_mask(&mut rng, 0.3, &mut mask);
-        let (m, v) = net.head_sample(&hm, &hv, Some(&mask));
+        sample_uniforms(rng.next_u64(), &mut bits);
+        let (mut m, mut v) = ([b[0] as f64, b[1] as f64], [0.0f64; 2]);
+        for i in 0..h {
+            if bits[i] as u32 >= rule.threshold {
+                let s = rule.scale as f64;
+                for k in 0..2 {
+                    let wk = w[k * h + i] as f64 * s;
+                    m[k] += wk * hm[i] as f64;
+                    v[k] += wk * wk * hv[i] as f64;
+                }
+            }
+        }
         ms.push(m);
         vs.push(v);
     }
@@ -473,8 +486,13 @@ fn uncertain_predictor_combines_head_samples() -> R {
     let dv: f64 = vs.iter().map(|v| v[0]).sum::<f64>() / n;
     let mv: f64 = ms.iter().map(|m| (m[0] - mu).powi(2)).sum::<f64>() / n;
     let l = model.info().labels.x_mm;
-    assert!((got.x_mm - l.denormalise(mu)).abs() < 1e-9);
-    assert!((got.var_x_mm2 - (dv + mv) * l.scale().powi(2)).abs() < 1e-9 * got.var_x_mm2.max(1.0));
+    assert!((got.x_mm - l.denormalise(mu)).abs() < 1e-5 * l.scale());
+    let want_var = (dv + mv) * l.scale().powi(2);
+    assert!(
+        (got.var_x_mm2 - want_var).abs() < 1e-4 * want_var,
+        "{} vs {want_var}",
+        got.var_x_mm2
+    );
     assert!(mv > 0.0, "p = 0.3 dropout should spread the sample means");
     // Every-block placement runs too and gives a positive variance.
     let eb = McConfig::new(3, 0.1, DropoutPlacement::EveryBlock)?;
@@ -627,5 +645,187 @@ fn checkpoint_config_mismatch_and_bad_mc_are_errors() -> R {
         e.contains("model.safetensors") && e.contains("shape"),
         "{e}"
     );
+    Ok(())
+}
+
+#[test]
+fn sgemm_matches_a_naive_product() -> R {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    // Shapes with and without 4-row / 16-column tails, and the network's own.
+    for &(m, k, n) in &[
+        (5, 7, 37),
+        (8, 72, 1024),
+        (1, 64, 40),
+        (64, 576, 16),
+        (3, 1, 2),
+    ] {
+        let a = randn(&mut rng, m * k, 1.0);
+        let b = randn(&mut rng, k * n, 1.0);
+        let mut out = vec![f32::NAN; m * n];
+        crate::conv::sgemm(&a, &b, &mut out, m, k, n);
+        for i in 0..m {
+            for j in 0..n {
+                let want: f64 = (0..k)
+                    .map(|q| a[i * k + q] as f64 * b[q * n + j] as f64)
+                    .sum();
+                let got = out[i * n + j] as f64;
+                assert!(
+                    (got - want).abs() < 1e-5 * (k as f64).sqrt() * (1.0 + want.abs()),
+                    "{m}×{k}×{n} at ({i},{j}): {got} vs {want}"
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn inference_conv_matches_candle_conv2d() -> R {
+    let mut rng = ChaCha8Rng::seed_from_u64(22);
+    // (batch, c_in, h, w, c_out, k, stride)
+    for &(b, c, h, w, co, k, stride) in &[
+        (2, 3, 9, 11, 5, 3, 1),
+        (1, 4, 8, 8, 6, 3, 2),
+        (3, 2, 16, 12, 4, 1, 2),
+        (1, 1, 32, 32, 8, 7, 4),
+    ] {
+        let pad = k / 2;
+        let x = Tensor::from_vec(
+            randn(&mut rng, b * c * h * w, 1.0),
+            (b, c, h, w),
+            &Device::Cpu,
+        )?;
+        let wv = randn(&mut rng, co * c * k * k, 0.5);
+        let bias = randn(&mut rng, co, 0.5);
+        let conv = crate::conv::InferConv {
+            w: wv.clone(),
+            bias: Some(bias.clone()),
+            c_out: co,
+            c_in: c,
+            k,
+            stride,
+            pad,
+        };
+        let got = conv.forward(&x)?;
+        let wt = Tensor::from_vec(wv, (co, c, k, k), &Device::Cpu)?;
+        let bt = Tensor::from_vec(bias, co, &Device::Cpu)?.reshape((1, co, 1, 1))?;
+        let want = x.conv2d(&wt, pad, stride, 1, 1)?.broadcast_add(&bt)?;
+        assert_eq!(got.dims(), want.dims());
+        let diff = (got - want)?
+            .abs()?
+            .flatten_all()?
+            .max(0)?
+            .to_scalar::<f32>()?;
+        assert!(
+            diff < 1e-4,
+            "conv {b}×{c}×{h}×{w} k{k}/{stride}: max diff {diff}"
+        );
+    }
+    // A channel mismatch is an error, not a panic.
+    let conv = crate::conv::InferConv {
+        w: vec![0.0; 9],
+        bias: None,
+        c_out: 1,
+        c_in: 1,
+        k: 3,
+        stride: 1,
+        pad: 1,
+    };
+    assert!(conv
+        .forward(&Tensor::zeros(
+            (1, 2, 4, 4),
+            candle_core::DType::F32,
+            &Device::Cpu
+        )?)
+        .is_err());
+    Ok(())
+}
+
+#[test]
+fn adf_relu_over_tensors_equals_the_scalar_formula() -> R {
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    // Odd lengths (remainders), one above the threshold for the two-thread split; a mix of
+    // saturated and unsaturated inputs, zero and negative variances, zero means and a NaN.
+    for &n in &[37usize, 5001] {
+        let mut m = randn(&mut rng, n, 1.0);
+        let mut v: Vec<f32> = randn(&mut rng, n, 1.0)
+            .iter()
+            .map(|z| if z.abs() > 1.0 { 1e-4 } else { z * z })
+            .collect();
+        m[0] = 0.0;
+        v[0] = 0.0;
+        v[1] = -0.5;
+        m[2] = f32::NAN;
+        m[3] = 5.0;
+        v[3] = 1.0; // exactly 5σ: the full formula
+        let g = Gaussian {
+            mean: Tensor::from_vec(m.clone(), n, &Device::Cpu)?,
+            var: Tensor::from_vec(v.clone(), n, &Device::Cpu)?,
+        };
+        let out = adf::relu(&g, 1e-6)?;
+        let (om, ov) = (out.mean.to_vec1::<f32>()?, out.var.to_vec1::<f32>()?);
+        for i in 0..n {
+            let (em, ev) = adf::relu_moments_f32(m[i], v[i], 1e-6);
+            let same = |a: f32, b: f32| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+            assert!(
+                same(om[i], em) && same(ov[i], ev),
+                "n {n}, element {i}: ({}, {}) vs ({em}, {ev})",
+                om[i],
+                ov[i]
+            );
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn relu_limits_beyond_five_sigma_are_within_f32_precision() {
+    // The fast ReLU takes the limits where |μ/σ| > 5; the exact moments there differ from
+    // them by less than 6e-8·σ (mean) and 6e-7·σ² (variance).
+    for &a in &[5.0001f64, 5.5, 7.0, 12.0] {
+        let (m_hi, v_hi) = adf::relu_moments(a, 1.0, 0.0);
+        assert!(
+            (m_hi - a).abs() < 6e-8 && (v_hi - 1.0).abs() < 6e-7,
+            "α = {a}: {m_hi}, {v_hi}"
+        );
+        let (m_lo, v_lo) = adf::relu_moments(-a, 1.0, 0.0);
+        assert!(
+            m_lo.abs() < 6e-8 && v_lo.abs() < 6e-7,
+            "α = −{a}: {m_lo}, {v_lo}"
+        );
+    }
+}
+
+#[test]
+fn head_samples_give_the_same_bytes_on_one_and_two_threads() -> R {
+    let mut rng = ChaCha8Rng::seed_from_u64(24);
+    let h = 1000;
+    let fc2 = crate::fused::Fc2Host {
+        w: randn(&mut rng, 2 * h, 0.1),
+        b: [0.1, -0.2],
+        hidden: h,
+    };
+    let hm = randn(&mut rng, h, 1.0);
+    let hv: Vec<f32> = randn(&mut rng, h, 0.1).iter().map(|z| z * z).collect();
+    let terms = crate::head::HeadTerms::new(&fc2, &hm, &hv, 1e-6);
+    let run = |threads: usize| -> std::result::Result<_, Box<dyn std::error::Error>> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()?;
+        Ok(pool.install(|| terms.mc(&mut ChaCha8Rng::seed_from_u64(5), 0.3, 13)))
+    };
+    let (a, b) = (run(1)?, run(2)?);
+    assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    // No dropout: the full head equals the plain dot product.
+    let (m, v) = terms.full();
+    let want: f64 = 0.1 + (0..h).map(|i| fc2.w[i] as f64 * hm[i] as f64).sum::<f64>();
+    let want_v: f64 = (0..h)
+        .map(|i| (fc2.w[h + i] as f64).powi(2) * hv[i] as f64)
+        .sum();
+    assert!((m[0] - want).abs() < 1e-4 && (v[1] - want_v).abs() < 1e-4 * want_v);
+    // p = 0 keeps every unit: one sample equals the full head.
+    let mut bits = vec![0u16; h];
+    crate::head::sample_uniforms(9, &mut bits);
+    assert_eq!(terms.sample(&bits, KeepRule::new(0.0)), terms.full());
     Ok(())
 }

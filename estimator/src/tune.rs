@@ -7,13 +7,11 @@
 //! changes the curve's shape; we do not copy that. A change of units only shifts the NLL by a
 //! constant, so the chosen p_MC does not depend on them.
 
-use crate::adf::combine_mc;
 use crate::config::{check_p, DropoutPlacement, McConfig};
 use crate::data::Dataset;
 use crate::error::{EstimatorError, Result};
 use crate::fused::images_to_tensor;
 use crate::model::{Model, PosePrediction, TunedMc};
-use crate::net::fill_keep_mask;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -128,21 +126,14 @@ pub fn tune(
                 hm.extend(g.mean.flatten_all()?.to_vec1::<f32>()?);
                 hv.extend(g.var.flatten_all()?.to_vec1::<f32>()?);
             }
-            let mut mask = vec![1f32; h];
             for (k, &p) in ps.iter().enumerate() {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed);
                 let mut preds = Vec::with_capacity(idx.len());
                 for b in 0..idx.len() {
-                    let (m, v) = (&hm[b * h..(b + 1) * h], &hv[b * h..(b + 1) * h]);
-                    let mut means = Vec::with_capacity(samples);
-                    let mut vars = Vec::with_capacity(samples);
-                    for _ in 0..samples {
-                        fill_keep_mask(&mut rng, p, &mut mask);
-                        let (sm, sv) = net.head_sample(m, v, Some(&mask));
-                        means.push(sm);
-                        vars.push(sv);
-                    }
-                    let (mu, var) = combine_mc(&means, &vars);
+                    let r = b * h..(b + 1) * h;
+                    let (mu, var) = net
+                        .head_terms(&hm[r.clone()], &hv[r])
+                        .mc(&mut rng, p, samples);
                     preds.push(model.to_physical(mu, var)?);
                 }
                 rows.push(row(p, &preds, ds, idx));

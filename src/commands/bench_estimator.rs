@@ -1,7 +1,12 @@
 //! `tactile-bench bench estimator`: batch-1 latency of the deterministic and the
 //! probabilistic (ADF + n MC samples) prediction for both dropout placements, and training
-//! throughput, on a fixed number of threads (default 2). Medians over repeated runs.
-//! Build with `--release`.
+//! throughput, on a fixed number of threads (default 2). Build with `--release`.
+//!
+//! The input is a simulated tactile image (default sensor, disk edge at x = 0, yaw = 0) or
+//! `--image`: the cost of the ADF ReLU depends on the activations, so a random pattern would
+//! not be representative. Each repetition times the deterministic and the head-only
+//! probabilistic prediction back to back, so the ratio (the median of the per-repetition
+//! ratios) is measured under the same machine load; latencies are medians.
 
 use anyhow::{Context, Result};
 use estimator::{AdfConfig, DropoutPlacement, McConfig, Model, NetConfig};
@@ -37,6 +42,9 @@ pub struct Args {
     /// Skip the training-throughput row.
     #[arg(long)]
     pub no_train: bool,
+    /// Input image (128×128 gray PNG); default: a simulated tactile image.
+    #[arg(long)]
+    pub image: Option<PathBuf>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -77,33 +85,36 @@ fn bench(args: &Args) -> Result<()> {
         }
     };
     let c = model.info().net.clone();
-    // A fixed pseudo-random binary image.
-    let mut s = 12345u64;
-    let img = image::GrayImage::from_fn(128, 128, |_, _| {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        image::Luma([if (s >> 33) % 3 == 0 { 255 } else { 0 }])
-    });
+    let img = match &args.image {
+        Some(p) => {
+            let n = estimator::IMAGE_SIZE as u32;
+            image::GrayImage::from_raw(n, n, estimator::data::load_image(p)?)
+                .context("image has the wrong size")?
+        }
+        None => simulated_image()?,
+    };
     let imgs = [img];
     let iters = args.iters.max(1);
-    let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
-        f()?;
-        f()?;
-        let mut t = Vec::with_capacity(iters);
-        for _ in 0..iters {
-            let t0 = Instant::now();
-            f()?;
-            t.push(t0.elapsed().as_secs_f64() * 1e3);
-        }
-        Ok(median(t))
-    };
-    let det = time(&mut || model.predict(&imgs).map(|_| ()).map_err(Into::into))?;
     let mut head = model.uncertain(
         McConfig::new(args.samples, 0.11, DropoutPlacement::HeadOnly)?,
         1,
     );
-    let ho = time(&mut || head.predict(&imgs[0]).map(|_| ()).map_err(Into::into))?;
+    let ms = |t0: Instant| t0.elapsed().as_secs_f64() * 1e3;
+    let (mut det_t, mut head_t, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..iters + 2 {
+        let t0 = Instant::now();
+        model.predict(&imgs)?;
+        let d = ms(t0);
+        let t0 = Instant::now();
+        head.predict(&imgs[0])?;
+        let h = ms(t0);
+        if i >= 2 {
+            det_t.push(d);
+            head_t.push(h);
+            ratio.push(h / d);
+        }
+    }
+    let (det, ho, ho_ratio) = (median(det_t), median(head_t), median(ratio));
     let mut every = model.uncertain(
         McConfig::new(args.samples, 0.11, DropoutPlacement::EveryBlock)?,
         1,
@@ -114,11 +125,11 @@ fn bench(args: &Args) -> Result<()> {
     for _ in 0..eb_iters {
         let t0 = Instant::now();
         every.predict(&imgs[0])?;
-        t.push(t0.elapsed().as_secs_f64() * 1e3);
+        t.push(ms(t0));
     }
     let eb = median(t);
     println!(
-        "estimator bench: width {}, stem {}×{}/{}{}, hidden {}, {} thread(s), batch 1, median of {} runs",
+        "estimator bench: width {}, stem {}×{}/{}{}, hidden {}, {} thread(s), batch 1, median of {} runs ({})",
         c.width,
         c.stem_kernel,
         c.stem_kernel,
@@ -126,15 +137,18 @@ fn bench(args: &Args) -> Result<()> {
         if c.stem_pool { " + pool" } else { "" },
         c.hidden,
         args.threads,
-        iters
+        iters,
+        match &args.image {
+            Some(p) => p.display().to_string(),
+            None => "simulated disk-edge image".into(),
+        }
     );
     println!("| what | latency (ms) | ratio to deterministic |");
     println!("|---|---|---|");
     println!("| deterministic | {det:.2} | 1.00 |");
     println!(
-        "| ADF + {} MC, head-only dropout | {ho:.2} | {:.2} |",
-        args.samples,
-        ho / det
+        "| ADF + {} MC, head-only dropout | {ho:.2} | {ho_ratio:.2} |",
+        args.samples
     );
     println!(
         "| ADF + {} MC, every-block dropout | {eb:.2} | {:.2} |",
@@ -152,4 +166,19 @@ fn bench(args: &Args) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// A tactile image from the default simulated sensor pressed on the disk's edge at
+/// x = 0 mm, yaw = 0°, without noise.
+fn simulated_image() -> Result<image::GrayImage> {
+    let config = sim::SimConfig::default();
+    let shape = shapes::load_shape("disk").context("--shape disk")?;
+    let mut sensor = sim::TactileSensor::new(&config.sensor, shape)?;
+    crate::commands::render::take_image(
+        &mut sensor,
+        0.0,
+        shapes::EdgePose::new(0.0, 0.0),
+        shapes::Pose2::new(0.0, 0.0, 0.0),
+        None,
+    )
 }

@@ -1,0 +1,204 @@
+//! Monte Carlo dropout on the head's hidden layer (the head-only placement).
+//!
+//! The trunk and `fc1` + ReLU run once in ADF and give a Gaussian hidden layer (μᵢ, σᵢ²),
+//! i = 1..H (H = 8192 by default). A sample draws a keep mask zᵢ ∈ {0, 1} and evaluates `fc2`:
+//! output k has mean `b_k + s·Σ zᵢ w_kᵢ μᵢ` and variance `s²·Σ zᵢ w_kᵢ² σᵢ²`, with
+//! s = 1/(1 − p). The per-unit products `w_kᵢ μᵢ` and `w_kᵢ² σᵢ²` do not depend on the mask,
+//! so [`HeadTerms`] computes them once per image and a sample is four masked sums.
+//!
+//! Randomness: each sample has its own ChaCha8 stream, seeded by one `u64` drawn from the
+//! caller's RNG, and turns its 16-bit uniforms uᵢ into the mask zᵢ = [uᵢ ≥ ⌊p·65536⌉]. So the
+//! samples can run on the rayon pool and still give the same bytes on any number of threads,
+//! and a p sweep from one seed uses the same uniforms for every p (common random numbers).
+
+use crate::adf::combine_mc;
+use crate::fused::Fc2Host;
+use rand::{Rng, RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+/// The dropout rule for rate p on 16-bit uniforms: unit kept iff `u ≥ threshold`, kept
+/// values scaled by `scale` = 1/(1 − p′), where p′ = threshold/65536 is p rounded to a
+/// multiple of 1/65536 (so the mask's expectation is exactly 1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KeepRule {
+    pub threshold: u32,
+    pub scale: f32,
+}
+
+impl KeepRule {
+    pub fn new(p: f64) -> Self {
+        let threshold = (p.clamp(0.0, 1.0) * 65536.0).round() as u32;
+        let p_eff = threshold as f64 / 65536.0;
+        let scale = if threshold >= 65536 {
+            0.0
+        } else {
+            (1.0 / (1.0 - p_eff)) as f32
+        };
+        KeepRule { threshold, scale }
+    }
+
+    /// Whether a unit with uniform `u` is kept.
+    #[inline(always)]
+    pub fn keeps(&self, u: u16) -> bool {
+        u as u32 >= self.threshold
+    }
+}
+
+/// The mask-independent terms of `fc2` on one image's hidden Gaussian.
+#[derive(Debug, Clone)]
+pub struct HeadTerms {
+    /// `w_kᵢ μᵢ` for k = 0, 1.
+    a: [Vec<f32>; 2],
+    /// `w_kᵢ² σᵢ²` for k = 0, 1.
+    c: [Vec<f32>; 2],
+    bias: [f32; 2],
+    floor: f64,
+}
+
+impl HeadTerms {
+    /// `hm`, `hv`: the hidden means and variances (length `fc2.hidden`); `floor` is the
+    /// variance floor applied to each sample's output variance.
+    pub(crate) fn new(fc2: &Fc2Host, hm: &[f32], hv: &[f32], floor: f64) -> Self {
+        let h = fc2.hidden;
+        debug_assert!(hm.len() == h && hv.len() == h);
+        let row = |k: usize| &fc2.w[k * h..(k + 1) * h];
+        let a = |k: usize| row(k).iter().zip(hm).map(|(w, m)| w * m).collect();
+        let c = |k: usize| row(k).iter().zip(hv).map(|(w, v)| w * w * v).collect();
+        HeadTerms {
+            a: [a(0), a(1)],
+            c: [c(0), c(1)],
+            bias: fc2.b,
+            floor,
+        }
+    }
+
+    pub fn hidden(&self) -> usize {
+        self.a[0].len()
+    }
+
+    fn output(&self, sums: [f32; 4], scale: f32) -> ([f64; 2], [f64; 2]) {
+        let (s, s2) = (scale as f64, (scale as f64) * (scale as f64));
+        (
+            [
+                self.bias[0] as f64 + s * sums[0] as f64,
+                self.bias[1] as f64 + s * sums[1] as f64,
+            ],
+            [
+                (s2 * sums[2] as f64).max(self.floor),
+                (s2 * sums[3] as f64).max(self.floor),
+            ],
+        )
+    }
+
+    /// The head without dropout: normalised (mean, variance) of the two outputs.
+    pub fn full(&self) -> ([f64; 2], [f64; 2]) {
+        let sum = |x: &[f32]| -> f32 {
+            let mut acc = [0f32; 8];
+            let mut it = x.chunks_exact(8);
+            for ch in &mut it {
+                for l in 0..8 {
+                    acc[l] += ch[l];
+                }
+            }
+            acc.iter().sum::<f32>() + it.remainder().iter().sum::<f32>()
+        };
+        let sums = [
+            sum(&self.a[0]),
+            sum(&self.a[1]),
+            sum(&self.c[0]),
+            sum(&self.c[1]),
+        ];
+        self.output(sums, 1.0)
+    }
+
+    /// One sample with the mask drawn from the uniforms `bits` (length [`Self::hidden`]).
+    pub fn sample(&self, bits: &[u16], rule: KeepRule) -> ([f64; 2], [f64; 2]) {
+        let sums = pulp::Arch::new().dispatch(MaskedSums {
+            terms: self,
+            bits,
+            rule,
+        });
+        self.output(sums, rule.scale)
+    }
+
+    /// `n` samples at rate `p` (each from a stream seeded by one draw of `rng`, run on the
+    /// rayon pool) combined as in [`combine_mc`]: mean of the sample means and total
+    /// variance = mean data variance + variance of the means.
+    pub fn mc(&self, rng: &mut ChaCha8Rng, p: f64, n: usize) -> ([f64; 2], [f64; 2]) {
+        let rule = KeepRule::new(p);
+        let seeds: Vec<u64> = (0..n).map(|_| rng.next_u64()).collect();
+        let h = self.hidden();
+        let (means, vars): (Vec<[f64; 2]>, Vec<[f64; 2]>) = seeds
+            .par_iter()
+            .map_init(
+                || vec![0u16; h],
+                |bits, &seed| {
+                    sample_uniforms(seed, bits);
+                    self.sample(bits, rule)
+                },
+            )
+            .unzip();
+        combine_mc(&means, &vars)
+    }
+}
+
+/// Fill `bits` with the 16-bit uniforms of the stream seeded by `seed`.
+pub fn sample_uniforms(seed: u64, bits: &mut [u16]) {
+    ChaCha8Rng::seed_from_u64(seed).fill(bits);
+}
+
+struct MaskedSums<'a> {
+    terms: &'a HeadTerms,
+    bits: &'a [u16],
+    rule: KeepRule,
+}
+
+impl pulp::WithSimd for MaskedSums<'_> {
+    type Output = [f32; 4];
+    // inline(always) so the loop is compiled inside pulp's `#[target_feature]` wrapper.
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) -> [f32; 4] {
+        masked_sums(self.terms, self.bits, self.rule)
+    }
+}
+
+/// `[Σ zᵢa₀ᵢ, Σ zᵢa₁ᵢ, Σ zᵢc₀ᵢ, Σ zᵢc₁ᵢ]` with eight partial sums per term (so the loop
+/// vectorises; the order of additions is fixed, so the result does not depend on the
+/// instruction set).
+#[inline(always)]
+fn masked_sums(t: &HeadTerms, bits: &[u16], rule: KeepRule) -> [f32; 4] {
+    let n = t.hidden().min(bits.len());
+    let (a0, a1, c0, c1) = (&t.a[0][..n], &t.a[1][..n], &t.c[0][..n], &t.c[1][..n]);
+    let thr = rule.threshold;
+    let mut out = [0f32; 4];
+    // Blocks of 256 units: the 0/1 mask of a block in a small buffer (one simple loop that
+    // vectorises), then eight partial sums per term over the block.
+    let mut z = [0f32; 256];
+    let mut acc = [[0f32; 8]; 4];
+    for start in (0..n).step_by(256) {
+        let end = (start + 256).min(n);
+        let len = end - start;
+        for (z, &b) in z[..len].iter_mut().zip(&bits[start..end]) {
+            *z = if b as u32 >= thr { 1.0 } else { 0.0 };
+        }
+        for (k, x) in [a0, a1, c0, c1].into_iter().enumerate() {
+            let x = &x[start..end];
+            let acc = &mut acc[k];
+            let mut zc = z[..len].chunks_exact(8);
+            let mut xc = x.chunks_exact(8);
+            for (zz, xx) in (&mut zc).zip(&mut xc) {
+                for l in 0..8 {
+                    acc[l] += zz[l] * xx[l];
+                }
+            }
+            for (zz, xx) in zc.remainder().iter().zip(xc.remainder()) {
+                out[k] += zz * xx;
+            }
+        }
+    }
+    for k in 0..4 {
+        out[k] += acc[k].iter().sum::<f32>();
+    }
+    out
+}
