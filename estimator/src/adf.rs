@@ -167,22 +167,40 @@ pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
 fn relu_slice(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) {
     let n = m.len().min(v.len()).min(om.len()).min(ov.len());
     let (m, v, om, ov) = (&m[..n], &v[..n], &mut om[..n], &mut ov[..n]);
-    // Pass 1, with a branch-free compaction of the unsaturated indices.
-    let mut idx = vec![0u32; n + 1];
-    let mut count = 0usize;
-    for (i, (((&m, &v), om), ov)) in m
+    // Pass 1 (vectorised): the limits everywhere, and a flag per unsaturated element.
+    let mut open = vec![0u8; n];
+    for ((((&m, &v), om), ov), open) in m
         .iter()
         .zip(v)
         .zip(om.iter_mut())
         .zip(ov.iter_mut())
-        .enumerate()
+        .zip(open.iter_mut())
     {
         let v = v.max(0.0);
         let above = m > 0.0;
         *om = if above { m } else { 0.0 };
         *ov = if above { v } else { 0.0 }.max(floor);
-        idx[count] = i as u32;
-        count += !saturated(m, v) as usize;
+        *open = !saturated(m, v) as u8;
+    }
+    // Their indices: eight flags at a time, skipping all-saturated groups, and a
+    // branch-free compaction inside the others.
+    let mut idx = vec![0u32; n + 8];
+    let mut count = 0usize;
+    let mut groups = open.chunks_exact(8);
+    for (g, flags) in (&mut groups).enumerate() {
+        let word = u64::from_le_bytes(flags.try_into().expect("8 flags"));
+        if word == 0 {
+            continue;
+        }
+        for (j, &f) in flags.iter().enumerate() {
+            idx[count] = (g * 8 + j) as u32;
+            count += f as usize;
+        }
+    }
+    let tail = n - groups.remainder().len();
+    for (j, &f) in groups.remainder().iter().enumerate() {
+        idx[count] = (tail + j) as u32;
+        count += f as usize;
     }
     let idx = &idx[..count];
     // Pass 2 on the gathered elements, as two interleaved halves: the formula is one long

@@ -77,7 +77,6 @@ struct FBlock {
 #[derive(Debug, Clone)]
 struct FLinear {
     wt: Vec<f32>,
-    w2t: Vec<f32>,
     b: Vec<f32>,
     n_in: usize,
     n_out: usize,
@@ -89,7 +88,6 @@ impl FLinear {
         let (n_out, n_in) = w.dims2()?;
         let wt = w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
         Ok(FLinear {
-            w2t: wt.iter().map(|v| v * v).collect(),
             wt,
             b: t.get(&format!("{name}.bias"))?.to_vec1::<f32>()?,
             n_in,
@@ -118,12 +116,123 @@ impl FLinear {
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
         self.apply(x, &self.wt, Some(&self.b))
     }
+    /// ADF: mean `x·W + b` and variance `σ²·(W⊙W)` in one pass over the weights (the layer
+    /// is memory-bound: `fc1` is 64 × 8192), the columns split between two tasks at batch 1
+    /// and the images between tasks otherwise.
     fn adf(&self, g: &Gaussian) -> Result<Gaussian> {
-        let (mean, var) = rayon::join(|| self.fwd(&g.mean), || self.apply(&g.var, &self.w2t, None));
+        let (b, n_in) = g.mean.dims2()?;
+        if n_in != self.n_in || g.var.dims2()? != (b, n_in) {
+            return Err(EstimatorError::Numerical(format!(
+                "linear layer: input is {:?}/{:?}, expected {} features",
+                g.mean.dims(),
+                g.var.dims(),
+                self.n_in
+            )));
+        }
+        let xm = g.mean.flatten_all()?.to_vec1::<f32>()?;
+        let xv = g.var.flatten_all()?.to_vec1::<f32>()?;
+        let n = self.n_out;
+        let mut om = vec![0f32; b * n];
+        let mut ov = vec![0f32; b * n];
+        if b == 1 {
+            let h = n / 32 * 16; // a multiple of the kernel's 16 columns
+            let (m1, m2) = om.split_at_mut(h);
+            let (v1, v2) = ov.split_at_mut(h);
+            rayon::join(
+                || adf_linear_row(&xm, &xv, &self.wt, n, 0, m1, v1),
+                || adf_linear_row(&xm, &xv, &self.wt, n, h, m2, v2),
+            );
+        } else {
+            use rayon::prelude::*;
+            om.par_chunks_mut(n)
+                .zip(ov.par_chunks_mut(n))
+                .enumerate()
+                .for_each(|(r, (m, v))| {
+                    let x = r * n_in..(r + 1) * n_in;
+                    adf_linear_row(&xm[x.clone()], &xv[x], &self.wt, n, 0, m, v)
+                });
+        }
+        for row in om.chunks_exact_mut(n) {
+            row.iter_mut().zip(&self.b).for_each(|(o, b)| *o += b);
+        }
+        let dev = g.mean.device();
         Ok(Gaussian {
-            mean: mean?,
-            var: var?,
+            mean: Tensor::from_vec(om, (b, n), dev)?,
+            var: Tensor::from_vec(ov, (b, n), dev)?,
         })
+    }
+}
+
+/// Columns `j0..j0 + om.len()` of one ADF linear row: `om[j] = Σₖ xm[k]·W[k, j]`,
+/// `ov[j] = Σₖ xv[k]·W[k, j]²` for `wt` = W row-major `[in, n]`.
+fn adf_linear_row(
+    xm: &[f32],
+    xv: &[f32],
+    wt: &[f32],
+    n: usize,
+    j0: usize,
+    om: &mut [f32],
+    ov: &mut [f32],
+) {
+    pulp::Arch::new().dispatch(AdfLinearRow {
+        xm,
+        xv,
+        wt,
+        n,
+        j0,
+        om,
+        ov,
+    })
+}
+
+struct AdfLinearRow<'a> {
+    xm: &'a [f32],
+    xv: &'a [f32],
+    wt: &'a [f32],
+    n: usize,
+    j0: usize,
+    om: &'a mut [f32],
+    ov: &'a mut [f32],
+}
+
+impl pulp::WithSimd for AdfLinearRow<'_> {
+    type Output = ();
+    // inline(always) so the loops are compiled inside pulp's `#[target_feature]` wrapper.
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let AdfLinearRow {
+            xm,
+            xv,
+            wt,
+            n,
+            j0,
+            om,
+            ov,
+        } = self;
+        let width = om.len().min(ov.len());
+        let mut j = 0;
+        while j < width {
+            let w16 = (width - j).min(16);
+            let (mut am, mut av) = ([0f32; 16], [0f32; 16]);
+            for (k, (&m, &v)) in xm.iter().zip(xv).enumerate() {
+                let row = &wt[k * n + j0 + j..k * n + j0 + j + w16];
+                if w16 == 16 {
+                    let row: &[f32; 16] = row.try_into().expect("16 columns");
+                    for l in 0..16 {
+                        am[l] = m.mul_add(row[l], am[l]);
+                        av[l] = v.mul_add(row[l] * row[l], av[l]);
+                    }
+                } else {
+                    for l in 0..w16 {
+                        am[l] = m.mul_add(row[l], am[l]);
+                        av[l] = v.mul_add(row[l] * row[l], av[l]);
+                    }
+                }
+            }
+            om[j..j + w16].copy_from_slice(&am[..w16]);
+            ov[j..j + w16].copy_from_slice(&av[..w16]);
+            j += w16;
+        }
     }
 }
 
