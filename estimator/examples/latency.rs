@@ -30,11 +30,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         DropoutPlacement::HeadOnly
     };
     let mut unc = model.uncertain(McConfig::new(13, 0.11, placement)?, 0);
-    // Run on a pool thread (as `bench estimator` does): rayon work handed over from a
-    // thread outside the pool pays a wake-up per call.
+    // From the main thread (the predictors move their work onto the global pool), or with
+    // `LATENCY_IN_POOL=1` from a thread of a pool, as `bench estimator` does.
     let pool = rayon::ThreadPoolBuilder::new().build()?;
+    let in_pool = std::env::var("LATENCY_IN_POOL").is_ok();
     let t0 = Instant::now();
-    pool.install(|| -> estimator::Result<()> {
+    let mut run = || -> estimator::Result<()> {
         for _ in 0..iters {
             if mode == "det" {
                 model.predict(std::slice::from_ref(&img))?;
@@ -43,7 +44,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
         Ok(())
-    })?;
+    };
+    if in_pool {
+        pool.install(run)?;
+    } else {
+        run()?;
+    }
     println!(
         "{mode}: {:.3} ms/image",
         t0.elapsed().as_secs_f64() * 1e3 / iters as f64

@@ -94,8 +94,8 @@ impl FLinear {
             n_out,
         })
     }
-    /// `x [B, in]` · `w` (`[in, out]`) → `[B, out]`, plus `bias` when given.
-    fn apply(&self, x: &Tensor, w: &[f32], bias: Option<&[f32]>) -> Result<Tensor> {
+    /// `x [B, in]` → `x·W + b`, `[B, out]`.
+    fn fwd(&self, x: &Tensor) -> Result<Tensor> {
         let (b, n_in) = x.dims2()?;
         if n_in != self.n_in {
             return Err(EstimatorError::Numerical(format!(
@@ -105,16 +105,11 @@ impl FLinear {
         }
         let xv = x.flatten_all()?.to_vec1::<f32>()?;
         let mut out = vec![0f32; b * self.n_out];
-        sgemm(&xv, w, &mut out, b, n_in, self.n_out);
-        if let Some(bias) = bias {
-            for row in out.chunks_exact_mut(self.n_out) {
-                row.iter_mut().zip(bias).for_each(|(o, b)| *o += b);
-            }
+        sgemm(&xv, &self.wt, &mut out, b, n_in, self.n_out);
+        for row in out.chunks_exact_mut(self.n_out) {
+            row.iter_mut().zip(&self.b).for_each(|(o, b)| *o += b);
         }
         Ok(Tensor::from_vec(out, (b, self.n_out), x.device())?)
-    }
-    fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        self.apply(x, &self.wt, Some(&self.b))
     }
     /// ADF: mean `x·W + b` and variance `σ²·(W⊙W)` in one pass over the weights (the layer
     /// is memory-bound: `fc1` is 64 × 8192), the columns split between two tasks at batch 1

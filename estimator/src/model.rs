@@ -214,6 +214,10 @@ impl Model {
 
     /// Deterministic predictions from raw 128·128 pixel slices.
     pub fn predict_pixels(&self, pixels: &[&[u8]]) -> Result<Vec<PosePrediction>> {
+        on_pool(|| self.predict_pixels_here(pixels))
+    }
+
+    fn predict_pixels_here(&self, pixels: &[&[u8]]) -> Result<Vec<PosePrediction>> {
         let mut out = Vec::with_capacity(pixels.len());
         for chunk in pixels.chunks(64) {
             let y = self.inner.net.forward(&images_to_tensor(chunk)?)?;
@@ -255,6 +259,18 @@ impl Model {
     }
 }
 
+/// Run `f` on a thread of the current rayon pool: directly when already on one, else handed
+/// to the global pool once (the caller blocks). The prediction passes fork small tasks tens
+/// of times; forked from a thread outside the pool, each fork would be a cross-thread
+/// hand-off (a servo loop on the main thread measured ≈ 1.5× slower that way).
+fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() {
+        f()
+    } else {
+        rayon::scope(|_| f())
+    }
+}
+
 /// ADF + MC-dropout predictor. Each call draws fresh masks from its seeded RNG.
 #[derive(Debug, Clone)]
 pub struct UncertainPredictor {
@@ -289,6 +305,10 @@ impl UncertainPredictor {
 
     /// Raw 128·128 pixel slices.
     pub fn predict_pixels(&mut self, pixels: &[&[u8]]) -> Result<Vec<PosePrediction>> {
+        on_pool(|| self.predict_pixels_here(pixels))
+    }
+
+    fn predict_pixels_here(&mut self, pixels: &[&[u8]]) -> Result<Vec<PosePrediction>> {
         self.mc.validate()?;
         let mut out = Vec::with_capacity(pixels.len());
         for chunk in pixels.chunks(32) {
