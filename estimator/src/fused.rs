@@ -388,8 +388,6 @@ impl FusedNet {
         mut block_dropout: Option<(&mut ChaCha8Rng, f64)>,
     ) -> Result<Gaussian> {
         let floor = self.adf_cfg.var_floor;
-        let t0 = std::time::Instant::now();
-        let (mut tc, mut tr, mut ta) = (0f64, 0f64, 0f64);
         let mean = self.stem.fwd(x)?;
         let var = match &self.stem_var {
             Some(v) => v.broadcast_as(mean.shape())?.contiguous()?,
@@ -399,27 +397,14 @@ impl FusedNet {
         if self.config.stem_pool {
             g = adf::max_pool2x2(&g)?;
         }
-        let tstem = t0.elapsed().as_secs_f64();
         for b in &self.blocks {
-            let q = std::time::Instant::now();
-            let y = b.c1.adf(&g)?;
-            tc += q.elapsed().as_secs_f64();
-            let q = std::time::Instant::now();
-            let y = adf::relu(&y, floor)?;
-            tr += q.elapsed().as_secs_f64();
-            let q = std::time::Instant::now();
+            let y = adf::relu(&b.c1.adf(&g)?, floor)?;
             let y = b.c2.adf(&y)?;
             let s = match &b.down {
                 Some(d) => d.adf(&g)?,
                 None => g.clone(),
             };
-            tc += q.elapsed().as_secs_f64();
-            let q = std::time::Instant::now();
-            let z = adf::add(&y, &s)?;
-            ta += q.elapsed().as_secs_f64();
-            let q = std::time::Instant::now();
-            g = adf::relu(&z, floor)?;
-            tr += q.elapsed().as_secs_f64();
+            g = adf::relu(&adf::add(&y, &s)?, floor)?;
             if let Some((rng, p)) = block_dropout.as_mut() {
                 if *p > 0.0 {
                     let mut m = vec![0f32; g.mean.elem_count()];
@@ -429,22 +414,8 @@ impl FusedNet {
                 }
             }
         }
-        let q = std::time::Instant::now();
         let f = adf::global_avg_pool(&g)?;
-        let r = adf::relu(&self.fc1.adf(&f)?, floor);
-        let tf = q.elapsed().as_secs_f64();
-        if std::env::var("TB_PROF").is_ok() {
-            eprintln!(
-                "stem {:.0} conv {:.0} relu {:.0} add {:.0} fc1 {:.0} total {:.0} us",
-                tstem * 1e6,
-                tc * 1e6,
-                tr * 1e6,
-                ta * 1e6,
-                tf * 1e6,
-                t0.elapsed().as_secs_f64() * 1e6
-            );
-        }
-        r
+        adf::relu(&self.fc1.adf(&f)?, floor)
     }
 
     /// The mask-independent `fc2` terms of one image's hidden Gaussian (`hm`, `hv`, length
