@@ -13,37 +13,10 @@
 
 use crate::adf::combine_mc;
 use crate::fused::Fc2Host;
+use crate::net::KeepRule;
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-
-/// The dropout rule for rate p on 16-bit uniforms: unit kept iff `u ≥ threshold`, kept
-/// values scaled by `scale` = 1/(1 − p′), where p′ = threshold/65536 is p rounded to a
-/// multiple of 1/65536 (so the mask's expectation is exactly 1).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct KeepRule {
-    pub threshold: u32,
-    pub scale: f32,
-}
-
-impl KeepRule {
-    pub fn new(p: f64) -> Self {
-        let threshold = (p.clamp(0.0, 1.0) * 65536.0).round() as u32;
-        let p_eff = threshold as f64 / 65536.0;
-        let scale = if threshold >= 65536 {
-            0.0
-        } else {
-            (1.0 / (1.0 - p_eff)) as f32
-        };
-        KeepRule { threshold, scale }
-    }
-
-    /// Whether a unit with uniform `u` is kept.
-    #[inline(always)]
-    pub fn keeps(&self, u: u16) -> bool {
-        u as u32 >= self.threshold
-    }
-}
 
 /// The mask-independent terms of `fc2` on one image's hidden Gaussian.
 #[derive(Debug, Clone)]
@@ -122,6 +95,18 @@ impl HeadTerms {
         self.output(sums, rule.scale)
     }
 
+    /// One sample with the mask drawn from the stream seeded by `seed` (`bits`: scratch of
+    /// length [`Self::hidden`]).
+    pub fn sample_seeded(
+        &self,
+        seed: u64,
+        rule: KeepRule,
+        bits: &mut [u16],
+    ) -> ([f64; 2], [f64; 2]) {
+        sample_uniforms(seed, bits);
+        self.sample(bits, rule)
+    }
+
     /// `n` samples at rate `p` (each from a stream seeded by one draw of `rng`, run on the
     /// rayon pool) combined as in [`combine_mc`]: mean of the sample means and total
     /// variance = mean data variance + variance of the means.
@@ -133,10 +118,7 @@ impl HeadTerms {
             .par_iter()
             .map_init(
                 || vec![0u16; h],
-                |bits, &seed| {
-                    sample_uniforms(seed, bits);
-                    self.sample(bits, rule)
-                },
+                |bits, &seed| self.sample_seeded(seed, rule, bits),
             )
             .unzip();
         combine_mc(&means, &vars)

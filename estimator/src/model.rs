@@ -9,8 +9,8 @@ use crate::config::{AdfConfig, DropoutPlacement, LabelRanges, McConfig, NetConfi
 use crate::data::{check_gray, Split};
 use crate::error::{EstimatorError, Result};
 use crate::fused::{images_to_tensor, FusedNet};
-use crate::head::{sample_uniforms, KeepRule};
 use crate::net::init_network;
+use crate::net::KeepRule;
 use candle_core::{Device, Tensor};
 use image::GrayImage;
 use rand::{RngCore, SeedableRng};
@@ -349,8 +349,11 @@ impl UncertainPredictor {
                     let mut vars = Vec::with_capacity(n);
                     for s in 0..n {
                         let r = s * hidden..(s + 1) * hidden;
-                        sample_uniforms(self.rng.next_u64(), &mut bits);
-                        let (sm, sv) = net.head_terms(&hm[r.clone()], &hv[r]).sample(&bits, rule);
+                        let (sm, sv) = net.head_terms(&hm[r.clone()], &hv[r]).sample_seeded(
+                            self.rng.next_u64(),
+                            rule,
+                            &mut bits,
+                        );
                         means.push(sm);
                         vars.push(sv);
                     }
@@ -367,12 +370,7 @@ impl Model {
     /// and tests of the plumbing; its predictions are meaningless).
     pub fn untrained(net: &NetConfig, adf: AdfConfig, seed: u64) -> Result<Model> {
         let (varmap, _) = init_network(net, seed)?;
-        let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
-        let map: HashMap<String, Tensor> = data
-            .iter()
-            .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
-            .collect();
-        drop(data);
+        let map = crate::net::weights_map(&varmap)?;
         let r = crate::config::Range {
             min: -1.0,
             max: 1.0,

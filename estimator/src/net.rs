@@ -26,20 +26,51 @@ pub(crate) const BN_EPS: f64 = 1e-5;
 /// For a fixed RNG state the same uniforms are used for every p ("common random numbers"),
 /// which keeps p sweeps smooth.
 pub fn fill_keep_mask(rng: &mut ChaCha8Rng, p: f64, out: &mut [f32]) {
-    let thr = (p.clamp(0.0, 1.0) * 65536.0).round() as u32;
-    let p_eff = thr as f64 / 65536.0;
-    let keep = if thr >= 65536 {
-        0.0
-    } else {
-        (1.0 / (1.0 - p_eff)) as f32
-    };
+    let rule = KeepRule::new(p);
     for chunk in out.chunks_mut(4) {
         let r = rng.next_u64();
         for (i, o) in chunk.iter_mut().enumerate() {
-            let u = ((r >> (16 * i)) & 0xffff) as u32;
-            *o = if u < thr { 0.0 } else { keep };
+            let u = ((r >> (16 * i)) & 0xffff) as u16;
+            *o = if rule.keeps(u) { rule.scale } else { 0.0 };
         }
     }
+}
+
+/// The dropout rule for rate p on 16-bit uniforms: unit kept iff `u ≥ threshold`, kept
+/// values scaled by `scale` = 1/(1 − p′), where p′ = threshold/65536 is p rounded to a
+/// multiple of 1/65536 (so the mask's expectation is exactly 1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KeepRule {
+    pub threshold: u32,
+    pub scale: f32,
+}
+
+impl KeepRule {
+    pub fn new(p: f64) -> Self {
+        let threshold = (p.clamp(0.0, 1.0) * 65536.0).round() as u32;
+        let p_eff = threshold as f64 / 65536.0;
+        let scale = if threshold >= 65536 {
+            0.0
+        } else {
+            (1.0 / (1.0 - p_eff)) as f32
+        };
+        KeepRule { threshold, scale }
+    }
+
+    /// Whether a unit with uniform `u` is kept.
+    #[inline(always)]
+    pub fn keeps(&self, u: u16) -> bool {
+        u as u32 >= self.threshold
+    }
+}
+
+/// The network's named tensors (a snapshot of the variables' current values).
+pub(crate) fn weights_map(varmap: &VarMap) -> Result<std::collections::HashMap<String, Tensor>> {
+    let data = varmap.data().lock().map_err(|_| poisoned())?;
+    Ok(data
+        .iter()
+        .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+        .collect())
 }
 
 /// Dropout state for one forward pass in training mode.
