@@ -94,6 +94,12 @@ impl FLinear {
             n_out,
         })
     }
+    /// Add the bias to every row of `out` (`[B, out]`).
+    fn add_bias(&self, out: &mut [f32]) {
+        for row in out.chunks_exact_mut(self.n_out) {
+            row.iter_mut().zip(&self.b).for_each(|(o, b)| *o += b);
+        }
+    }
     /// `x [B, in]` → `x·W + b`, `[B, out]`.
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
         let (b, n_in) = x.dims2()?;
@@ -106,9 +112,7 @@ impl FLinear {
         let xv = x.flatten_all()?.to_vec1::<f32>()?;
         let mut out = vec![0f32; b * self.n_out];
         sgemm(&xv, &self.wt, &mut out, b, n_in, self.n_out);
-        for row in out.chunks_exact_mut(self.n_out) {
-            row.iter_mut().zip(&self.b).for_each(|(o, b)| *o += b);
-        }
+        self.add_bias(&mut out);
         Ok(Tensor::from_vec(out, (b, self.n_out), x.device())?)
     }
     /// ADF: mean `x·W + b` and variance `σ²·(W⊙W)` in one pass over the weights (the layer
@@ -147,9 +151,7 @@ impl FLinear {
                     adf_linear_row(&xm[x.clone()], &xv[x], &self.wt, n, 0, m, v)
                 });
         }
-        for row in om.chunks_exact_mut(n) {
-            row.iter_mut().zip(&self.b).for_each(|(o, b)| *o += b);
-        }
+        self.add_bias(&mut om);
         let dev = g.mean.device();
         Ok(Gaussian {
             mean: Tensor::from_vec(om, (b, n), dev)?,
@@ -447,12 +449,7 @@ impl FusedNet {
         adf_cfg: AdfConfig,
         varmap: &candle_nn::VarMap,
     ) -> Result<Self> {
-        let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
-        let map: HashMap<String, Tensor> = data
-            .iter()
-            .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
-            .collect();
-        drop(data);
+        let map = crate::net::weights_map(varmap)?;
         FusedNet::new(config, adf_cfg, &map, Path::new("<memory>"))
     }
 

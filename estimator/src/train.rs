@@ -279,14 +279,6 @@ fn json<T: Serialize>(v: &T) -> Result<Vec<u8>> {
     serde_json::to_vec_pretty(v).map_err(|e| EstimatorError::Numerical(e.to_string()))
 }
 
-fn weights_map(varmap: &VarMap) -> Result<HashMap<String, Tensor>> {
-    let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
-    Ok(data
-        .iter()
-        .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
-        .collect())
-}
-
 /// Normalised targets `[B, 2]`.
 fn targets(ds: &Dataset, idx: &[usize], labels: &LabelRanges) -> Result<Tensor> {
     let mut t = Vec::with_capacity(idx.len() * 2);
@@ -471,7 +463,7 @@ pub fn train(
             images_per_s: seen as f64 / train_secs.max(1e-9),
         };
         log.push(row);
-        let weights = weights_map(&varmap)?;
+        let weights = crate::net::weights_map(&varmap)?;
         if val_loss < best.1 || best.0 == 0 {
             best = (epoch + 1, val_loss);
             save_tensors(&weights, &out.join("model.safetensors"))?;
