@@ -12,7 +12,7 @@
 
 use anyhow::Result;
 use controller::KalmanFilter1d;
-use estimator::{Dataset, DropoutPlacement, McConfig, Model, PosePrediction};
+use estimator::{Dataset, Model, PosePrediction};
 use plotters::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -34,18 +34,8 @@ pub struct Args {
     /// Kalman process variance for yaw, deg² per step (paper 1).
     #[arg(long, default_value_t = 1.0)]
     pub q_yaw: f64,
-    /// MC samples (default: tuned).
-    #[arg(long)]
-    pub samples: Option<usize>,
-    /// p_MC (default: tuned).
-    #[arg(long)]
-    pub p: Option<f64>,
-    /// Dropout placement (default: tuned).
-    #[arg(long)]
-    pub placement: Option<DropoutPlacement>,
-    /// Seed of the dropout masks.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub mc: super::predict::McArgs,
 }
 
 /// The numbers of `offline.json`.
@@ -119,12 +109,7 @@ fn coverage(o: &Ordered, k: f64) -> f64 {
 pub fn run(args: Args) -> Result<()> {
     crate::commands::train::quiet_candle_threads();
     let model = Model::load(&args.model)?;
-    let t = model.tuned_mc();
-    let mc = McConfig::new(
-        args.samples.unwrap_or(t.samples),
-        args.p.unwrap_or(t.p),
-        args.placement.unwrap_or(t.placement),
-    )?;
+    let mc = args.mc.resolve(&model)?;
     for (name, q) in [("--q-x", args.q_x), ("--q-yaw", args.q_yaw)] {
         if !(q.is_finite() && q >= 0.0) {
             anyhow::bail!("{name} = {q}: the process variance must be ≥ 0");
@@ -144,7 +129,7 @@ pub fn run(args: Args) -> Result<()> {
         .iter()
         .map(|&i| ds.samples[i].pixels.as_slice())
         .collect();
-    let preds: Vec<PosePrediction> = model.uncertain(mc, args.seed).predict_pixels(&px)?;
+    let preds: Vec<PosePrediction> = model.uncertain(mc, args.mc.seed).predict_pixels(&px)?;
     let tx: Vec<f64> = idx.iter().map(|&i| ds.samples[i].x_mm).collect();
     let ty: Vec<f64> = idx.iter().map(|&i| ds.samples[i].yaw_deg).collect();
     let ox = order_and_filter(

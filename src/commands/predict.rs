@@ -13,6 +13,16 @@ pub struct Args {
     /// Tactile images (128×128 8-bit gray PNG).
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
+    #[command(flatten)]
+    pub mc: McArgs,
+    /// Deterministic prediction only (no uncertainty).
+    #[arg(long)]
+    pub deterministic: bool,
+}
+
+/// MC-dropout settings that override the model's tuned ones (`predict`, `evaluate`).
+#[derive(Debug, clap::Args)]
+pub struct McArgs {
     /// MC samples (default: the tuned value).
     #[arg(long)]
     pub samples: Option<usize>,
@@ -25,21 +35,25 @@ pub struct Args {
     /// Seed of the MC-dropout masks.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Deterministic prediction only (no uncertainty).
-    #[arg(long)]
-    pub deterministic: bool,
+}
+
+impl McArgs {
+    /// The model's tuned settings with these overrides, validated.
+    pub fn resolve(&self, model: &Model) -> estimator::Result<McConfig> {
+        let t = model.tuned_mc();
+        McConfig::new(
+            self.samples.unwrap_or(t.samples),
+            self.p.unwrap_or(t.p),
+            self.placement.unwrap_or(t.placement),
+        )
+    }
 }
 
 pub fn run(args: Args) -> Result<()> {
     crate::commands::train::quiet_candle_threads();
     let model = Model::load(&args.model)?;
-    let t = model.tuned_mc();
-    let mc = McConfig::new(
-        args.samples.unwrap_or(t.samples),
-        args.p.unwrap_or(t.p),
-        args.placement.unwrap_or(t.placement),
-    )?;
-    let mut pred = model.uncertain(mc, args.seed);
+    let mc = args.mc.resolve(&model)?;
+    let mut pred = model.uncertain(mc, args.mc.seed);
     for path in &args.images {
         let px = estimator::data::load_image(path)?;
         let p = if args.deterministic {
