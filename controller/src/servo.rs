@@ -63,6 +63,11 @@ pub struct ServoConfig {
     pub lost_distance_mm: f64,
     /// Contact is lost after this many steps in a row without an estimate. Default 5.
     pub lost_after_missing: usize,
+    /// Open loop: instead of applying the controller's correction, move along the true
+    /// contour in steps of `pi.step_mm`, holding the start edge pose (`start_x_mm`,
+    /// `start_yaw_deg`) at every step; estimates and filter outputs are still recorded. For
+    /// studying the estimator's error along a slide. Default false.
+    pub open_loop: bool,
 }
 
 impl Default for ServoConfig {
@@ -78,6 +83,7 @@ impl Default for ServoConfig {
             max_steps: 0,
             lost_distance_mm: 10.0,
             lost_after_missing: 5,
+            open_loop: false,
         }
     }
 }
@@ -346,8 +352,21 @@ pub fn run_servo_with<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
         let used = if config.use_filter { filtered } else { raw };
         missing = if used.is_some() { 0 } else { missing + 1 };
         let motion = pi.next_motion(used.map(|m| EdgePose::new(m.x_mm, m.yaw_deg)));
-        let next = current.compose(&motion);
-        if let (true, Some(f), Some(m)) = (config.compensate_motion, filter.as_mut(), used) {
+        let next = if config.open_loop {
+            let s = config.start_s_mm + (step + 1) as f64 * config.pi.step_mm;
+            Pose2::from_edge(
+                &contour.point_at(s.rem_euclid(perimeter_mm)),
+                EdgePose::new(config.start_x_mm, config.start_yaw_deg),
+            )
+        } else {
+            current.compose(&motion)
+        };
+        if let (true, false, Some(f), Some(m)) = (
+            config.compensate_motion,
+            config.open_loop,
+            filter.as_mut(),
+            used,
+        ) {
             // First-order change of the edge pose caused by `motion` (flat edge): the
             // sensor-frame translation projected on the normal, and the rotation.
             let (s, c) = m.yaw_deg.to_radians().sin_cos();

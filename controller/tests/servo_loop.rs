@@ -350,3 +350,42 @@ fn on_step_sees_every_record_once_with_its_latency() {
         assert_eq!(out.records[i].step_ms, *ms);
     }
 }
+
+/// Open loop holds the start edge pose along the whole contour, whatever the estimates say:
+/// a biased estimator (stuck at x = 3 mm) would steer a closed loop away, but here every
+/// commanded pose sits at the requested (x, yaw), one step apart, for one lap.
+#[test]
+fn open_loop_slides_at_the_fixed_edge_pose_and_ignores_the_estimates(
+) -> Result<(), Box<dyn std::error::Error>> {
+    let contour = shapes::builtin("clover").ok_or("clover")?;
+    let cfg = ServoConfig {
+        open_loop: true,
+        start_x_mm: 1.0,
+        start_yaw_deg: 10.0,
+        ..ServoConfig::default()
+    };
+    let truth: Truth = Rc::default();
+    let mut robot = KinematicRobot::new(contour.clone(), truth.clone());
+    let mut est = Oracle::new(truth, 0.3, 3.0, 5);
+    est.stuck_x = Some(3.0);
+    let out = run_servo(&mut robot, &mut est, contour.as_ref(), &cfg);
+    assert_eq!(out.status, ServoStatus::Completed, "{:?}", out.error);
+    let n = out.records.len() as f64;
+    assert!((n - out.perimeter_mm / 0.5).abs() <= 2.0, "{n} steps");
+    for r in &out.records {
+        let e = r.true_edge.ok_or("the double knows the truth")?;
+        assert!((e.x_mm - 1.0).abs() < 1e-6, "step {}: x {}", r.step, e.x_mm);
+        assert!(
+            (e.yaw_deg - 10.0).abs() < 1e-6,
+            "step {}: yaw {}",
+            r.step,
+            e.yaw_deg
+        );
+        assert!(r.raw.is_some());
+    }
+    for w in out.records.windows(2) {
+        let d = w[1].progress_mm - w[0].progress_mm;
+        assert!((d - 0.5).abs() < 0.05, "progress step {d}");
+    }
+    Ok(())
+}

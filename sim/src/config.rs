@@ -10,7 +10,6 @@
 //! stepped until it settles), so simulated time has no physical meaning; they are chosen so
 //! that every vibration mode of the pin lattice decays by about half per step.
 
-use crate::dataset::DatasetConfig;
 use crate::error::SimError;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -26,6 +25,10 @@ pub struct GeometryConfig {
     pub pin_rings: usize,
     /// Projected distance between neighbouring pins, mm. Default 2.8.
     pub pin_spacing_mm: f64,
+    /// Length `L` of a pin from the membrane to its white tip (the marker the camera sees),
+    /// along the membrane's inward normal, mm. Tilting pins turn the membrane's bending into
+    /// marker motion. Default 3.
+    pub pin_length_mm: f64,
 }
 
 impl Default for GeometryConfig {
@@ -34,28 +37,36 @@ impl Default for GeometryConfig {
             dome_radius_mm: 20.0,
             pin_rings: 6,
             pin_spacing_mm: 2.8,
+            pin_length_mm: 3.0,
         }
     }
 }
 
-/// How the dome meets the object (design.md §3).
+/// How the dome meets the object: the membrane's shape under the press.
+///
+/// The membrane is the dome `z_s(r) = sqrt(R² − r²)` (sensor-base frame, z towards the
+/// object) flattened to the object's top `z = R − h` wherever the dome would pass through
+/// it, and draped back to the free dome across the object's edge over `bending_length_mm`.
+/// Its indentation `δ = z_s − z_m` is `max(0, h − (R − z_s))` over the object, falling to 0
+/// over the bending length on the free side (a smoothstep of the contour's signed distance).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ContactConfig {
-    /// Press depth `h` of the dome apex below the object surface, mm; must be below the
-    /// dome radius. The indentation at dome radius `r` over the object is
-    /// `δ = max(0, h − (R − sqrt(R² − r²)))`. Default 3 (contact radius ≈ 10.5 mm).
+    /// Nominal press depth `h` of the dome apex below the object surface, mm; must be below
+    /// the dome radius. Servo runs press to it; datasets draw theirs from
+    /// `dataset.depth_range_mm`. Default 3 (contact radius ≈ 10.5 mm).
     pub depth_mm: f64,
-    /// Width over which the indentation falls from full to zero across the object's edge
-    /// (a smoothstep of the contour's signed distance, centred on the edge), mm. Default 1.
-    pub edge_width_mm: f64,
+    /// Distance beyond the object's edge over which the membrane bends back from the object's
+    /// top to the free dome (the drape), mm. Default 3.
+    pub bending_length_mm: f64,
     /// In-plane force pushing a pin down the slope of the indentation field, per unit slope
     /// (`F = −push_n · ∇δ`), N. This spreads pins away from the pressed region. Default 0.45.
     pub push_n: f64,
-    /// Half-width of the window across the edge over which the edge slope is averaged for
-    /// the push (anti-aliasing against the lattice; 0 = the slope at the pin), mm. Default 1.4
-    /// (half the pin spacing).
-    pub push_window_mm: f64,
+    /// Half-width of the window over which the membrane's slopes are averaged, for the push
+    /// and the pins' tilt (anti-aliasing against the 2.8 mm lattice, and the membrane's own
+    /// stiffness at the rim of the contact; 0 = the slope at the pin), mm. Default 1.4 (half
+    /// the pin spacing).
+    pub slope_window_mm: f64,
     /// Pressing many steps: the depth is reached in this many equal increments, each
     /// settled, so that pins join the contact in order, as a real tap does. Default 2.
     pub press_increments: usize,
@@ -65,9 +76,9 @@ impl Default for ContactConfig {
     fn default() -> Self {
         Self {
             depth_mm: 3.0,
-            edge_width_mm: 1.0,
+            bending_length_mm: 3.0,
             push_n: 0.45,
-            push_window_mm: 1.4,
+            slope_window_mm: 1.4,
             press_increments: 2,
         }
     }
@@ -157,7 +168,15 @@ impl Default for SettleConfig {
     }
 }
 
-/// The camera: pins as white discs on black inside a circular mask.
+/// The camera: a pinhole on the dome's axis below the sensor base, looking at the pin tips;
+/// markers drawn as white discs on black inside a circular mask.
+///
+/// A tip at height `t_z` above the base images at `K · t_xy / (t_z + camera_distance_mm)`,
+/// with `K` chosen so the outer ring at rest images at its projected radius (the rest image
+/// keeps the lattice's extent), and with radius
+/// `pin_radius_mm · (t_z⁰ + camera_distance_mm) / (t_z + camera_distance_mm)`, where `t_z⁰`
+/// is the centre tip's rest height: the centre marker at rest has `pin_radius_mm`, a marker
+/// pressed towards the camera looks larger.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RenderConfig {
@@ -165,11 +184,11 @@ pub struct RenderConfig {
     pub image_size_px: u32,
     /// Radius of the field of view (the circular mask fills the image), mm. Default 19.
     pub field_radius_mm: f64,
-    /// Drawn radius of a pin at rest, mm. Default 0.85.
+    /// Drawn radius of the centre marker at rest, mm. Default 0.85.
     pub pin_radius_mm: f64,
-    /// Relative growth of a pin's drawn radius per mm of indentation (closer to the lens),
-    /// 1/mm. Default 0.2.
-    pub pin_growth_per_mm: f64,
+    /// Distance of the pinhole below the sensor base (the dome's flat side), mm. Smaller is
+    /// a wider-angle view: stronger perspective, more growth of pressed markers. Default 40.
+    pub camera_distance_mm: f64,
 }
 
 impl Default for RenderConfig {
@@ -178,32 +197,53 @@ impl Default for RenderConfig {
             image_size_px: 128,
             field_radius_mm: 19.0,
             pin_radius_mm: 0.85,
-            pin_growth_per_mm: 0.2,
+            camera_distance_mm: 40.0,
         }
     }
 }
 
-/// Sensor noise, applied only when an image is rendered with a seed.
+/// Sensor noise, split by where it comes from.
+///
+/// - **Per sensor** (manufacture): every marker's image position and size differ a little
+///   from the ideal lattice, drawn once from `sensor_seed` when the sensor is built; every
+///   image of one dataset, and of one servo run, comes from the same sensor. Always applied.
+/// - **Per frame** (the camera): Gaussian noise on the image before the threshold, so pixels
+///   on a marker's boundary flicker, and rare flipped pixels. Applied to seeded renders only.
+/// - **Slow drift** (set `drift_mm = 0` to turn it off): the whole marker pattern wanders by
+///   up to `drift_mm` with a period of `drift_period_frames` frames (the camera mount
+///   settling, the gel warming), a smooth function of the frame index (a servo run's step, a
+///   dataset's sample index). Applied to seeded renders only.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NoiseConfig {
-    /// Probability that a pixel inside the mask is flipped. Default 0.002.
+    /// Seed of this sensor instance's manufacturing variation. Default 0.
+    pub sensor_seed: u64,
+    /// Standard deviation of a marker's fixed offset from its ideal image position, mm
+    /// (image plane). Default 0.08.
+    pub marker_position_sd_mm: f64,
+    /// Standard deviation of a marker's fixed relative size variation. Default 0.05.
+    pub marker_radius_sd: f64,
+    /// Standard deviation of the camera noise before the threshold, expressed as a shift of
+    /// a marker's boundary, px. Default 0.1.
+    pub camera_noise_px: f64,
+    /// Probability that a pixel inside the mask is flipped (per frame). Default 0.0002.
     pub pixel_flip_probability: f64,
-    /// Standard deviation of a pin's relative radius jitter. Default 0.05.
-    pub pin_radius_jitter: f64,
-    /// Largest image shift in x and y, as a fraction of the image side (uniform). Default 0.025.
-    pub max_shift_fraction: f64,
-    /// Probability that a pin is not drawn. Default 0.01.
-    pub pin_drop_probability: f64,
+    /// Amplitude of the slow drift of the whole pattern, mm (0 = none). Default 0.1.
+    pub drift_mm: f64,
+    /// Period of the slow drift, frames. Default 400 (200 mm of sliding at 0.5 mm steps).
+    pub drift_period_frames: f64,
 }
 
 impl Default for NoiseConfig {
     fn default() -> Self {
         Self {
-            pixel_flip_probability: 0.002,
-            pin_radius_jitter: 0.05,
-            max_shift_fraction: 0.025,
-            pin_drop_probability: 0.01,
+            sensor_seed: 0,
+            marker_position_sd_mm: 0.08,
+            marker_radius_sd: 0.05,
+            camera_noise_px: 0.1,
+            pixel_flip_probability: 0.0002,
+            drift_mm: 0.1,
+            drift_period_frames: 400.0,
         }
     }
 }
@@ -260,6 +300,16 @@ impl SensorConfig {
         let g = &self.geometry;
         positive("geometry.dome_radius_mm", g.dome_radius_mm)?;
         positive("geometry.pin_spacing_mm", g.pin_spacing_mm)?;
+        non_negative("geometry.pin_length_mm", g.pin_length_mm)?;
+        if g.pin_length_mm >= 0.5 * g.dome_radius_mm {
+            return Err(SimError::invalid(
+                "geometry.pin_length_mm",
+                format!(
+                    "must be below half the dome radius {} mm, got {}",
+                    g.dome_radius_mm, g.pin_length_mm
+                ),
+            ));
+        }
         let outer = g.pin_rings as f64 * g.pin_spacing_mm;
         if outer >= g.dome_radius_mm {
             return Err(SimError::invalid(
@@ -287,9 +337,9 @@ impl SensorConfig {
                 ),
             ));
         }
-        positive("contact.edge_width_mm", c.edge_width_mm)?;
+        positive("contact.bending_length_mm", c.bending_length_mm)?;
         non_negative("contact.push_n", c.push_n)?;
-        non_negative("contact.push_window_mm", c.push_window_mm)?;
+        non_negative("contact.slope_window_mm", c.slope_window_mm)?;
         if c.press_increments == 0 {
             return Err(SimError::invalid(
                 "contact.press_increments",
@@ -342,17 +392,20 @@ impl SensorConfig {
         }
         positive("render.field_radius_mm", r.field_radius_mm)?;
         positive("render.pin_radius_mm", r.pin_radius_mm)?;
-        non_negative("render.pin_growth_per_mm", r.pin_growth_per_mm)?;
+        positive("render.camera_distance_mm", r.camera_distance_mm)?;
         let n = &self.noise;
-        probability("noise.pixel_flip_probability", n.pixel_flip_probability)?;
-        non_negative("noise.pin_radius_jitter", n.pin_radius_jitter)?;
-        if !(n.max_shift_fraction.is_finite() && (0.0..0.5).contains(&n.max_shift_fraction)) {
+        non_negative("noise.marker_position_sd_mm", n.marker_position_sd_mm)?;
+        non_negative("noise.marker_radius_sd", n.marker_radius_sd)?;
+        if n.marker_radius_sd > 0.3 {
             return Err(SimError::invalid(
-                "noise.max_shift_fraction",
-                format!("must be in [0, 0.5), got {}", n.max_shift_fraction),
+                "noise.marker_radius_sd",
+                format!("must be ≤ 0.3, got {}", n.marker_radius_sd),
             ));
         }
-        probability("noise.pin_drop_probability", n.pin_drop_probability)?;
+        non_negative("noise.camera_noise_px", n.camera_noise_px)?;
+        probability("noise.pixel_flip_probability", n.pixel_flip_probability)?;
+        non_negative("noise.drift_mm", n.drift_mm)?;
+        positive("noise.drift_period_frames", n.drift_period_frames)?;
         Ok(())
     }
 
@@ -360,6 +413,114 @@ impl SensorConfig {
     pub fn pin_count(&self) -> usize {
         let n = self.geometry.pin_rings;
         1 + 3 * n * (n + 1)
+    }
+}
+
+/// Sampling ranges of a dataset (each `[low, high]`, drawn uniformly), the unlabelled
+/// nuisances of data collection (shear perturbation, press depth) and opt-in augmentation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DatasetConfig {
+    /// Labelled edge distance x, mm. Default [−5, 5].
+    pub x_range_mm: [f64; 2],
+    /// Labelled edge yaw, degrees. Default [−45, 45].
+    pub yaw_range_deg: [f64; 2],
+    /// Shear perturbation along the sensor's x, mm (unlabelled). Default [−5, 5].
+    pub shear_x_range_mm: [f64; 2],
+    /// Shear perturbation along the sensor's y, mm (unlabelled). Default [−5, 5].
+    pub shear_y_range_mm: [f64; 2],
+    /// Shear perturbation of yaw, degrees (unlabelled). Default [−5, 5].
+    pub shear_yaw_range_deg: [f64; 2],
+    /// Press depth of each sample, mm (unlabelled: recorded in `targets.csv`, not a training
+    /// target), as a lab rig's tap depth varies around the nominal 3 mm. Each end must lie
+    /// in (0, dome radius). Default [2.5, 3.5].
+    pub depth_range_mm: [f64; 2],
+    /// Render dataset images with the per-frame camera noise of `[sensor.noise]` (the
+    /// per-sensor variation is always there). Default true.
+    pub noise: bool,
+    /// Opt-in training augmentation (off by default; never applied to servo images).
+    pub augment: AugmentConfig,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        Self {
+            x_range_mm: [-5.0, 5.0],
+            yaw_range_deg: [-45.0, 45.0],
+            shear_x_range_mm: [-5.0, 5.0],
+            shear_y_range_mm: [-5.0, 5.0],
+            shear_yaw_range_deg: [-5.0, 5.0],
+            depth_range_mm: [2.5, 3.5],
+            noise: true,
+            augment: AugmentConfig::default(),
+        }
+    }
+}
+
+/// Image augmentation for training data: perturbations no real sensor makes, available to
+/// make a network robust to them. Every field 0 (off) by default; drawn per image from the
+/// image's seed.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AugmentConfig {
+    /// Largest whole-image shift in x and y, as a fraction of the image side (uniform),
+    /// in [0, 0.5). Default 0.
+    pub max_shift_fraction: f64,
+    /// Probability that a marker is not drawn. Default 0.
+    pub pin_drop_probability: f64,
+    /// Standard deviation of a per-image relative jitter of each marker's radius. Default 0.
+    pub pin_radius_jitter: f64,
+}
+
+impl AugmentConfig {
+    /// Whether any augmentation is on.
+    pub fn is_active(&self) -> bool {
+        self.max_shift_fraction > 0.0
+            || self.pin_drop_probability > 0.0
+            || self.pin_radius_jitter > 0.0
+    }
+
+    pub fn validate(&self) -> Result<(), SimError> {
+        if !(self.max_shift_fraction.is_finite() && (0.0..0.5).contains(&self.max_shift_fraction)) {
+            return Err(SimError::invalid(
+                "dataset.augment.max_shift_fraction",
+                format!("must be in [0, 0.5), got {}", self.max_shift_fraction),
+            ));
+        }
+        probability(
+            "dataset.augment.pin_drop_probability",
+            self.pin_drop_probability,
+        )?;
+        non_negative("dataset.augment.pin_radius_jitter", self.pin_radius_jitter)
+    }
+}
+
+impl DatasetConfig {
+    /// Check the ranges and the augmentation; `dome_radius_mm` bounds the press depths.
+    pub fn validate(&self, dome_radius_mm: f64) -> Result<(), SimError> {
+        for (name, [lo, hi]) in [
+            ("dataset.x_range_mm", self.x_range_mm),
+            ("dataset.yaw_range_deg", self.yaw_range_deg),
+            ("dataset.shear_x_range_mm", self.shear_x_range_mm),
+            ("dataset.shear_y_range_mm", self.shear_y_range_mm),
+            ("dataset.shear_yaw_range_deg", self.shear_yaw_range_deg),
+            ("dataset.depth_range_mm", self.depth_range_mm),
+        ] {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(SimError::invalid(
+                    name,
+                    format!("must be finite [low, high] with low ≤ high, got [{lo}, {hi}]"),
+                ));
+            }
+        }
+        let [lo, hi] = self.depth_range_mm;
+        if !(lo > 0.0 && hi < dome_radius_mm) {
+            return Err(SimError::invalid(
+                "dataset.depth_range_mm",
+                format!("must lie in (0, {dome_radius_mm}) mm (the dome radius), got [{lo}, {hi}]"),
+            ));
+        }
+        self.augment.validate()
     }
 }
 
@@ -403,7 +564,7 @@ impl SimConfig {
     /// Validate the sensor and the dataset ranges.
     pub fn validate(&self) -> Result<(), SimError> {
         self.sensor.validate()?;
-        self.dataset.validate()
+        self.dataset.validate(self.sensor.geometry.dome_radius_mm)
     }
 }
 

@@ -1,5 +1,5 @@
-//! The contact field: where the dome presses the object, how deep, and which way that pushes
-//! each pin; plus carrying the object (and the pins' stick points on it) through the base's
+//! The membrane under the press: where the dome presses the object, how deep, how the
+//! membrane slopes (which tilts the pins), and which way that pushes each pin; plus carrying the object (and the pins' stick points on it) through the base's
 //! frame when the base moves.
 //!
 //! The indentation is evaluated at each pin's *rest anchor* (its point on the skin), not at
@@ -7,21 +7,16 @@
 //! radius (≈ 10 mm), and it means the contour is queried once per base motion instead of
 //! once per physics step — the cost that decides the simulator's speed.
 
-use crate::world::SimWorld;
+use crate::world::{PinContact, SimWorld};
 use nalgebra::{Isometry2, Point2, Vector2};
 use shapes::Pose2;
 
-/// Smoothstep edge weight across the contour: 1 well inside (sd ≤ −w/2), 0 well outside
-/// (sd ≥ w/2). Returns `(g, dg/dsd)`.
-pub fn edge_weight(sd: f64, width: f64) -> (f64, f64) {
-    let t = (0.5 - sd / width).clamp(0.0, 1.0);
-    let g = t * t * (3.0 - 2.0 * t);
-    let dg = if t > 0.0 && t < 1.0 {
-        -6.0 * t * (1.0 - t) / width
-    } else {
-        0.0
-    };
-    (g, dg)
+/// The drape across the object's edge: the fraction of the full indentation left at signed
+/// distance `sd` from the edge (negative inside the object). 1 on the object, falling by a
+/// smoothstep to 0 at `sd = bending` on the free side.
+pub fn drape_weight(sd: f64, bending: f64) -> f64 {
+    let t = (sd / bending).clamp(0.0, 1.0);
+    1.0 - t * t * (3.0 - 2.0 * t)
 }
 
 /// Dome indentation at radius `r` from the apex pressed to depth `h` (mm), with its radial
@@ -39,62 +34,79 @@ pub fn dome_indentation(r: f64, h: f64, radius: f64) -> (f64, f64) {
     }
 }
 
-/// Recompute every pin's indentation and push force for the world's current base pose and
-/// depth; start a stick point (at the pin's current position) for a pin that has just come
-/// into contact, and drop it for one that has left.
+/// Recompute every pin's membrane state for the world's current base pose and depth: the
+/// indentation `δ = dome(r) · drape(sd)`, its slope `∇δ` averaged over `±slope_window_mm`
+/// (radially for the dome, across the edge for the drape), the push `−push_n · ∇δ`, and the
+/// normal load of pins that touch the object. Start a stick point (at the pin's current
+/// position) for a pin that has just come into touch, and drop it for one that has left.
 pub fn update_contact(world: &mut SimWorld) {
     let radius = world.config.geometry.dome_radius_mm;
-    let width = world.config.contact.edge_width_mm;
+    let bending = world.config.contact.bending_length_mm;
     let push_n = world.config.contact.push_n;
-    let window = world.config.contact.push_window_mm;
-    let band = 0.5 * width + window;
+    let w = world.config.contact.slope_window_mm;
     let h = world.depth_mm;
     let iso = world.base.isometry();
     let rot_inv = iso.rotation.inverse();
     for i in 0..world.rest.len() {
         let q = world.rest[i];
         let r = q.coords.norm();
-        let (dome, ddome) = dome_indentation(r, h, radius);
+        let (dome, ddome_point) = dome_indentation(r, h, radius);
         let c = &mut world.contact[i];
-        if dome <= 0.0 {
-            c.indentation_mm = 0.0;
-            c.push = Vector2::zeros();
-            c.stick = None;
+        // Nothing within the slope window is pressed: the membrane here is the free dome.
+        if dome_indentation((r - w).abs(), h, radius).0 <= 0.0 {
+            *c = PinContact {
+                cached_sd: c.cached_sd,
+                ..PinContact::default()
+            };
             continue;
         }
         // Signed distance of the anchor from the edge, queried only when it may lie in the
-        // edge band; otherwise the cached value still decides g ∈ {0, 1} exactly.
+        // band where the drape or its windowed slope is not constant; otherwise the cached
+        // value still decides the drape (0 or 1) exactly.
         let (sd, fresh) = match c.cached_sd {
-            Some((sd, slack)) if sd.abs() - slack >= band => (sd, false),
+            Some((sd, slack)) if sd - slack >= bending + w || sd + slack <= -w => (sd, false),
             _ => {
                 let sd = world.object.signed_distance(iso * q);
                 c.cached_sd = Some((sd, 0.0));
                 (sd, true)
             }
         };
-        let (g, dg_point) = edge_weight(sd, width);
-        let delta = dome * g;
-        // The push uses the edge slope averaged over ±window across the edge (a box
-        // filter): a 1 mm band is narrower than the 2.8 mm lattice, and without this the
-        // push would hinge on whether a pin happens to sit inside the band.
-        let dg = if window > 0.0 {
-            (edge_weight(sd + window, width).0 - edge_weight(sd - window, width).0) / (2.0 * window)
+        let g = drape_weight(sd, bending);
+        // Box-filtered slopes: the lattice (2.8 mm) is coarser than the drape's curvature,
+        // and a membrane does not kink at the rim of the contact.
+        let (dg, ddome) = if w > 0.0 {
+            (
+                (drape_weight(sd + w, bending) - drape_weight(sd - w, bending)) / (2.0 * w),
+                (dome_indentation(r + w, h, radius).0
+                    - dome_indentation((r - w).abs(), h, radius).0)
+                    / (2.0 * w),
+            )
         } else {
-            dg_point
+            let t = (sd / bending).clamp(0.0, 1.0);
+            let dg = if t > 0.0 && t < 1.0 {
+                -6.0 * t * (1.0 - t) / bending
+            } else {
+                0.0
+            };
+            (dg, ddome_point)
         };
         let mut grad = if r > 0.0 {
             q.coords * (g * ddome / r)
         } else {
             Vector2::zeros()
         };
-        if dg != 0.0 {
+        if dg != 0.0 && dome > 0.0 {
             debug_assert!(fresh);
             let n_world = world.object.closest(iso * q).normal;
             grad += (rot_inv * n_world) * (dome * dg);
         }
+        let delta = dome * g;
         c.indentation_mm = delta;
+        c.slope = grad;
         c.push = -grad * push_n;
-        if delta > 0.0 {
+        // Only the membrane over the object touches it; the drape hangs free.
+        c.load_mm = if sd <= 0.0 { delta } else { 0.0 };
+        if c.load_mm > 0.0 {
             if c.stick.is_none() {
                 let t = world.bodies[world.handles[i]].translation();
                 c.stick = Some(Point2::new(t.x as f64, t.y as f64));
@@ -156,6 +168,8 @@ mod tests {
         assert!(queried > 20);
         for (a, f) in w.contact.iter().zip(&fresh.contact) {
             assert_eq!(a.indentation_mm, f.indentation_mm);
+            assert_eq!(a.load_mm, f.load_mm);
+            assert!((a.slope - f.slope).norm() < 1e-12);
             assert!(
                 (a.push - f.push).norm() < 1e-12,
                 "{:?} vs {:?}",
@@ -166,11 +180,12 @@ mod tests {
     }
 
     #[test]
-    fn edge_weight_is_a_smoothstep_across_the_band() {
-        assert_eq!(edge_weight(-0.5, 1.0), (1.0, 0.0));
-        assert_eq!(edge_weight(0.5, 1.0), (0.0, 0.0));
-        let (g, dg) = edge_weight(0.0, 1.0);
-        assert!((g - 0.5).abs() < 1e-12 && (dg + 1.5).abs() < 1e-12);
+    fn the_drape_is_a_smoothstep_on_the_free_side() {
+        assert_eq!(drape_weight(-0.5, 3.0), 1.0);
+        assert_eq!(drape_weight(0.0, 3.0), 1.0);
+        assert!((drape_weight(1.5, 3.0) - 0.5).abs() < 1e-12);
+        assert_eq!(drape_weight(3.0, 3.0), 0.0);
+        assert_eq!(drape_weight(7.0, 3.0), 0.0);
         let (d, dd) = dome_indentation(0.0, 3.0, 20.0);
         assert!((d - 3.0).abs() < 1e-12 && dd == 0.0);
         // Contact radius sqrt(R² − (R − h)²) ≈ 10.54 mm for R = 20, h = 3.

@@ -1,12 +1,16 @@
-//! Synthetic datasets (design.md §3, paper §III-A): for each sample, a random contour point,
-//! a labelled edge pose and an unlabelled shear perturbation; the sensor is pressed at the
-//! perturbed pose, slid in contact to the labelled pose, rendered (with noise) and lifted.
+//! Synthetic datasets (paper §III-A): for each sample, a random contour point, a labelled edge
+//! pose, and two unlabelled nuisances of a real rig — a shear perturbation and a press depth;
+//! the sensor is pressed at the perturbed pose to that depth, slid in contact to the labelled
+//! pose, rendered (with the camera's noise) and lifted.
 //!
 //! Folder format (also how users bring real TacTip data in):
 //! - `DIR/images/000000.png …` — 8-bit grayscale PNGs, 0/255;
 //! - `DIR/targets.csv` — header
-//!   `sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,contour_s_mm,shape,seed`,
-//!   one row per image, `sensor_image` relative to `DIR/images`;
+//!   `sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,press_depth_mm,contour_s_mm,shape,seed`,
+//!   one row per image, `sensor_image` relative to `DIR/images`. The labels are `pose_x_mm`
+//!   (signed distance of the sensor centre from the edge along the outward normal, positive
+//!   off the object) and `pose_yaw_deg` (the sensor's heading relative to the edge normal,
+//!   wrapped to (−180, 180]); the other columns record the unlabelled nuisances;
 //! - `DIR/meta.json` — generator, crate version, master seed, count, shape and the full config.
 //!
 //! Determinism: sample `i` draws everything from its own ChaCha8 stream seeded by
@@ -16,7 +20,7 @@
 //! name and renamed, and `targets.csv` is written last, so an interrupted run leaves only
 //! complete files (a dataset without `targets.csv` is unfinished; `resume` completes it).
 
-use crate::config::SimConfig;
+use crate::config::{DatasetConfig, SimConfig};
 use crate::error::SimError;
 use crate::render::encode_png;
 use crate::sensor::TactileSensor;
@@ -33,58 +37,7 @@ use std::sync::Arc;
 
 /// The header of `targets.csv`.
 pub const TARGETS_HEADER: &str =
-    "sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,contour_s_mm,shape,seed";
-
-/// Sampling ranges of a dataset (each `[low, high]`, drawn uniformly).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DatasetConfig {
-    /// Labelled edge distance x, mm. Default [−5, 5].
-    pub x_range_mm: [f64; 2],
-    /// Labelled edge yaw, degrees. Default [−45, 45].
-    pub yaw_range_deg: [f64; 2],
-    /// Shear perturbation along the sensor's x, mm. Default [−5, 5].
-    pub shear_x_range_mm: [f64; 2],
-    /// Shear perturbation along the sensor's y, mm. Default [−5, 5].
-    pub shear_y_range_mm: [f64; 2],
-    /// Shear perturbation of yaw, degrees. Default [−5, 5].
-    pub shear_yaw_range_deg: [f64; 2],
-    /// Apply the sensor noise of `[sensor.noise]` to dataset images. Default true.
-    pub noise: bool,
-}
-
-impl Default for DatasetConfig {
-    fn default() -> Self {
-        Self {
-            x_range_mm: [-5.0, 5.0],
-            yaw_range_deg: [-45.0, 45.0],
-            shear_x_range_mm: [-5.0, 5.0],
-            shear_y_range_mm: [-5.0, 5.0],
-            shear_yaw_range_deg: [-5.0, 5.0],
-            noise: true,
-        }
-    }
-}
-
-impl DatasetConfig {
-    pub fn validate(&self) -> Result<(), SimError> {
-        for (name, [lo, hi]) in [
-            ("dataset.x_range_mm", self.x_range_mm),
-            ("dataset.yaw_range_deg", self.yaw_range_deg),
-            ("dataset.shear_x_range_mm", self.shear_x_range_mm),
-            ("dataset.shear_y_range_mm", self.shear_y_range_mm),
-            ("dataset.shear_yaw_range_deg", self.shear_yaw_range_deg),
-        ] {
-            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-                return Err(SimError::invalid(
-                    name,
-                    format!("must be finite [low, high] with low ≤ high, got [{lo}, {hi}]"),
-                ));
-            }
-        }
-        Ok(())
-    }
-}
+    "sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,press_depth_mm,contour_s_mm,shape,seed";
 
 /// A whole generation run: how many samples, the master seed, and the config.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -158,6 +111,8 @@ pub struct SamplePlan {
     pub label: EdgePose,
     /// Arc length of the boundary point closest to `target`, mm (the `contour_s_mm` column).
     pub contour_s_mm: f64,
+    /// Press depth, mm (unlabelled; the `press_depth_mm` column).
+    pub depth_mm: f64,
     /// Seed of the image noise.
     pub noise_seed: u64,
 }
@@ -197,6 +152,7 @@ pub fn plan_sample(
         uniform(&mut rng, ranges.shear_y_range_mm),
         uniform(&mut rng, ranges.shear_yaw_range_deg),
     );
+    let depth_mm = uniform(&mut rng, ranges.depth_range_mm);
     let noise_seed: u64 = rng.random();
     let b = contour.point_at(s);
     let target = Pose2::from_edge(&b, drawn);
@@ -211,21 +167,28 @@ pub fn plan_sample(
         target,
         label: EdgePose::of(contour, &target),
         contour_s_mm: contour.closest(target.position()).s,
+        depth_mm,
         noise_seed,
     }
 }
 
-/// Run one sample on `sensor`: place at the start pose, press, slide to the target, render,
-/// lift. Returns the image and the slide's settle report (the one before the image).
+/// Run one sample on `sensor`: place at the start pose, press to the sample's depth, slide
+/// to the target, render (with the per-frame noise when `ranges.noise`, and the opt-in
+/// augmentation), lift. Returns the image and the slide's settle report (the one before the
+/// image).
 pub fn simulate_sample(
     sensor: &mut TactileSensor,
     plan: &SamplePlan,
-    noise: bool,
+    ranges: &DatasetConfig,
 ) -> Result<(GrayImage, SettleReport), SimError> {
     sensor.try_place(plan.start)?;
-    let pressed = sensor.press()?;
+    let pressed = sensor.press_to(plan.depth_mm)?;
     let slid = sensor.slide_to(plan.target)?;
-    let img = sensor.render(noise.then_some(plan.noise_seed));
+    let img = sensor.render_frame(
+        ranges.noise.then_some(plan.noise_seed),
+        plan.index as u64,
+        Some(&ranges.augment),
+    );
     // The lift leaves the sensor at rest for the next sample; `place` resets it anyway, so
     // the generator skips the relaxation (it cannot change any output).
     Ok((
@@ -246,13 +209,14 @@ pub fn image_name(index: usize) -> String {
 /// The `targets.csv` row of a plan.
 pub fn targets_row(plan: &SamplePlan, shape: &str) -> String {
     format!(
-        "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{}",
+        "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{}",
         image_name(plan.index),
         plan.label.x_mm,
         plan.label.yaw_deg,
         plan.shear.x_mm,
         plan.shear.y_mm,
         plan.shear.yaw_deg,
+        plan.depth_mm,
         plan.contour_s_mm,
         csv_field(shape),
         plan.seed
@@ -414,7 +378,6 @@ pub fn generate(
         })?;
     let steps = AtomicUsize::new(0);
     let cap_hits = AtomicUsize::new(0);
-    let noise = cfg.config.dataset.noise;
     pool.install(|| {
         todo.par_iter().try_for_each_init(
             || TactileSensor::new(&cfg.config.sensor, shape.clone()).ok(),
@@ -423,7 +386,7 @@ pub fn generate(
                     name: "config",
                     message: "sensor construction failed".into(),
                 })?;
-                let (img, report) = simulate_sample(sensor, plan, noise)?;
+                let (img, report) = simulate_sample(sensor, plan, &cfg.config.dataset)?;
                 steps.fetch_add(report.steps, Ordering::Relaxed);
                 if report.hit_cap {
                     cap_hits.fetch_add(1, Ordering::Relaxed);

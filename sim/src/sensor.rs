@@ -1,10 +1,11 @@
 //! The sensor API that the servo loop and data generation both drive: place, press, slide in
 //! contact, lift, render; plus the pins' states and the true edge-relative pose.
 
-use crate::config::SensorConfig;
+use crate::camera::{markers, Marker};
+use crate::config::{AugmentConfig, SensorConfig};
 use crate::contact::{move_base, update_contact};
 use crate::error::SimError;
-use crate::render::{render_pins, PinView};
+use crate::render::{render_markers, Frame};
 use crate::step::{settle, SettleReport};
 use crate::world::SimWorld;
 use image::GrayImage;
@@ -21,8 +22,10 @@ pub struct PinState {
     pub position_mm: Point2<f64>,
     /// Current velocity, mm/s (relaxation time).
     pub velocity_mm_per_s: Vector2<f64>,
-    /// Indentation at the pin, mm (0 when not in contact).
+    /// Indentation of the membrane at the pin, mm (0 off the contact and beyond the drape).
     pub indentation_mm: f64,
+    /// Depth of the pin's contact with the object, mm (0 in the drape and off the contact).
+    pub load_mm: f64,
     /// The pin's stick point on the object while in contact, mm.
     pub stick_mm: Option<Point2<f64>>,
 }
@@ -93,16 +96,36 @@ impl TactileSensor {
         Ok(())
     }
 
-    /// Press the dome down to the configured depth (in `contact.press_increments` settled
-    /// increments) at the current pose.
+    /// Press the dome down to the configured nominal depth `contact.depth_mm`.
     pub fn press(&mut self) -> Result<SettleReport, SimError> {
-        let h = self.world.config.contact.depth_mm;
+        self.press_to(self.world.config.contact.depth_mm)
+    }
+
+    /// Press the dome to `depth_mm` (in `contact.press_increments` settled increments from
+    /// the current depth) at the current pose. The depth must be in (0, dome radius).
+    pub fn press_to(&mut self, depth_mm: f64) -> Result<SettleReport, SimError> {
+        let radius = self.world.config.geometry.dome_radius_mm;
+        if !(depth_mm.is_finite() && depth_mm > 0.0 && depth_mm < radius) {
+            return Err(SimError::invalid(
+                "press depth",
+                format!("must lie in (0, {radius}) mm, got {depth_mm}"),
+            ));
+        }
         let n = self.world.config.contact.press_increments;
         let cap = self.world.config.settle.max_steps;
-        let start = if self.pressed { n } else { 1 };
+        let from = if self.pressed {
+            self.world.depth_mm
+        } else {
+            0.0
+        };
+        let start = if self.pressed && from == depth_mm {
+            n
+        } else {
+            1
+        };
         let mut report = SettleReport::default();
         for k in start..=n {
-            self.world.depth_mm = h * k as f64 / n as f64;
+            self.world.depth_mm = from + (depth_mm - from) * k as f64 / n as f64;
             update_contact(&mut self.world);
             report = report.then(settle(&mut self.world, cap)?);
         }
@@ -174,23 +197,33 @@ impl TactileSensor {
         self.pressed
     }
 
-    /// The tactile image (128×128 by default, 0/255). `Some(seed)` adds the config's noise.
+    /// The tactile image (128×128 by default, 0/255) of this sensor instance. `Some(seed)`
+    /// adds the camera's per-frame noise drawn from `seed` (frame 0 of the drift).
     pub fn render(&self, noise_seed: Option<u64>) -> GrayImage {
-        let views: Vec<PinView> = self
-            .world
-            .positions()
-            .into_iter()
-            .zip(&self.world.contact)
-            .map(|(p, c)| PinView {
-                position_mm: p,
-                indentation_mm: c.indentation_mm,
-            })
-            .collect();
-        render_pins(
-            &views,
-            &self.world.config.render,
-            noise_seed.map(|s| (&self.world.config.noise, s)),
-        )
+        self.render_frame(noise_seed, 0, None)
+    }
+
+    /// The tactile image with the per-frame noise of `seed` at frame `index` of a sequence
+    /// (the slow drift's clock), and optional training augmentation; `None` is the noiseless
+    /// image (the per-sensor variation is part of the sensor and always present).
+    pub fn render_frame(
+        &self,
+        seed: Option<u64>,
+        index: u64,
+        augment: Option<&AugmentConfig>,
+    ) -> GrayImage {
+        let frame = seed.map(|seed| Frame {
+            noise: &self.world.config.noise,
+            seed,
+            index,
+            augment,
+        });
+        render_markers(&self.markers(), &self.world.config.render, frame)
+    }
+
+    /// The markers as the camera sees them now (image plane, mm), in lattice order.
+    pub fn markers(&self) -> Vec<Marker> {
+        markers(&self.world)
     }
 
     /// World pose of the sensor.
@@ -222,6 +255,7 @@ impl TactileSensor {
                 position_mm: pos[i],
                 velocity_mm_per_s: vel[i],
                 indentation_mm: self.world.contact[i].indentation_mm,
+                load_mm: self.world.contact[i].load_mm,
                 stick_mm: self.world.contact[i].stick,
             })
             .collect()

@@ -57,7 +57,7 @@ pub fn step(world: &mut SimWorld) -> Result<(), SimError> {
     }
     for (i, c) in world.contact.iter_mut().enumerate() {
         if let Some(s) = c.stick.as_mut() {
-            let cap = mu_kn * c.indentation_mm;
+            let cap = mu_kn * c.load_mm;
             let e: Vector2<f64> = *s - pos[i];
             let stretch = e.norm();
             let f = if kt * stretch > cap {

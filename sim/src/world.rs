@@ -8,6 +8,7 @@
 //! object (and each pin's stick point on it) moves through this frame when the base moves.
 //! This keeps rapier's `f32` coordinates small (|p| < 20 mm) wherever the object lies.
 
+use crate::camera::{Camera, SensorInstance};
 use crate::config::SensorConfig;
 use nalgebra::{Point2, Vector2};
 use rapier2d::prelude::{
@@ -63,8 +64,15 @@ pub fn hex_lattice(rings: usize, spacing: f64) -> (Vec<Point2<f64>>, Vec<(usize,
 /// Per-pin contact state, in the sensor frame.
 #[derive(Debug, Clone, Default)]
 pub struct PinContact {
-    /// Indentation at the pin's rest anchor, mm (0 off the object or outside the contact cap).
+    /// Indentation of the membrane at the pin's rest anchor, `δ = z_s − z_m`, mm (0 outside
+    /// the contact cap and beyond the drape).
     pub indentation_mm: f64,
+    /// The indentation's slope `∇δ` (window-averaged, sensor frame, dimensionless): with the
+    /// free dome's slope it gives the membrane's normal, hence the pin's tilt.
+    pub slope: Vector2<f64>,
+    /// Depth of contact with the object, mm: `δ` where the membrane touches the object (over
+    /// it), 0 in the drape and off the contact. The normal load is proportional to it.
+    pub load_mm: f64,
     /// Push force down the indentation slope, N.
     pub push: Vector2<f64>,
     /// The pin's stick point on the object, while in contact.
@@ -88,6 +96,10 @@ pub struct SimWorld {
     /// Neighbour springs `(i, j)`, `i < j`.
     pub edges: Vec<(usize, usize)>,
     pub contact: Vec<PinContact>,
+    /// The pinhole camera that turns pin tips into markers.
+    pub camera: Camera,
+    /// This sensor instance's fixed marker variation (from `noise.sensor_seed`).
+    pub instance: SensorInstance,
     pub handles: Vec<RigidBodyHandle>,
     pub bodies: RigidBodySet,
     pub colliders: ColliderSet,
@@ -148,6 +160,8 @@ impl SimWorld {
         params.num_solver_iterations = 1;
         let n = rest.len();
         Self {
+            camera: Camera::new(&config),
+            instance: SensorInstance::draw(&config, n),
             object,
             base,
             depth_mm: 0.0,

@@ -1,5 +1,6 @@
-//! Behaviour of the simulated TacTip (issue 3): contact, edge locality, monotone pressed
-//! area, yaw equivariance, stick-slip shear, history dependence, lift, determinism.
+//! Behaviour of the simulated TacTip: contact, edge locality, monotone pressed area, yaw
+//! equivariance, stick-slip shear, history dependence, lift, determinism, and the
+//! transduction (pin tilt, camera) and the noise split by source.
 //! All on the paper's 50 mm disk with the default sensor unless stated.
 
 use shapes::{Contour, Disk, EdgePose, Point2, Pose2, Vector2};
@@ -61,8 +62,10 @@ fn no_contact_leaves_every_pin_at_rest_and_the_rest_image() -> R {
     Ok(())
 }
 
+/// The skin moves only where the membrane is deformed: over the object and in the drape
+/// (`bending_length_mm` + `slope_window_mm` = 4.4 mm past the edge); pins beyond stay put.
 #[test]
-fn pressing_over_the_edge_moves_object_side_pins_only() -> R {
+fn pressing_over_the_edge_moves_only_pins_on_or_near_the_object() -> R {
     let cfg = SensorConfig::default();
     let mut s = sensor(&cfg);
     let pose = at(-1.0, 15.0);
@@ -70,15 +73,15 @@ fn pressing_over_the_edge_moves_object_side_pins_only() -> R {
     s.press()?;
     let object = disk();
     let iso = pose.isometry();
-    let mut moved_inside = 0.0f64;
+    let mut moved_pressed = 0.0f64;
     let mut far_outside = 0usize;
     for p in s.pins() {
         let sd = object.signed_distance(iso * p.rest_mm);
         let d = p.displacement_mm().norm();
-        if sd < 0.0 && p.indentation_mm > 0.0 {
-            moved_inside = moved_inside.max(d);
+        if p.indentation_mm > 0.0 {
+            moved_pressed = moved_pressed.max(d);
         }
-        if sd > 3.0 {
+        if sd > 4.5 {
             far_outside += 1;
             assert!(
                 d < 0.05,
@@ -88,12 +91,12 @@ fn pressing_over_the_edge_moves_object_side_pins_only() -> R {
         }
     }
     assert!(
-        far_outside > 20,
-        "only {far_outside} pins > 3 mm past the edge"
+        far_outside > 15,
+        "only {far_outside} pins > 4.5 mm past the edge"
     );
     assert!(
-        moved_inside > 0.1,
-        "object-side pins moved at most {moved_inside:.4} mm"
+        moved_pressed > 0.1,
+        "pins on the membrane's deformed part moved at most {moved_pressed:.4} mm"
     );
     Ok(())
 }
@@ -353,10 +356,10 @@ fn noise_is_off_without_a_seed_and_on_with_one() -> R {
     // With every noise source off, a seeded render is the clean one.
     let mut quiet = cfg.clone();
     quiet.noise = sim::NoiseConfig {
+        camera_noise_px: 0.0,
         pixel_flip_probability: 0.0,
-        pin_radius_jitter: 0.0,
-        max_shift_fraction: 0.0,
-        pin_drop_probability: 0.0,
+        drift_mm: 0.0,
+        ..cfg.noise.clone()
     };
     let mut q = sensor(&quiet);
     q.place(at(-1.0, 0.0));
@@ -388,5 +391,210 @@ fn the_label_is_the_true_edge_pose() -> R {
     assert!((e.x_mm + 2.5).abs() < 1e-9 && (e.yaw_deg - 30.0).abs() < 1e-9);
     assert!(s.try_place(Pose2::new(f64::NAN, 0.0, 0.0)).is_err());
     assert!(s.slide_to(Pose2::new(0.0, f64::INFINITY, 0.0)).is_err());
+    Ok(())
+}
+
+/// Image-plane displacement of every marker from the same sensor at rest (lattice order).
+fn marker_shifts(s: &TactileSensor, rest: &[sim::Marker]) -> Vec<Vector2<f64>> {
+    s.markers()
+        .iter()
+        .zip(rest)
+        .map(|(m, r)| m.position_mm - r.position_mm)
+        .collect()
+}
+
+/// The pins in the drape (just past the edge, where the membrane bends back to the free
+/// dome) lean across the edge: their markers move out along the edge normal, far more than
+/// the skin itself moves there, and far more than markers beyond the drape (which do not
+/// move). This line of displaced markers is the edge cue of a real TacTip.
+#[test]
+fn markers_in_the_drape_lean_out_across_the_edge() -> R {
+    let cfg = SensorConfig::default();
+    let mut s = sensor(&cfg);
+    let rest = s.markers();
+    let pose = at(-1.0, 20.0);
+    s.place(pose);
+    s.press()?;
+    let shifts = marker_shifts(&s, &rest);
+    let object = disk();
+    let iso = pose.isometry();
+    let (mut drape, mut drape_skin, mut beyond) = (Vec::new(), Vec::new(), Vec::new());
+    for (p, d) in s.pins().iter().zip(&shifts) {
+        let w = iso * p.rest_mm;
+        let sd = object.signed_distance(w);
+        // The outward edge normal in the sensor frame.
+        let n = iso.rotation.inverse() * object.closest(w).normal;
+        if sd > 0.5 && sd < 2.5 && p.rest_mm.coords.norm() < 9.0 {
+            drape.push(d.dot(&n));
+            drape_skin.push(p.displacement_mm().norm());
+        } else if sd > 5.0 {
+            beyond.push(d.norm());
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    assert!(drape.len() >= 3, "{} pins in the drape", drape.len());
+    assert!(
+        mean(&drape) > 0.8,
+        "drape markers move out by {:.3} mm",
+        mean(&drape)
+    );
+    assert!(mean(&drape) > 3.0 * mean(&drape_skin));
+    assert!(
+        beyond.len() > 15 && beyond.iter().all(|&d| d < 0.05),
+        "{beyond:?}"
+    );
+    Ok(())
+}
+
+/// Under a flat contact (deep inside the object) the pins stand upright: each marker moves
+/// radially outwards, by more the farther it is from the centre, and looks larger (closer
+/// to the camera).
+#[test]
+fn markers_under_a_flat_contact_move_out_and_grow() -> R {
+    let cfg = SensorConfig::default();
+    let mut s = sensor(&cfg);
+    let rest = s.markers();
+    s.place(at(-15.0, 0.0));
+    s.press()?;
+    let now = s.markers();
+    let pins = s.pins();
+    let mut rows = Vec::new();
+    for ((p, m), r) in pins.iter().zip(&now).zip(&rest) {
+        let q = p.rest_mm.coords.norm();
+        if p.load_mm > 0.5 && q > 1.0 {
+            let radial = (m.position_mm - r.position_mm).dot(&p.rest_mm.coords.normalize());
+            rows.push((q, radial, m.radius_mm / r.radius_mm));
+        }
+    }
+    assert!(rows.len() > 20);
+    for &(q, radial, grow) in &rows {
+        assert!(
+            radial > 0.0 && grow > 1.0,
+            "pin at r = {q:.1}: {radial:.3} mm, ×{grow:.3}"
+        );
+    }
+    let inner: Vec<f64> = rows.iter().filter(|r| r.0 < 4.0).map(|r| r.1).collect();
+    let outer: Vec<f64> = rows.iter().filter(|r| r.0 > 7.0).map(|r| r.1).collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    assert!(
+        mean(&outer) > 2.0 * mean(&inner),
+        "{} vs {}",
+        mean(&outer),
+        mean(&inner)
+    );
+    Ok(())
+}
+
+/// A slide of 0.5 mm along the edge at a fixed edge pose changes the markers a little and
+/// smoothly (no marker jumps), so consecutive frames are nearly the same image, as on a
+/// real sensor sliding along an edge.
+#[test]
+fn markers_change_smoothly_along_a_slide() -> R {
+    let cfg = SensorConfig::default();
+    let mut s = sensor(&cfg);
+    let disk = Disk::default();
+    let pose_at = |arc: f64| Pose2::from_edge(&disk.point_at(arc), EdgePose::new(1.0, 10.0));
+    s.place(pose_at(0.0));
+    s.press()?;
+    let mut prev = s.markers();
+    let mut worst = 0.0f64;
+    for k in 1..=20 {
+        s.slide_to(pose_at(0.5 * k as f64))?;
+        let now = s.markers();
+        for (a, b) in now.iter().zip(&prev) {
+            worst = worst.max((a.position_mm - b.position_mm).norm());
+        }
+        prev = now;
+    }
+    assert!(
+        worst < 0.6,
+        "a marker jumped {worst:.3} mm in one 0.5 mm step"
+    );
+    Ok(())
+}
+
+/// The per-sensor variation is fixed for a sensor instance (same seed: same image; another
+/// seed: another sensor), and it is there without any per-frame noise.
+#[test]
+fn each_sensor_seed_is_one_fixed_sensor() -> R {
+    let cfg = SensorConfig::default();
+    let mut other = cfg.clone();
+    other.noise.sensor_seed = 9;
+    let mut ideal = cfg.clone();
+    ideal.noise.marker_position_sd_mm = 0.0;
+    ideal.noise.marker_radius_sd = 0.0;
+    let image = |c: &SensorConfig| -> Result<GrayImage, sim::SimError> {
+        let mut s = sensor(c);
+        s.place(at(-1.0, 5.0));
+        s.press()?;
+        Ok(s.render(None))
+    };
+    let a = image(&cfg)?;
+    assert_eq!(a, image(&cfg)?);
+    assert!(differing_pixels(&a, &image(&other)?) > 50);
+    assert!(differing_pixels(&a, &image(&ideal)?) > 50);
+    Ok(())
+}
+
+/// Press depth is a nuisance the images show: deeper presses widen the contact.
+#[test]
+fn a_deeper_press_widens_the_contact() -> R {
+    let mut s = sensor(&SensorConfig::default());
+    let mut counts = Vec::new();
+    for depth in [2.5, 3.0, 3.5] {
+        s.place(at(-3.0, 0.0));
+        s.press_to(depth)?;
+        counts.push(s.pins().iter().filter(|p| p.load_mm > 0.0).count());
+    }
+    assert!(counts[0] < counts[1] && counts[1] < counts[2], "{counts:?}");
+    assert!(s.press_to(25.0).is_err() && s.press_to(f64::NAN).is_err());
+    Ok(())
+}
+
+/// Whole-image shifts, dropped markers and size jitter are not sensor noise: they exist only
+/// as opt-in augmentation, off by default; turned on, they change the frame.
+#[test]
+fn augmentation_is_opt_in_and_off_by_default() -> R {
+    let dataset = sim::DatasetConfig::default();
+    assert!(!dataset.augment.is_active());
+    let mut s = sensor(&SensorConfig::default());
+    s.place(at(-1.0, 0.0));
+    s.press()?;
+    let plain = s.render_frame(Some(3), 0, None);
+    assert_eq!(plain, s.render_frame(Some(3), 0, Some(&dataset.augment)));
+    let on = sim::AugmentConfig {
+        max_shift_fraction: 0.02,
+        pin_drop_probability: 0.05,
+        pin_radius_jitter: 0.05,
+    };
+    assert!(differing_pixels(&plain, &s.render_frame(Some(3), 0, Some(&on))) > 100);
+    Ok(())
+}
+
+/// The slow drift moves the whole pattern smoothly with the frame index: neighbouring frames
+/// nearly agree, frames half a period apart do not; with `drift_mm = 0` the index is moot.
+#[test]
+fn the_slow_drift_is_smooth_in_the_frame_index() -> R {
+    let mut cfg = SensorConfig::default();
+    cfg.noise.camera_noise_px = 0.0;
+    cfg.noise.pixel_flip_probability = 0.0;
+    cfg.noise.drift_mm = 0.3;
+    let mut s = sensor(&cfg);
+    s.place(at(-1.0, 0.0));
+    s.press()?;
+    let f = |i: u64| s.render_frame(Some(1), i, None);
+    let near = differing_pixels(&f(100), &f(101));
+    let far = differing_pixels(&f(100), &f(300));
+    assert!(near * 10 < far, "near {near}, far {far}");
+    let d = sim::render::drift_mm(&cfg.noise, 7);
+    assert!(d.0.abs() <= 0.3 && d.1.abs() <= 0.3);
+    cfg.noise.drift_mm = 0.0;
+    let mut still = sensor(&cfg);
+    still.place(at(-1.0, 0.0));
+    still.press()?;
+    assert_eq!(
+        still.render_frame(Some(1), 100, None),
+        still.render_frame(Some(1), 300, None)
+    );
     Ok(())
 }

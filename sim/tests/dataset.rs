@@ -79,7 +79,7 @@ fn one_and_two_threads_give_identical_bytes_in_the_documented_format() -> R {
         .collect();
     assert_eq!(rows.len(), 12);
     for (i, r) in rows.iter().enumerate() {
-        assert_eq!(r.len(), 9);
+        assert_eq!(r.len(), 10);
         assert_eq!(r[0], format!("{i:06}.png"));
         let x: f64 = r[1].parse()?;
         let yaw: f64 = r[2].parse()?;
@@ -92,8 +92,10 @@ fn one_and_two_threads_give_identical_bytes_in_the_documented_format() -> R {
             sx.abs() <= 5.0 && sy.abs() <= 5.0 && syaw.abs() <= 5.0,
             "{r:?}"
         );
-        assert_eq!(r[7], "disk");
-        let _: u64 = r[8].parse()?;
+        let depth: f64 = r[6].parse()?;
+        assert!((2.5..=3.5).contains(&depth), "{r:?}");
+        assert_eq!(r[8], "disk");
+        let _: u64 = r[9].parse()?;
         let img = image::open(a.path().join("images").join(&r[0]))?.to_luma8();
         assert_eq!((img.width(), img.height()), (128, 128));
         assert!(img.as_raw().iter().all(|&p| p == 0 || p == 255));
@@ -107,6 +109,8 @@ fn one_and_two_threads_give_identical_bytes_in_the_documented_format() -> R {
         Some(20.0)
     );
     assert!(meta["crate_version"].is_string());
+    // The sensor instance every image came from.
+    assert_eq!(meta["config"]["sensor"]["noise"]["sensor_seed"], 0);
     // A different seed gives a different dataset.
     let d = tempfile::tempdir()?;
     generate(

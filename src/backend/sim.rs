@@ -129,8 +129,10 @@ impl Robot for SimRobot {
             .options
             .image_noise
             .then(|| image_seed(self.options.seed, self.images));
+        let index = self.images;
         self.images += 1;
-        Ok(self.sensor.render(seed))
+        // Never augmented: servo images carry only the sensor's own noise.
+        Ok(self.sensor.render_frame(seed, index, None))
     }
 
     fn true_edge_pose(&self) -> Option<EdgePose> {
