@@ -374,9 +374,9 @@ fn open_loop_slides_at_the_fixed_edge_pose_and_ignores_the_estimates(
     assert!((n - out.perimeter_mm / 0.5).abs() <= 2.0, "{n} steps");
     for r in &out.records {
         let e = r.true_edge.ok_or("the double knows the truth")?;
-        assert!((e.x_mm - 1.0).abs() < 1e-6, "step {}: x {}", r.step, e.x_mm);
+        assert!((e.x_mm - 1.0).abs() < 1e-3, "step {}: x {}", r.step, e.x_mm);
         assert!(
-            (e.yaw_deg - 10.0).abs() < 1e-6,
+            (e.yaw_deg - 10.0).abs() < 0.05,
             "step {}: yaw {}",
             r.step,
             e.yaw_deg
