@@ -266,7 +266,7 @@ impl JobConfig {
         };
         self.servo_config()
             .validate()
-            .map_err(|m| bad("servo", m))?;
+            .map_err(|e| bad("servo", e.to_string()))?;
         self.sensor
             .validate()
             .map_err(|e| bad("sensor", e.to_string()))?;

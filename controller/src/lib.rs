@@ -9,12 +9,14 @@
 //! law with integral clipping and a tangential step), [`Limiter`] (a workspace/step-size
 //! decorator around any robot), and [`run_servo`], the loop that records every step.
 
+mod config;
 mod kalman;
 mod limiter;
 mod pi;
 mod robot;
 mod servo;
 
+pub use config::ConfigError;
 pub use kalman::{KalmanFilter1d, PoseFilter};
 pub use limiter::{Limiter, LimiterConfig};
 pub use pi::{PiConfig, PiController};

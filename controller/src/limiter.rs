@@ -1,7 +1,7 @@
 //! A safety decorator for any [`Robot`]: a workspace box and a maximum step, checked before
 //! the command reaches the robot (the one chokepoint before motion, style.md).
 
-use crate::{Robot, RobotError};
+use crate::{ConfigError, Robot, RobotError};
 use image::GrayImage;
 use serde::{Deserialize, Serialize};
 use shapes::{wrap_deg, EdgePose, Pose2};
@@ -43,23 +43,21 @@ impl LimiterConfig {
     }
 
     /// Check the box is non-empty and the limits are positive and not NaN.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let finite = [self.x_min_mm, self.x_max_mm, self.y_min_mm, self.y_max_mm];
         if finite.iter().any(|v| !v.is_finite()) {
-            return Err(format!(
-                "limiter: workspace box must be finite, got {self:?}"
-            ));
+            return Err(ConfigError::BoxNotFinite(*self));
         }
         if self.x_min_mm > self.x_max_mm || self.y_min_mm > self.y_max_mm {
-            return Err(format!("limiter: workspace box is empty: {self:?}"));
+            return Err(ConfigError::BoxEmpty(*self));
         }
-        for (name, v) in [
-            ("max_step_mm", self.max_step_mm),
-            ("max_rotation_deg", self.max_rotation_deg),
+        for (field, value) in [
+            ("limiter.max_step_mm", self.max_step_mm),
+            ("limiter.max_rotation_deg", self.max_rotation_deg),
         ] {
             // +inf is allowed (no limit); NaN and non-positive are not.
-            if v.is_nan() || v <= 0.0 {
-                return Err(format!("limiter.{name} must be > 0, got {v}"));
+            if value.is_nan() || value <= 0.0 {
+                return Err(ConfigError::NotPositive { field, value });
             }
         }
         Ok(())
@@ -226,9 +224,15 @@ mod tests {
         let mut c = LimiterConfig::around((0.0, 0.0), (1.0, 1.0), 0.0, 1.0, 1.0);
         assert!(c.validate().is_ok());
         c.max_step_mm = 0.0;
-        assert!(c.validate().unwrap_err().contains("max_step_mm"));
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError::NotPositive {
+                field: "limiter.max_step_mm",
+                ..
+            })
+        ));
         c.max_step_mm = 1.0;
         c.x_min_mm = 5.0;
-        assert!(c.validate().unwrap_err().contains("empty"));
+        assert!(matches!(c.validate(), Err(ConfigError::BoxEmpty(_))));
     }
 }

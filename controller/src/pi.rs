@@ -1,4 +1,4 @@
-//! The PI servo controller of the lab code (design.md §5).
+//! The PI servo controller (the lab code's control law; defaults below).
 //!
 //! Error `e = reference − estimate` with reference edge pose (0 mm, 0°); control
 //! `u = Kp·e + Ki·clip(Σe)` per parameter, the running sum clipped (anti-windup) to
@@ -7,6 +7,7 @@
 //! counter-clockwise tangent), to be applied with [`Pose2::compose`]. The controller holds
 //! only its integral state; the servo loop keeps the history.
 
+use crate::ConfigError;
 use serde::{Deserialize, Serialize};
 use shapes::{EdgePose, Pose2};
 
@@ -46,28 +47,28 @@ impl Default for PiConfig {
 }
 
 impl PiConfig {
-    /// Check every field is finite and the clips non-negative; `Err` names the field.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Check every field is finite and the clips non-negative; the error names the field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let fields = [
-            ("kp_x", self.kp_x),
-            ("kp_yaw", self.kp_yaw),
-            ("ki_x", self.ki_x),
-            ("ki_yaw", self.ki_yaw),
-            ("integral_clip_x_mm", self.integral_clip_x_mm),
-            ("integral_clip_yaw_deg", self.integral_clip_yaw_deg),
-            ("step_mm", self.step_mm),
+            ("pi.kp_x", self.kp_x),
+            ("pi.kp_yaw", self.kp_yaw),
+            ("pi.ki_x", self.ki_x),
+            ("pi.ki_yaw", self.ki_yaw),
+            ("pi.integral_clip_x_mm", self.integral_clip_x_mm),
+            ("pi.integral_clip_yaw_deg", self.integral_clip_yaw_deg),
+            ("pi.step_mm", self.step_mm),
         ];
-        for (name, v) in fields {
-            if !v.is_finite() {
-                return Err(format!("pi.{name} must be finite, got {v}"));
+        for (field, value) in fields {
+            if !value.is_finite() {
+                return Err(ConfigError::NotFinite { field, value });
             }
         }
-        for (name, v) in [
-            ("integral_clip_x_mm", self.integral_clip_x_mm),
-            ("integral_clip_yaw_deg", self.integral_clip_yaw_deg),
+        for (field, value) in [
+            ("pi.integral_clip_x_mm", self.integral_clip_x_mm),
+            ("pi.integral_clip_yaw_deg", self.integral_clip_yaw_deg),
         ] {
-            if v < 0.0 {
-                return Err(format!("pi.{name} must be >= 0, got {v}"));
+            if value < 0.0 {
+                return Err(ConfigError::Negative { field, value });
             }
         }
         Ok(())
@@ -215,12 +216,24 @@ mod tests {
             kp_x: f64::NAN,
             ..PiConfig::default()
         };
-        assert!(c.validate().unwrap_err().contains("kp_x"));
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError::NotFinite {
+                field: "pi.kp_x",
+                ..
+            })
+        ));
         let c = PiConfig {
             integral_clip_yaw_deg: -1.0,
             ..PiConfig::default()
         };
-        assert!(c.validate().unwrap_err().contains("integral_clip_yaw_deg"));
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError::Negative {
+                field: "pi.integral_clip_yaw_deg",
+                ..
+            })
+        ));
         assert!(PiConfig::default().validate().is_ok());
     }
 }

@@ -10,7 +10,9 @@
 //!
 //! The loop reads the wall clock only to record each step's latency; no decision uses it.
 
-use crate::{EstimateError, Measurement, PiConfig, PiController, PoseEstimator, PoseFilter};
+use crate::{
+    ConfigError, EstimateError, Measurement, PiConfig, PiController, PoseEstimator, PoseFilter,
+};
 use crate::{Robot, RobotError};
 use serde::{Deserialize, Serialize};
 use shapes::{Contour, EdgePose, Point2, Pose2};
@@ -83,37 +85,42 @@ impl Default for ServoConfig {
 }
 
 impl ServoConfig {
-    /// Check every value; `Err` is one line naming the field.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Check every value; the error is one line naming the field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
         self.pi.validate()?;
         if self.pi.step_mm <= 0.0 {
-            return Err(format!("pi.step_mm must be > 0, got {}", self.pi.step_mm));
+            return Err(ConfigError::NotPositive {
+                field: "pi.step_mm",
+                value: self.pi.step_mm,
+            });
         }
-        for (name, v) in [
+        for (field, value) in [
             ("kalman.q_x_mm2", self.kalman.q_x_mm2),
             ("kalman.q_yaw_deg2", self.kalman.q_yaw_deg2),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} must be finite and >= 0, got {v}"));
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ConfigError::NotFiniteNonNegative { field, value });
             }
         }
-        for (name, v) in [
+        for (field, value) in [
             ("start_s_mm", self.start_s_mm),
             ("start_x_mm", self.start_x_mm),
             ("start_yaw_deg", self.start_yaw_deg),
         ] {
-            if !v.is_finite() {
-                return Err(format!("{name} must be finite, got {v}"));
+            if !value.is_finite() {
+                return Err(ConfigError::NotFinite { field, value });
             }
         }
         if !(self.lost_distance_mm.is_finite() && self.lost_distance_mm > 0.0) {
-            return Err(format!(
-                "lost_distance_mm must be > 0, got {}",
-                self.lost_distance_mm
-            ));
+            return Err(ConfigError::NotPositive {
+                field: "lost_distance_mm",
+                value: self.lost_distance_mm,
+            });
         }
         if self.lost_after_missing == 0 {
-            return Err("lost_after_missing must be >= 1".into());
+            return Err(ConfigError::Zero {
+                field: "lost_after_missing",
+            });
         }
         Ok(())
     }
@@ -179,7 +186,7 @@ pub enum ServoError {
     #[error("{0}")]
     Estimate(EstimateError),
     #[error("servo config: {0}")]
-    Config(String),
+    Config(#[source] ConfigError),
 }
 
 impl From<RobotError> for ServoError {

@@ -308,7 +308,7 @@ impl HardwareConfig {
             ));
         }
         if let Some(l) = &self.limits {
-            l.validate().map_err(|d| bad("limits", d))?;
+            l.validate().map_err(|e| bad("limits", e.to_string()))?;
         }
         if a.zone.iter().any(|v| *v < 0.0) {
             return Err(bad("arm.zone", format!("must be ≥ 0, got {:?}", a.zone)));

@@ -1,0 +1,24 @@
+//! Why a controller, filter, loop or limiter config was rejected.
+
+use crate::LimiterConfig;
+use thiserror::Error;
+
+/// A config value out of its range. The message is one line naming the field (dotted, as in
+/// the job config: `pi.kp_x`, `kalman.q_x_mm2`, `limiter.max_step_mm`) and the value.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ConfigError {
+    #[error("{field} must be finite, got {value}")]
+    NotFinite { field: &'static str, value: f64 },
+    #[error("{field} must be >= 0, got {value}")]
+    Negative { field: &'static str, value: f64 },
+    #[error("{field} must be finite and >= 0, got {value}")]
+    NotFiniteNonNegative { field: &'static str, value: f64 },
+    #[error("{field} must be > 0, got {value}")]
+    NotPositive { field: &'static str, value: f64 },
+    #[error("{field} must be >= 1")]
+    Zero { field: &'static str },
+    #[error("limiter: workspace box must be finite, got {0:?}")]
+    BoxNotFinite(LimiterConfig),
+    #[error("limiter: workspace box is empty: {0:?}")]
+    BoxEmpty(LimiterConfig),
+}
