@@ -451,3 +451,264 @@ pub fn combine_mc(means: &[[f64; 2]], vars: &[[f64; 2]]) -> ([f64; 2], [f64; 2])
     }
     (mu, [dv[0] + mv[0], dv[1] + mv[1]])
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::adf::{self, combine_mc, Gaussian};
+    use crate::test_util::{close, monte_carlo, randn, R};
+    use candle_core::{Device, Tensor};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn adf_linear_matches_monte_carlo() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let (din, dout) = (20, 5);
+        let m = randn(&mut rng, din, 1.0);
+        let v: Vec<f32> = (0..din).map(|_| rng.random_range(0.05..0.5)).collect();
+        let w = randn(&mut rng, dout * din, 0.3);
+        let b = randn(&mut rng, dout, 0.1);
+        let wt = Tensor::from_vec(w.clone(), (dout, din), &Device::Cpu)?;
+        let bt = Tensor::from_vec(b.clone(), dout, &Device::Cpu)?;
+        let g = Gaussian {
+            mean: Tensor::from_vec(m.clone(), (1, din), &Device::Cpu)?,
+            var: Tensor::from_vec(v.clone(), (1, din), &Device::Cpu)?,
+        };
+        let out = adf::linear(&g, &wt, &wt.sqr()?, Some(&bt))?;
+        let am = out.mean.flatten_all()?.to_vec1::<f32>()?;
+        let av = out.var.flatten_all()?.to_vec1::<f32>()?;
+        let (mm, mv) = monte_carlo(&m, &v, 40_000, &mut rng, |x| {
+            (0..dout)
+                .map(|o| b[o] + (0..din).map(|i| w[o * din + i] * x[i]).sum::<f32>())
+                .collect()
+        });
+        for o in 0..dout {
+            // Linear maps are exact: only sampling error (SE of mean ≈ σ/200, of var ≈ 0.7 %·var).
+            assert!(
+                close(am[o] as f64, mm[o], 0.02, 0.0),
+                "mean {o}: {} vs {}",
+                am[o],
+                mm[o]
+            );
+            assert!(
+                close(av[o] as f64, mv[o], 0.0, 0.05),
+                "var {o}: {} vs {}",
+                av[o],
+                mv[o]
+            );
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn adf_conv_matches_monte_carlo() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let (c, h, co, k) = (2, 5, 3, 3);
+        let n = c * h * h;
+        let m = randn(&mut rng, n, 1.0);
+        let v: Vec<f32> = (0..n).map(|_| rng.random_range(0.05..0.5)).collect();
+        let w = Tensor::from_vec(
+            randn(&mut rng, co * c * k * k, 0.3),
+            (co, c, k, k),
+            &Device::Cpu,
+        )?;
+        let b = Tensor::from_vec(randn(&mut rng, co, 0.1), co, &Device::Cpu)?;
+        let g = Gaussian {
+            mean: Tensor::from_vec(m.clone(), (1, c, h, h), &Device::Cpu)?,
+            var: Tensor::from_vec(v.clone(), (1, c, h, h), &Device::Cpu)?,
+        };
+        let out = adf::conv2d(&g, &w, &w.sqr()?, Some(&b), 1, 2)?;
+        let am = out.mean.flatten_all()?.to_vec1::<f32>()?;
+        let av = out.var.flatten_all()?.to_vec1::<f32>()?;
+        // Reference: candle's own conv on sampled inputs.
+        let (mm, mv) = monte_carlo(&m, &v, 20_000, &mut rng, |x| {
+            let xt = Tensor::from_vec(x.to_vec(), (1, c, h, h), &Device::Cpu).unwrap();
+            xt.conv2d(&w, 1, 2, 1, 1)
+                .unwrap()
+                .broadcast_add(&b.reshape((1, co, 1, 1)).unwrap())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        });
+        assert_eq!(am.len(), mm.len());
+        for i in 0..am.len() {
+            assert!(
+                close(am[i] as f64, mm[i], 0.02, 0.0),
+                "mean {i}: {} vs {}",
+                am[i],
+                mm[i]
+            );
+            assert!(
+                close(av[i] as f64, mv[i], 0.002, 0.05),
+                "var {i}: {} vs {}",
+                av[i],
+                mv[i]
+            );
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn adf_relu_matches_monte_carlo() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let m: Vec<f32> = vec![-2.0, -0.5, 0.0, 0.3, 1.0, 3.0, 0.1];
+        let v: Vec<f32> = vec![1.0, 0.25, 2.0, 0.04, 1.0, 0.5, 1e-4];
+        let g = Gaussian {
+            mean: Tensor::from_vec(m.clone(), m.len(), &Device::Cpu)?,
+            var: Tensor::from_vec(v.clone(), v.len(), &Device::Cpu)?,
+        };
+        let out = adf::relu(&g, 0.0)?;
+        let am = out.mean.to_vec1::<f32>()?;
+        let av = out.var.to_vec1::<f32>()?;
+        let (mm, mv) = monte_carlo(&m, &v, 200_000, &mut rng, |x| {
+            x.iter().map(|a| a.max(0.0)).collect()
+        });
+        for i in 0..m.len() {
+            // Moment matching is exact for the first two moments; 200k draws: SE ≲ 0.3 % of σ.
+            assert!(
+                close(am[i] as f64, mm[i], 0.005, 0.01),
+                "mean {i}: {} vs {}",
+                am[i],
+                mm[i]
+            );
+            assert!(
+                close(av[i] as f64, mv[i], 1e-4, 0.02),
+                "var {i}: {} vs {}",
+                av[i],
+                mv[i]
+            );
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn fast_relu_moments_match_exact_ones() {
+        // The f32 hot-loop version against the f64 reference over a grid of μ/σ and scales.
+        for &s in &[1e-3f64, 0.1, 1.0, 30.0] {
+            for i in -120..=120 {
+                let m = s * i as f64 / 10.0;
+                let (em, ev) = adf::relu_moments(m, s * s, 0.0);
+                let (fm, fv) = adf::relu_moments_f32(m as f32, (s * s) as f32, 0.0);
+                assert!(
+                    (fm as f64 - em).abs() <= 2e-6 * s + 1e-6 * em.abs(),
+                    "mean m={m} s={s}: {fm} vs {em}"
+                );
+                assert!(
+                    (fv as f64 - ev).abs() <= 2e-5 * s * s,
+                    "var m={m} s={s}: {fv} vs {ev}"
+                );
+            }
+        }
+        // Zero variance: exactly ReLU.
+        assert_eq!(adf::relu_moments_f32(0.7, 0.0, 0.0), (0.7, 0.0));
+        assert_eq!(adf::relu_moments_f32(-0.7, 0.0, 0.0), (0.0, 0.0));
+    }
+
+    #[test]
+    fn adf_maxpool_matches_monte_carlo() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let m = randn(&mut rng, 16, 1.0);
+        let v: Vec<f32> = (0..16).map(|_| rng.random_range(0.1..0.6)).collect();
+        let g = Gaussian {
+            mean: Tensor::from_vec(m.clone(), (1, 1, 4, 4), &Device::Cpu)?,
+            var: Tensor::from_vec(v.clone(), (1, 1, 4, 4), &Device::Cpu)?,
+        };
+        let out = adf::max_pool2x2(&g)?;
+        let am = out.mean.flatten_all()?.to_vec1::<f32>()?;
+        let av = out.var.flatten_all()?.to_vec1::<f32>()?;
+        let (mm, mv) = monte_carlo(&m, &v, 100_000, &mut rng, |x| {
+            let mut o = Vec::new();
+            for i in 0..2 {
+                for j in 0..2 {
+                    let at = |a: usize, b: usize| x[(2 * i + a) * 4 + 2 * j + b];
+                    o.push(at(0, 0).max(at(0, 1)).max(at(1, 0)).max(at(1, 1)));
+                }
+            }
+            o
+        });
+        for i in 0..4 {
+            // Clark's rule re-Gaussianises after each pairwise max: an approximation (≈5 % in var).
+            assert!(
+                close(am[i] as f64, mm[i], 0.03, 0.03),
+                "mean {i}: {} vs {}",
+                am[i],
+                mm[i]
+            );
+            assert!(
+                close(av[i] as f64, mv[i], 0.01, 0.15),
+                "var {i}: {} vs {}",
+                av[i],
+                mv[i]
+            );
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn combine_mc_is_mean_data_variance_plus_variance_of_means() {
+        let means = [[1.0, -2.0], [3.0, 0.0]];
+        let vars = [[0.5, 1.0], [1.5, 3.0]];
+        let (m, v) = combine_mc(&means, &vars);
+        assert_eq!(m, [2.0, -1.0]);
+        // data: (0.5+1.5)/2 = 1, (1+3)/2 = 2; model: ((1-2)²+(3-2)²)/2 = 1, ((-2+1)²+(0+1)²)/2 = 1.
+        assert_eq!(v, [2.0, 3.0]);
+    }
+
+    #[test]
+    fn adf_relu_over_tensors_equals_the_scalar_formula() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        // Odd lengths (remainders), one above the threshold for the two-thread split; a mix of
+        // saturated and unsaturated inputs, zero and negative variances, zero means and a NaN.
+        for &n in &[37usize, 5001] {
+            let mut m = randn(&mut rng, n, 1.0);
+            let mut v: Vec<f32> = randn(&mut rng, n, 1.0)
+                .iter()
+                .map(|z| if z.abs() > 1.0 { 1e-4 } else { z * z })
+                .collect();
+            m[0] = 0.0;
+            v[0] = 0.0;
+            v[1] = -0.5;
+            m[2] = f32::NAN;
+            m[3] = 5.0;
+            v[3] = 1.0; // exactly 5σ: the full formula
+            let g = Gaussian {
+                mean: Tensor::from_vec(m.clone(), n, &Device::Cpu)?,
+                var: Tensor::from_vec(v.clone(), n, &Device::Cpu)?,
+            };
+            let out = adf::relu(&g, 1e-6)?;
+            let (om, ov) = (out.mean.to_vec1::<f32>()?, out.var.to_vec1::<f32>()?);
+            for i in 0..n {
+                let (em, ev) = adf::relu_moments_f32(m[i], v[i], 1e-6);
+                let same =
+                    |a: f32, b: f32| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+                assert!(
+                    same(om[i], em) && same(ov[i], ev),
+                    "n {n}, element {i}: ({}, {}) vs ({em}, {ev})",
+                    om[i],
+                    ov[i]
+                );
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn relu_limits_beyond_five_sigma_are_within_f32_precision() {
+        // The fast ReLU takes the limits where |μ/σ| > 5; the exact moments there differ from
+        // them by less than 6e-8·σ (mean) and 6e-7·σ² (variance).
+        for &a in &[5.0001f64, 5.5, 7.0, 12.0] {
+            let (m_hi, v_hi) = adf::relu_moments(a, 1.0, 0.0);
+            assert!(
+                (m_hi - a).abs() < 6e-8 && (v_hi - 1.0).abs() < 6e-7,
+                "α = {a}: {m_hi}, {v_hi}"
+            );
+            let (m_lo, v_lo) = adf::relu_moments(-a, 1.0, 0.0);
+            assert!(
+                m_lo.abs() < 6e-8 && v_lo.abs() < 6e-7,
+                "α = −{a}: {m_lo}, {v_lo}"
+            );
+        }
+    }
+}

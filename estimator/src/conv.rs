@@ -333,3 +333,148 @@ impl CustomOp1 for InferConv {
         Ok((CpuStorage::F32(out), Shape::from((b, self.c_out, ho, wo))))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::test_util::{randn, R};
+    use candle_core::{Device, Tensor};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn im2col_conv_matches_candle_forward_and_gradients() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        let x = candle_core::Var::from_tensor(&Tensor::from_vec(
+            randn(&mut rng, 2 * 3 * 13 * 13, 1.0),
+            (2, 3, 13, 13),
+            &Device::Cpu,
+        )?)?;
+        for (k, stride, pad) in [
+            (3, 1, 1),
+            (3, 2, 1),
+            (3, 2, 0),
+            (1, 2, 0),
+            (7, 4, 3),
+            (5, 3, 2),
+        ] {
+            let w = candle_core::Var::from_tensor(&Tensor::from_vec(
+                randn(&mut rng, 4 * 3 * k * k, 0.5),
+                (4, 3, k, k),
+                &Device::Cpu,
+            )?)?;
+            let ours = crate::conv::conv2d(x.as_tensor(), w.as_tensor(), stride, pad)?;
+            let theirs = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1)?;
+            assert_eq!(ours.dims(), theirs.dims());
+            let d = (&ours - &theirs)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(
+                d < 1e-4,
+                "forward differs by {d} (k {k}, stride {stride}, pad {pad})"
+            );
+            let go = ours.sqr()?.sum_all()?.backward()?;
+            let gt = theirs.sqr()?.sum_all()?.backward()?;
+            for v in [&x, &w] {
+                let a = go.get(v.as_tensor()).unwrap();
+                let b = gt.get(v.as_tensor()).unwrap();
+                let d = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                assert!(
+                    d < 2e-3,
+                    "gradient differs by {d} (k {k}, stride {stride}, pad {pad})"
+                );
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn sgemm_matches_a_naive_product() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        // Shapes with and without 4-row / 16-column tails, and the network's own.
+        for &(m, k, n) in &[
+            (5, 7, 37),
+            (8, 72, 1024),
+            (1, 64, 40),
+            (64, 576, 16),
+            (3, 1, 2),
+        ] {
+            let a = randn(&mut rng, m * k, 1.0);
+            let b = randn(&mut rng, k * n, 1.0);
+            let mut out = vec![f32::NAN; m * n];
+            crate::conv::sgemm(&a, &b, &mut out, m, k, n);
+            for i in 0..m {
+                for j in 0..n {
+                    let want: f64 = (0..k)
+                        .map(|q| a[i * k + q] as f64 * b[q * n + j] as f64)
+                        .sum();
+                    let got = out[i * n + j] as f64;
+                    assert!(
+                        (got - want).abs() < 1e-5 * (k as f64).sqrt() * (1.0 + want.abs()),
+                        "{m}×{k}×{n} at ({i},{j}): {got} vs {want}"
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn inference_conv_matches_candle_conv2d() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        // (batch, c_in, h, w, c_out, k, stride)
+        for &(b, c, h, w, co, k, stride) in &[
+            (2, 3, 9, 11, 5, 3, 1),
+            (1, 4, 8, 8, 6, 3, 2),
+            (3, 2, 16, 12, 4, 1, 2),
+            (1, 1, 32, 32, 8, 7, 4),
+        ] {
+            let pad = k / 2;
+            let x = Tensor::from_vec(
+                randn(&mut rng, b * c * h * w, 1.0),
+                (b, c, h, w),
+                &Device::Cpu,
+            )?;
+            let wv = randn(&mut rng, co * c * k * k, 0.5);
+            let bias = randn(&mut rng, co, 0.5);
+            let conv = crate::conv::InferConv {
+                w: wv.clone(),
+                bias: Some(bias.clone()),
+                c_out: co,
+                c_in: c,
+                k,
+                stride,
+                pad,
+            };
+            let got = conv.forward(&x)?;
+            let wt = Tensor::from_vec(wv, (co, c, k, k), &Device::Cpu)?;
+            let bt = Tensor::from_vec(bias, co, &Device::Cpu)?.reshape((1, co, 1, 1))?;
+            let want = x.conv2d(&wt, pad, stride, 1, 1)?.broadcast_add(&bt)?;
+            assert_eq!(got.dims(), want.dims());
+            let diff = (got - want)?
+                .abs()?
+                .flatten_all()?
+                .max(0)?
+                .to_scalar::<f32>()?;
+            assert!(
+                diff < 1e-4,
+                "conv {b}×{c}×{h}×{w} k{k}/{stride}: max diff {diff}"
+            );
+        }
+        // A channel mismatch is an error, not a panic.
+        let conv = crate::conv::InferConv {
+            w: vec![0.0; 9],
+            bias: None,
+            c_out: 1,
+            c_in: 1,
+            k: 3,
+            stride: 1,
+            pad: 1,
+        };
+        assert!(conv
+            .forward(&Tensor::zeros(
+                (1, 2, 4, 4),
+                candle_core::DType::F32,
+                &Device::Cpu
+            )?)
+            .is_err());
+        Ok(())
+    }
+}

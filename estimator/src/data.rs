@@ -242,3 +242,59 @@ pub fn write_synthetic(dir: &Path, n: usize, seed: u64) -> Result<()> {
     let p = dir.join("targets.csv");
     std::fs::write(&p, csv).map_err(|e| EstimatorError::io(&p, e))
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::config::*;
+    use crate::data::Dataset;
+    use crate::test_util::{err_string, synth, R};
+
+    #[test]
+    fn label_normalisation_round_trips() {
+        let l = LabelRanges::from_labels([(-3.0, -40.0), (5.0, 20.0), (1.0, 0.0)].into_iter());
+        assert_eq!(l.x_mm.normalise(-3.0), -1.0);
+        assert_eq!(l.x_mm.normalise(5.0), 1.0);
+        assert_eq!(l.yaw_deg.normalise(-40.0), -1.0);
+        for v in [-3.0, -1.234, 0.0, 4.99] {
+            assert!((l.x_mm.denormalise(l.x_mm.normalise(v)) - v).abs() < 1e-12);
+        }
+        for v in [-40.0, 7.5, 20.0] {
+            assert!((l.yaw_deg.denormalise(l.yaw_deg.normalise(v)) - v).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn bad_images_are_named() -> R {
+        let (d, _) = synth(3, 15)?;
+        let p = d.path().join("images").join("000001.png");
+        image::GrayImage::new(100, 128).save(&p)?;
+        let e = err_string(Dataset::load(d.path()));
+        assert!(e.contains("000001.png") && e.contains("100×128"), "{e}");
+        image::RgbImage::new(128, 128).save(&p)?;
+        let e = err_string(Dataset::load(d.path()));
+        assert!(e.contains("000001.png") && e.contains("grayscale"), "{e}");
+        std::fs::remove_file(&p)?;
+        let e = err_string(Dataset::load(d.path()));
+        assert!(e.contains("000001.png"), "{e}");
+        Ok(())
+    }
+
+    #[test]
+    fn bad_targets_are_reported() -> R {
+        let (d, _) = synth(3, 16)?;
+        let t = d.path().join("targets.csv");
+        let good = std::fs::read_to_string(&t)?;
+        std::fs::write(&t, good.replace("pose_yaw_deg", "yaw"))?;
+        let e = err_string(Dataset::load(d.path()));
+        assert!(e.contains("missing column 'pose_yaw_deg'"), "{e}");
+        let mut lines: Vec<String> = good.lines().map(String::from).collect();
+        let f: Vec<&str> = lines[2].split(',').collect();
+        let mut f: Vec<String> = f.into_iter().map(String::from).collect();
+        f[1] = "NaN".into();
+        lines[2] = f.join(",");
+        std::fs::write(&t, lines.join("\n"))?;
+        let e = err_string(Dataset::load(d.path()));
+        assert!(e.contains("line 3") && e.contains("pose_x_mm"), "{e}");
+        Ok(())
+    }
+}

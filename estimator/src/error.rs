@@ -38,17 +38,14 @@ pub enum EstimatorError {
     /// A numerical failure (non-finite loss, prediction, ...).
     #[error("numerical failure: {0}")]
     Numerical(String),
-    /// An error from candle (tensor shapes, ...).
-    #[error("tensor error: {0}")]
-    Candle(String),
+    /// An error from candle (tensor shapes, ...), kept as the source. The message shows
+    /// only its first line: candle errors can carry multi-line backtraces.
+    #[error("tensor error: {}", first_line(.0))]
+    Candle(#[from] candle_core::Error),
 }
 
-impl From<candle_core::Error> for EstimatorError {
-    fn from(e: candle_core::Error) -> Self {
-        // candle errors can carry multi-line backtraces; keep the first line.
-        let s = e.to_string();
-        EstimatorError::Candle(s.lines().next().unwrap_or("").to_string())
-    }
+fn first_line(e: &candle_core::Error) -> String {
+    e.to_string().lines().next().unwrap_or("").to_string()
 }
 
 impl EstimatorError {

@@ -8,9 +8,9 @@ use crate::adf::{self, Gaussian};
 use crate::config::{AdfConfig, NetConfig, IMAGE_SIZE};
 use crate::conv::{sgemm, InferConv};
 use crate::error::{EstimatorError, Result};
-use crate::head::HeadTerms;
+use crate::head::{Fc2Host, HeadTerms};
 use crate::net::fill_keep_mask;
-use crate::net::{stage_widths, BN_EPS};
+use crate::net::BN_EPS;
 use candle_core::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 use std::collections::HashMap;
@@ -254,15 +254,6 @@ impl Tensors<'_> {
     }
 }
 
-/// The second (output) layer of the head, kept as plain arrays for the per-sample loop.
-#[derive(Debug, Clone)]
-pub(crate) struct Fc2Host {
-    /// `[2][hidden]` row-major.
-    pub w: Vec<f32>,
-    pub b: [f32; 2],
-    pub hidden: usize,
-}
-
 /// Inference network (eval mode, BN folded).
 #[derive(Debug, Clone)]
 pub struct FusedNet {
@@ -325,7 +316,6 @@ impl FusedNet {
             b: [fb[0], fb[1]],
             hidden,
         };
-        let _ = stage_widths(config);
         let mut net = FusedNet {
             config: config.clone(),
             adf_cfg,
@@ -471,5 +461,54 @@ impl FusedNet {
             vars.push(v);
         }
         Ok((means, vars))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::config::*;
+    use crate::fused::{images_to_tensor, FusedNet};
+    use crate::net::init_network;
+    use crate::test_util::{perturb_bn, random_images, tiny_net, R};
+
+    #[test]
+    fn adf_without_noise_equals_deterministic_forward() -> R {
+        let cfg = tiny_net();
+        let (varmap, net) = init_network(&cfg, 7)?;
+        perturb_bn(&varmap, 8)?;
+        let adf0 = AdfConfig {
+            input_var: 0.0,
+            var_floor: 0.0,
+        };
+        let fused = FusedNet::from_varmap(&cfg, adf0, &varmap)?;
+        let imgs = random_images(3, 9);
+        let px: Vec<&[u8]> = imgs.iter().map(|v| v.as_slice()).collect();
+        let x = images_to_tensor(&px)?;
+        let det = fused.forward(&x)?.to_vec2::<f32>()?;
+        let eval = net.forward_t(&x, false, None)?.to_vec2::<f32>()?;
+        let (am, av) = fused.adf_forward(&x)?;
+        for b in 0..3 {
+            for j in 0..2 {
+                // Folding BN into the conv only reorders float operations.
+                assert!(
+                    (det[b][j] - eval[b][j]).abs() < 1e-4,
+                    "fused {} vs bn {}",
+                    det[b][j],
+                    eval[b][j]
+                );
+                assert!(
+                    (am[b][j] - det[b][j] as f64).abs() < 1e-5,
+                    "adf {} vs det {}",
+                    am[b][j],
+                    det[b][j]
+                );
+                assert!(av[b][j].abs() < 1e-12, "variance {} should be 0", av[b][j]);
+            }
+        }
+        // With input noise the mean moves only slightly and the variance becomes positive.
+        let fused_n = FusedNet::from_varmap(&cfg, AdfConfig::default(), &varmap)?;
+        let (_, vn) = fused_n.adf_forward(&x)?;
+        assert!(vn.iter().all(|v| v[0] > 0.0 && v[1] > 0.0));
+        Ok(())
     }
 }

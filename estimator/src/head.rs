@@ -12,11 +12,19 @@
 //! and a p sweep from one seed uses the same uniforms for every p (common random numbers).
 
 use crate::adf::combine_mc;
-use crate::fused::Fc2Host;
 use crate::net::KeepRule;
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+
+/// The second (output) layer of the head, kept as plain arrays for the per-sample loop.
+#[derive(Debug, Clone)]
+pub(crate) struct Fc2Host {
+    /// `[2][hidden]` row-major.
+    pub w: Vec<f32>,
+    pub b: [f32; 2],
+    pub hidden: usize,
+}
 
 /// The mask-independent terms of `fc2` on one image's hidden Gaussian.
 #[derive(Debug, Clone)]
@@ -183,4 +191,46 @@ fn masked_sums(t: &HeadTerms, bits: &[u16], rule: KeepRule) -> [f32; 4] {
         out[k] += acc[k].iter().sum::<f32>();
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::net::KeepRule;
+    use crate::test_util::{randn, R};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn head_samples_give_the_same_bytes_on_one_and_two_threads() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(24);
+        let h = 1000;
+        let fc2 = crate::head::Fc2Host {
+            w: randn(&mut rng, 2 * h, 0.1),
+            b: [0.1, -0.2],
+            hidden: h,
+        };
+        let hm = randn(&mut rng, h, 1.0);
+        let hv: Vec<f32> = randn(&mut rng, h, 0.1).iter().map(|z| z * z).collect();
+        let terms = crate::head::HeadTerms::new(&fc2, &hm, &hv, 1e-6);
+        let run = |threads: usize| -> std::result::Result<_, Box<dyn std::error::Error>> {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()?;
+            Ok(pool.install(|| terms.mc(&mut ChaCha8Rng::seed_from_u64(5), 0.3, 13)))
+        };
+        let (a, b) = (run(1)?, run(2)?);
+        assert_eq!(format!("{a:?}"), format!("{b:?}"));
+        // No dropout: the full head equals the plain dot product.
+        let (m, v) = terms.full();
+        let want: f64 = 0.1 + (0..h).map(|i| fc2.w[i] as f64 * hm[i] as f64).sum::<f64>();
+        let want_v: f64 = (0..h)
+            .map(|i| (fc2.w[h + i] as f64).powi(2) * hv[i] as f64)
+            .sum();
+        assert!((m[0] - want).abs() < 1e-4 && (v[1] - want_v).abs() < 1e-4 * want_v);
+        // p = 0 keeps every unit: one sample equals the full head.
+        let mut bits = vec![0u16; h];
+        crate::head::sample_uniforms(9, &mut bits);
+        assert_eq!(terms.sample(&bits, KeepRule::new(0.0)), terms.full());
+        Ok(())
+    }
 }

@@ -29,7 +29,7 @@ pub mod train;
 pub mod tune;
 
 #[cfg(test)]
-mod tests;
+mod test_util;
 
 pub use config::{
     AdfConfig, DropoutPlacement, LabelRanges, McConfig, NetConfig, Range, IMAGE_SIZE,

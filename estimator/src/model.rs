@@ -390,3 +390,108 @@ impl Model {
         Model::from_tensors(p, info, &map, p)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::config::*;
+    use crate::fused::images_to_tensor;
+    use crate::head::sample_uniforms;
+    use crate::model::Model;
+    use crate::net::KeepRule;
+    use crate::test_util::{err_string, synth, tiny_train_config, R};
+    use crate::train::train;
+    use rand::{RngCore, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn uncertain_predictor_combines_head_samples() -> R {
+        let (_d, ds) = synth(30, 13)?;
+        let out = tempfile::tempdir()?;
+        train(&ds, &tiny_train_config(1), out.path(), false, |_| {})?;
+        let model = Model::load(out.path())?;
+        let px = [ds.samples[0].pixels.as_slice()];
+        let mc = McConfig::new(5, 0.3, DropoutPlacement::HeadOnly)?;
+        let got = model.uncertain(mc, 42).predict_pixels(&px)?[0];
+        // Recompute by hand, in f64, from the same per-sample uniforms.
+        let net = model.net();
+        let g = net.adf_hidden(&images_to_tensor(&px)?, None)?;
+        let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
+        let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
+        let (w, b, h) = (&net.fc2_host.w, net.fc2_host.b, net.fc2_host.hidden);
+        let rule = KeepRule::new(0.3);
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        let mut bits = vec![0u16; h];
+        let (mut ms, mut vs) = (vec![], vec![]);
+        for _ in 0..5 {
+            sample_uniforms(rng.next_u64(), &mut bits);
+            let (mut m, mut v) = ([b[0] as f64, b[1] as f64], [0.0f64; 2]);
+            for i in 0..h {
+                if bits[i] as u32 >= rule.threshold {
+                    let s = rule.scale as f64;
+                    for k in 0..2 {
+                        let wk = w[k * h + i] as f64 * s;
+                        m[k] += wk * hm[i] as f64;
+                        v[k] += wk * wk * hv[i] as f64;
+                    }
+                }
+            }
+            ms.push(m);
+            vs.push(v);
+        }
+        let n = 5.0;
+        let mu: f64 = ms.iter().map(|m| m[0]).sum::<f64>() / n;
+        let dv: f64 = vs.iter().map(|v| v[0]).sum::<f64>() / n;
+        let mv: f64 = ms.iter().map(|m| (m[0] - mu).powi(2)).sum::<f64>() / n;
+        let l = model.info().labels.x_mm;
+        assert!((got.x_mm - l.denormalise(mu)).abs() < 1e-5 * l.scale());
+        let want_var = (dv + mv) * l.scale().powi(2);
+        assert!(
+            (got.var_x_mm2 - want_var).abs() < 1e-4 * want_var,
+            "{} vs {want_var}",
+            got.var_x_mm2
+        );
+        assert!(mv > 0.0, "p = 0.3 dropout should spread the sample means");
+        // Every-block placement runs too and gives a positive variance.
+        let eb = McConfig::new(3, 0.1, DropoutPlacement::EveryBlock)?;
+        let p = model.uncertain(eb, 1).predict_pixels(&px)?[0];
+        assert!(p.var_x_mm2 > 0.0 && p.var_yaw_deg2 > 0.0);
+        Ok(())
+    }
+
+    #[test]
+    fn checkpoint_config_mismatch_and_bad_mc_are_errors() -> R {
+        let (_d, ds) = synth(20, 17)?;
+        let out = tempfile::tempdir()?;
+        train(&ds, &tiny_train_config(1), out.path(), false, |_| {})?;
+        let model = Model::load(out.path())?;
+        let px = [ds.samples[0].pixels.as_slice()];
+        let e = err_string(
+            model
+                .uncertain(
+                    McConfig {
+                        samples: 0,
+                        ..Default::default()
+                    },
+                    0,
+                )
+                .predict_pixels(&px),
+        );
+        assert!(e.contains("samples"), "{e}");
+        for p in [1.0, -0.1, 1.5] {
+            let e = err_string(McConfig::new(13, p, DropoutPlacement::HeadOnly));
+            assert!(e.contains("p_MC") && e.contains("[0, 1)"), "{e}");
+        }
+        let e = err_string(model.predict(&[image::GrayImage::new(64, 64)]));
+        assert!(e.contains("64×64"), "{e}");
+        // model.json says width 5, the weights are width 4.
+        let j = out.path().join("model.json");
+        let s = std::fs::read_to_string(&j)?;
+        std::fs::write(&j, s.replace("\"width\": 4", "\"width\": 5"))?;
+        let e = err_string(Model::load(out.path()));
+        assert!(
+            e.contains("model.safetensors") && e.contains("shape"),
+            "{e}"
+        );
+        Ok(())
+    }
+}

@@ -567,3 +567,88 @@ pub fn training_throughput(config: &NetConfig, batch_size: usize, steps: usize) 
     }
     Ok((steps * batch_size) as f64 / t0.elapsed().as_secs_f64().max(1e-9))
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::config::*;
+    use crate::data::Split;
+    use crate::model::Model;
+    use crate::net::init_network;
+    use crate::test_util::{synth, tiny_train_config, R};
+    use crate::train::{evaluate_loss, train};
+
+    #[test]
+    fn training_lowers_validation_loss_and_save_load_is_identical() -> R {
+        let (_d, ds) = synth(80, 11)?;
+        let out = tempfile::tempdir()?;
+        let cfg = tiny_train_config(4);
+        // Validation loss of the untrained network, same split and labels as train() uses.
+        let split = Split::new(&ds, cfg.seed, cfg.val_fraction, cfg.test_fraction)?;
+        let tr = ds.indices_of(&split.train)?;
+        let va = ds.indices_of(&split.val)?;
+        let labels = LabelRanges::from_labels(
+            tr.iter()
+                .map(|&i| (ds.samples[i].x_mm, ds.samples[i].yaw_deg)),
+        );
+        let (_vm, net0) = init_network(&cfg.net, cfg.seed)?;
+        let (l0, _, _) = evaluate_loss(&net0, &ds, &va, &labels)?;
+        let rep = train(&ds, &cfg, out.path(), false, |_| {})?;
+        assert!(
+            rep.best_val_loss < 0.7 * l0,
+            "val loss {} did not drop from {l0}",
+            rep.best_val_loss
+        );
+        // Save → load → identical outputs (two loads; and the MC predictor is seed-deterministic).
+        let m1 = Model::load(out.path())?;
+        let m2 = Model::load(out.path())?;
+        let px: Vec<&[u8]> = va
+            .iter()
+            .map(|&i| ds.samples[i].pixels.as_slice())
+            .collect();
+        assert_eq!(m1.predict_pixels(&px)?, m2.predict_pixels(&px)?);
+        let mc = McConfig::default();
+        assert_eq!(
+            m1.uncertain(mc, 3).predict_pixels(&px)?,
+            m2.uncertain(mc, 3).predict_pixels(&px)?
+        );
+        // The loaded model reproduces the saved validation loss.
+        assert_eq!(m1.info().epoch, rep.best_epoch);
+        let files = [
+            "model.safetensors",
+            "model.json",
+            "split.json",
+            "train_log.csv",
+        ];
+        for f in files {
+            assert!(out.path().join(f).exists(), "{f} missing");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn training_is_deterministic_and_resume_is_exact() -> R {
+        let (_d, ds) = synth(40, 12)?;
+        let a = tempfile::tempdir()?;
+        let b = tempfile::tempdir()?;
+        let cfg = tiny_train_config(2);
+        train(&ds, &cfg, a.path(), false, |_| {})?;
+        let mut one = cfg.clone();
+        one.epochs = 1;
+        train(&ds, &one, b.path(), false, |_| {})?;
+        let rep = train(&ds, &cfg, b.path(), true, |_| {})?;
+        assert_eq!(rep.resumed_from, 1);
+        let wa = std::fs::read(a.path().join("last.safetensors"))?;
+        let wb = std::fs::read(b.path().join("last.safetensors"))?;
+        assert!(wa == wb, "resumed run differs from the uninterrupted one");
+        Ok(())
+    }
+
+    #[test]
+    fn cosine_schedule_decays_to_zero() {
+        use crate::train::LrSchedule;
+        assert_eq!(LrSchedule::Cosine.at(0.1, 0, 100), 0.1);
+        assert!((LrSchedule::Cosine.at(0.1, 50, 100) - 0.05).abs() < 1e-12);
+        assert!(LrSchedule::Cosine.at(0.1, 100, 100).abs() < 1e-12);
+        assert_eq!(LrSchedule::Constant.at(0.1, 77, 100), 0.1);
+    }
+}
