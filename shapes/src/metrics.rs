@@ -1,4 +1,4 @@
-//! Contour-following metrics (design.md §6).
+//! Contour-following metrics: the paper's and ours.
 //!
 //! The paper's: the mean absolute and mean squared radial error of a trajectory against the
 //! ideal circle (centre (a, b), radius R),

@@ -74,7 +74,8 @@ impl Pose2 {
     }
 }
 
-/// The sensor's pose relative to the edge at the closest boundary point (design.md §3):
+/// The sensor's pose relative to the edge at the closest boundary point (the label the
+/// estimator learns; the conventions are in `docs/conventions.md`):
 /// `x_mm` is the signed distance of the sensor centre from the edge along the outward normal
 /// (positive off the object), `yaw_deg` the sensor heading minus the normal's direction,
 /// wrapped to (−180, 180].
