@@ -10,8 +10,6 @@ pub mod commands;
 pub mod estimate;
 pub mod experiment;
 pub mod fsutil;
-#[cfg(feature = "hardware")]
-pub mod hardware;
 pub mod report;
 pub mod reproduce_report;
 pub mod stats;

@@ -4,12 +4,12 @@
 #![cfg(feature = "hardware")]
 
 use controller::Robot;
+use hardware::config::HardwareConfig;
+use hardware::AbbRobot;
 use shapes::{Contour, Disk, EdgePose, Pose2};
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use tactile_bench::hardware::config::HardwareConfig;
-use tactile_bench::hardware::AbbRobot;
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_tactile-bench"))

@@ -8,6 +8,9 @@ use controller::{
     run_servo, EstimateError, Measurement, PoseEstimator, RobotError, ServoConfig, ServoError,
     ServoOutcome, ServoStatus,
 };
+use hardware::config::HardwareConfig;
+use hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
+use hardware::AbbRobot;
 use image::GrayImage;
 use shapes::{Contour, Disk};
 use sim::SensorConfig;
@@ -16,10 +19,7 @@ use std::sync::Arc;
 use std::thread;
 use std::time::Duration;
 use tactile_bench::backend::{SimRobot, SimRobotOptions};
-use tactile_bench::estimate::OracleEstimator;
-use tactile_bench::hardware::config::HardwareConfig;
-use tactile_bench::hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
-use tactile_bench::hardware::AbbRobot;
+use tactile_bench::estimate::{OracleEstimator, TruthCell};
 
 const SEED: u64 = 11;
 
@@ -82,7 +82,9 @@ fn lap_emulated(disk: &Arc<dyn Contour>, fault: Option<Fault>) -> (ServoOutcome,
         let _ = emu.serve(&listener, Some(1));
     });
     let mut robot = AbbRobot::connect(&addr, cfg).unwrap();
-    let truth = robot.truth_cell().unwrap();
+    let truth = TruthCell::default();
+    let sink = truth.clone();
+    assert!(robot.publish_truth(move |t| sink.set(t)));
     let mut est = Keeping {
         inner: OracleEstimator::new(truth, 0.3, 3.0, SEED).unwrap(),
         images: Vec::new(),

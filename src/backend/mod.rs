@@ -1,6 +1,6 @@
 //! Robot backends behind [`controller::Robot`]: the simulator ([`SimRobot`]) and, with the
-//! `hardware` feature, the ABB arm (`crate::hardware::open_abb_robot`). [`open_robot`] picks
-//! one from a [`BackendSpec`]; the servo loop never knows which it got.
+//! `hardware` feature, the ABB arm (`hardware::AbbRobot`). [`open_robot`] picks one from a
+//! [`BackendSpec`]; the servo loop never knows which it got.
 
 pub mod sim;
 
@@ -49,10 +49,19 @@ impl std::fmt::Debug for OpenedRobot {
 #[derive(Debug, Error)]
 pub enum BackendError {
     #[error("simulator: {0}")]
-    Sim(::sim::SimError),
-    /// The hardware backend failed to connect or set up (message with its cause chain).
-    #[error("{0}")]
-    Hardware(String),
+    Sim(#[source] ::sim::SimError),
+    /// The hardware config file could not be loaded.
+    #[cfg(feature = "hardware")]
+    #[error(transparent)]
+    HardwareConfig(#[from] hardware::config::ConfigError),
+    /// The arm at `addr` failed to connect or set up.
+    #[cfg(feature = "hardware")]
+    #[error("ABB robot at {addr}: {source}")]
+    Hardware {
+        addr: String,
+        #[source]
+        source: hardware::HardwareError,
+    },
     #[error(
         "backend 'abb' needs the 'hardware' feature: rebuild with `cargo build --features hardware`"
     )]
@@ -84,12 +93,31 @@ pub fn open_robot(spec: &BackendSpec) -> Result<OpenedRobot, BackendError> {
     }
 }
 
+/// Connect to the RAPID server (or the emulator) at `addr` with the hardware config at
+/// `config` (`None`: the built-in defaults, which suit the loopback emulator), send the
+/// set-up commands, and return the arm behind [`controller::Limiter`] when the config has
+/// `[limits]`.
 #[cfg(feature = "hardware")]
 fn open_abb(addr: &str, config: Option<&std::path::Path>) -> Result<OpenedRobot, BackendError> {
-    // The truth cell is filled only by the loopback emulator (a real arm has no true pose),
+    use hardware::{AbbRobot, HardwareConfig};
+    let cfg = match config {
+        Some(p) => HardwareConfig::load(p)?,
+        None => HardwareConfig::default(),
+    };
+    let limits = cfg.limits;
+    let mut robot = AbbRobot::connect(addr, cfg).map_err(|source| BackendError::Hardware {
+        addr: addr.to_string(),
+        source,
+    })?;
+    // The truth is published only by the loopback emulator (a real arm has no true pose),
     // so `--estimator oracle` works against the emulator and fails clearly on hardware.
-    let (robot, truth) = crate::hardware::open_abb_robot_with_truth(addr, config)
-        .map_err(|e| BackendError::Hardware(format!("{e:#}")))?;
+    let cell = TruthCell::default();
+    let sink = cell.clone();
+    let truth = robot.publish_truth(move |t| sink.set(t)).then_some(cell);
+    let robot: Box<dyn Robot> = match limits {
+        Some(l) => Box::new(controller::Limiter::new(robot, l)),
+        None => Box::new(robot),
+    };
     Ok(OpenedRobot { robot, truth })
 }
 

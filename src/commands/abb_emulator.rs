@@ -1,6 +1,6 @@
 //! `tactile-bench abb-emulator`: a loopback ABB RAPID-server emulator driven by the
 //! simulator, so `tactile-bench servo --backend abb --robot ADDR` runs the whole servo loop
-//! through the real TCP client (protocol: `src/hardware/protocol.rs`).
+//! through the real TCP client (protocol: `hardware/src/protocol.rs`).
 
 use std::path::PathBuf;
 
@@ -54,8 +54,8 @@ pub enum FaultArg {
 #[cfg(feature = "hardware")]
 pub fn run(args: Args) -> anyhow::Result<()> {
     use crate::backend::{SimRobot, SimRobotOptions};
-    use crate::hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
-    use crate::hardware::HardwareConfig;
+    use hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
+    use hardware::HardwareConfig;
     use anyhow::Context;
 
     let object =

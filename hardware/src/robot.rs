@@ -6,7 +6,6 @@ use super::config::{HardwareConfig, MotionMode, SensorSource};
 use super::frames::FrameError;
 use super::protocol::ArmPose;
 use super::sensor::{SensorError, TactileCamera};
-use crate::estimate::TruthCell;
 use controller::{Robot, RobotError};
 use image::GrayImage;
 use shapes::{EdgePose, Pose2};
@@ -45,6 +44,15 @@ impl std::fmt::Debug for ImageSource {
     }
 }
 
+/// Where [`AbbRobot::publish_truth`] sends the true edge pose.
+struct TruthSink(Box<dyn Fn(Option<EdgePose>) + Send>);
+
+impl std::fmt::Debug for TruthSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("TruthSink")
+    }
+}
+
 /// The ABB arm carrying the tactile sensor, as the servo loop sees it.
 #[derive(Debug)]
 pub struct AbbRobot {
@@ -56,8 +64,8 @@ pub struct AbbRobot {
     last: Option<Pose2>,
     truth: Option<EdgePose>,
     /// Where the emulator's true edge pose is published after every move (for an oracle
-    /// estimator); `None` on real hardware.
-    truth_cell: Option<TruthCell>,
+    /// estimator); `None` on real hardware or when nobody asked.
+    truth_sink: Option<TruthSink>,
     /// Whether the sensor is on the object after a successful move (else the next move
     /// approaches from above).
     in_contact: bool,
@@ -86,7 +94,7 @@ impl AbbRobot {
             info: String::new(),
             last: None,
             truth: None,
-            truth_cell: None,
+            truth_sink: None,
             in_contact: false,
         };
         robot.setup()?;
@@ -115,15 +123,16 @@ impl AbbRobot {
         Ok(())
     }
 
-    /// The cell where the emulator's true edge pose is published after every move, shared
-    /// with an oracle estimator (`None` unless the images come from the emulator).
-    pub fn truth_cell(&mut self) -> Option<TruthCell> {
+    /// Publish the emulator's true edge pose to `sink` now and after every move, for an
+    /// oracle estimator that lives apart from the robot. Returns `false` (and drops `sink`)
+    /// unless the images come from the emulator: a real arm has no true pose.
+    pub fn publish_truth(&mut self, sink: impl Fn(Option<EdgePose>) + Send + 'static) -> bool {
         if !matches!(self.images, ImageSource::Emulator) {
-            return None;
+            return false;
         }
-        let cell = self.truth_cell.get_or_insert_with(TruthCell::default);
-        cell.set(self.truth);
-        Some(cell.clone())
+        sink(self.truth);
+        self.truth_sink = Some(TruthSink(Box::new(sink)));
+        true
     }
 
     /// The server's info text read at set-up.
@@ -207,8 +216,8 @@ impl Robot for AbbRobot {
         self.last = Some(pose);
         if matches!(self.images, ImageSource::Emulator) {
             self.truth = self.client.emu_edge_pose().map_err(arm_err)?;
-            if let Some(c) = &self.truth_cell {
-                c.set(self.truth);
+            if let Some(sink) = &self.truth_sink {
+                (sink.0)(self.truth);
             }
         }
         Ok(())

@@ -1,12 +1,11 @@
 //! The hardware backend's image sources: the replay sensor over a dataset folder in the
 //! `generate` format, and the V4L2 camera's errors when there is no device.
-#![cfg(feature = "hardware")]
 
+use hardware::config::{HardwareConfig, SensorSource};
+use hardware::robot::open_image_source;
+use hardware::sensor::{ReplaySensor, SensorError, TactileCamera};
 use image::{GrayImage, Luma};
 use std::fs;
-use tactile_bench::hardware::config::{HardwareConfig, SensorSource};
-use tactile_bench::hardware::robot::open_image_source;
-use tactile_bench::hardware::sensor::{ReplaySensor, SensorError, TactileCamera};
 
 const HEADER: &str = "sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,contour_s_mm,shape,seed";
 
@@ -86,7 +85,7 @@ fn config_selects_the_replay_sensor() -> Result<(), Box<dyn std::error::Error>> 
     cfg.sensor.source = SensorSource::Replay;
     cfg.sensor.replay_dir = Some(dir.path().to_path_buf());
     match open_image_source(&cfg)? {
-        tactile_bench::hardware::ImageSource::Device(mut cam) => {
+        hardware::ImageSource::Device(mut cam) => {
             assert_eq!(cam.capture()?.get_pixel(0, 0).0[0], 1);
         }
         other => panic!("{other:?}"),

@@ -1,7 +1,7 @@
-"""Regenerates the OpenCV reference outputs for tests/hardware_preprocess_golden.rs.
+"""Regenerates the OpenCV reference outputs for hardware/tests/preprocess_golden.rs.
 
     python3 -m venv /tmp/cvenv && /tmp/cvenv/bin/pip install opencv-python-headless
-    /tmp/cvenv/bin/python tests/data/hardware/make_golden.py
+    /tmp/cvenv/bin/python hardware/tests/data/make_golden.py
 
 Writes, next to this file: frame.png (a synthetic 640x480 TacTip-like camera frame: a lit
 gradient, dark pins on a jittered grid, seeded noise), frame_rgb.png (a colour version),

@@ -1,18 +1,17 @@
 //! The camera preprocessing against OpenCV (the lab's Python pipeline): golden outputs of
 //! `cvtColor`, crop + `resize(INTER_AREA)` and `adaptiveThreshold(MEAN_C, 61, 5)` on a
-//! synthetic TacTip-like frame, made by `tests/data/hardware/make_golden.py` (OpenCV 5.1;
+//! synthetic TacTip-like frame, made by `hardware/tests/data/make_golden.py` (OpenCV 5.1;
 //! the command to regenerate them is in its header).
-#![cfg(feature = "hardware")]
 
-use image::GrayImage;
-use std::path::PathBuf;
-use tactile_bench::hardware::preprocess::{
+use hardware::preprocess::{
     adaptive_threshold_mean, crop, preprocess, resize_area, rgb_to_gray, PreprocessConfig,
 };
+use image::GrayImage;
+use std::path::PathBuf;
 
 fn data(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/hardware")
+        .join("tests/data")
         .join(name)
 }
 

@@ -3,15 +3,14 @@
 //! u16 code, f32 parameters; u16 ack then payload), so a change of the encoding fails here.
 //! f32 constants used: 0.0 = 00000000, 0.5 = 3F000000, 1.0 = 3F800000, −1.0 = BF800000,
 //! 2.0 = 40000000, 10.0 = 41200000, 100.0 = 42C80000, −2.5 = C0200000, 90.0 = 42B40000.
-#![cfg(feature = "hardware")]
 
+use hardware::protocol::{encode_nack, encode_reply, ArmPose, Reply, Request, Zone};
+use hardware::{AbbClient, AbbError, Timeouts};
 use std::io::{Read, Write};
 use std::net::TcpListener;
 use std::sync::mpsc;
 use std::thread;
 use std::time::Duration;
-use tactile_bench::hardware::protocol::{encode_nack, encode_reply, ArmPose, Reply, Request, Zone};
-use tactile_bench::hardware::{AbbClient, AbbError, Timeouts};
 
 fn hex(s: &str) -> Vec<u8> {
     let s: String = s.chars().filter(|c| !c.is_whitespace()).collect();

@@ -1,9 +1,13 @@
 //! The ABB backend's robot side over real loopback sockets: set-up bytes, the limiter
 //! refusing before a byte is sent, the emulator bridge, and the client's faults as the servo
 //! loop sees them (`RobotError::Connection`). Servers bind 127.0.0.1:0; timeouts are 200 ms.
-#![cfg(feature = "hardware")]
 
 use controller::{Limiter, LimiterConfig, Robot, RobotError};
+use hardware::config::{ConnectionConfig, HardwareConfig};
+use hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
+use hardware::protocol::{encode_reply, ArmPose, Reply, Request};
+use hardware::sensor::{SensorError, TactileCamera};
+use hardware::{AbbRobot, ImageSource};
 use image::{GrayImage, Luma};
 use shapes::{Contour, Disk, EdgePose, Pose2};
 use std::io::Read;
@@ -11,11 +15,6 @@ use std::net::TcpListener;
 use std::sync::{Arc, Mutex};
 use std::thread;
 use std::time::Duration;
-use tactile_bench::hardware::config::{ConnectionConfig, HardwareConfig};
-use tactile_bench::hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
-use tactile_bench::hardware::protocol::{encode_reply, ArmPose, Reply, Request};
-use tactile_bench::hardware::sensor::{SensorError, TactileCamera};
-use tactile_bench::hardware::{AbbRobot, ImageSource};
 
 fn fast_connection() -> ConnectionConfig {
     ConnectionConfig {
@@ -318,7 +317,7 @@ fn tap_motion_lifts_moves_and_presses() -> Result<(), Box<dyn std::error::Error>
     let (addr, log) = recording_server();
     let cam = ImageSource::Device(Box::new(FixedCamera(GrayImage::new(128, 128))));
     let mut cfg = config();
-    cfg.arm.motion = tactile_bench::hardware::config::MotionMode::Tap;
+    cfg.arm.motion = hardware::config::MotionMode::Tap;
     let mut robot = AbbRobot::connect_with(&addr, cfg, cam)?;
     let setup = wait_for_len(&log, setup_bytes().len());
     robot.move_to(Pose2::new(1.0, 0.5, 0.0))?; // approach: 0009 + 3 moves
@@ -339,14 +338,14 @@ fn tap_motion_lifts_moves_and_presses() -> Result<(), Box<dyn std::error::Error>
 
 #[test]
 fn emulator_nacks_moves_below_the_contact_plane_and_tilted_contact_poses() {
-    use tactile_bench::hardware::AbbClient;
+    use hardware::AbbClient;
     let (addr, h) = spawn_emulator(None);
     let mut c = AbbClient::connect(&addr, fast_connection().timeouts()).unwrap();
     // contact_z −2: z −3 is into the table.
     let below = ArmPose::new([0.0, 0.0, -3.0], [0.0, 1.0, 0.0, 0.0]);
     assert!(matches!(
         c.move_linear(&below),
-        Err(tactile_bench::hardware::AbbError::Nack { .. })
+        Err(hardware::AbbError::Nack { .. })
     ));
     // At contact height with the tool tilted 90° (q = identity: tool z up): not level.
     let tilted = ArmPose::new([0.0, 0.0, -2.0], [1.0, 0.0, 0.0, 0.0]);

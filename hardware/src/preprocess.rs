@@ -215,7 +215,7 @@ pub fn adaptive_threshold_mean(
     block: u32,
     offset: f64,
 ) -> Result<GrayImage, PreprocessError> {
-    if block < 3 || block % 2 == 0 {
+    if block < 3 || block.is_multiple_of(2) {
         return Err(PreprocessError::BadBlock(block));
     }
     if !offset.is_finite() {

@@ -402,7 +402,7 @@ mod file_tests {
 
     #[test]
     fn the_shipped_config_loads() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/hardware-abb.toml");
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/hardware-abb.toml");
         let c = HardwareConfig::load(&path).unwrap();
         assert_eq!(c.sensor.source, SensorSource::Camera);
         assert_eq!(c.preprocess.threshold.map(|t| t.block), Some(61));
