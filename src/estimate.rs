@@ -31,6 +31,7 @@ impl NetEstimator {
         Self::new(model.uncertain(mc, seed))
     }
 
+    /// The predictor behind the estimator.
     pub fn predictor(&self) -> &UncertainPredictor {
         &self.predictor
     }
@@ -59,12 +60,14 @@ impl PoseEstimator for NetEstimator {
 pub struct TruthCell(Arc<Mutex<Option<EdgePose>>>);
 
 impl TruthCell {
+    /// Publish the true edge pose (`None`: unknown).
     pub fn set(&self, truth: Option<EdgePose>) {
         if let Ok(mut g) = self.0.lock() {
             *g = truth;
         }
     }
 
+    /// The last published true edge pose.
     pub fn get(&self) -> Option<EdgePose> {
         self.0.lock().ok().and_then(|g| *g)
     }

@@ -1,15 +1,25 @@
-//! The `tactile-bench` package: where the four library crates meet.
+//! The `tactile-bench` package: where the library crates meet.
 //!
-//! `shapes`, `sim`, `estimator` and `controller` never depend on each other except through
-//! `shapes`; this crate adapts them to one another (the sim robot backend, the estimator
-//! behind the controller's estimator trait), runs experiments and writes reports. The binary
-//! in `main.rs` only parses arguments and calls [`commands`].
+//! `shapes`, `sim`, `estimator`, `controller` and `hardware` never depend on each other
+//! except through `shapes` and `controller`; this crate adapts them to one another (the sim
+//! robot backend, the estimator behind the controller's estimator trait), runs the stages a
+//! user runs (generate, train, tune, evaluate, servo, experiments, reproduce) and writes their
+//! reports. The binary in `src/bin/tactile-bench` only parses arguments and calls one
+//! function here (or in a library crate) per command.
+//!
+//! A stage takes a typed options struct ([`generate::GenerateOptions`],
+//! [`train::TrainOptions`], [`tune::TuneOptions`], [`evaluate::EvaluateOptions`],
+//! [`experiment::ServoOptions`]) and returns a typed result. The options derive
+//! `clap::Args`, so the command line and `reproduce`'s config parse the same flags the same
+//! way.
 
 pub mod backend;
-pub mod commands;
 pub mod estimate;
+pub mod evaluate;
 pub mod experiment;
-pub mod fsutil;
-pub mod report;
-pub mod reproduce_report;
-pub mod stats;
+pub mod generate;
+pub mod io;
+mod plot;
+pub mod reproduce;
+pub mod train;
+pub mod tune;

@@ -88,6 +88,7 @@ impl SimRobot {
         self.truth.clone()
     }
 
+    /// The simulated sensor (its pins, its current pose).
     pub fn sensor(&self) -> &TactileSensor {
         &self.sensor
     }

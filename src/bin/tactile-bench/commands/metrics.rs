@@ -7,11 +7,11 @@
 //! with the keys of [`shapes::TrajectoryMetrics`] (`mae_mm` and `mse_mm2` are null unless the
 //! shape is a disk).
 
-use crate::fsutil::write_atomic;
 use anyhow::{bail, Context, Result};
 use shapes::{load_shape, read_trajectory_csv, Contour, Placed, TrajectoryMetrics, Vector2};
 use std::path::PathBuf;
 use std::sync::Arc;
+use tactile_bench::io::write_atomic;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

@@ -3,12 +3,12 @@
 //! `DIR/<name>.png` (axes in mm, equal aspect; the dot marks arc length 0, the arrow the
 //! counter-clockwise direction). Both written atomically.
 
-use crate::fsutil::write_atomic;
 use anyhow::{anyhow, Context, Result};
 use plotters::prelude::*;
 use shapes::{builtin, Contour, BUILTIN_NAMES, DEFAULT_POLYLINE_POINTS};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use tactile_bench::io::write_atomic;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -128,5 +128,5 @@ fn draw(shape: &dyn Contour, pts: &[shapes::Point2<f64>], path: &Path) -> Result
     let mut png = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .with_context(|| format!("encoding {}", path.display()))?;
-    write_atomic(path, &png)
+    Ok(write_atomic(path, &png)?)
 }

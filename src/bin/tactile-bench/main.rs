@@ -1,9 +1,11 @@
-//! `tactile-bench`: the command-line front end. Thin by design: it parses arguments, calls
-//! into the libraries, and turns any error into one line on stderr and exit code 2.
+//! `tactile-bench`: the command-line front end. Thin by design: each command in
+//! [`commands`] parses its arguments and makes one call into the libraries; any error
+//! becomes one line on stderr and exit code 2.
+
+mod commands;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
-use tactile_bench::commands;
 
 #[derive(Debug, Parser)]
 #[command(name = "tactile-bench", version, about, long_about = None)]
@@ -77,7 +79,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     // Before any tensor exists: one candle worker per op (matmuls still use rayon), and a
     // fixed rayon size so candle does not re-read /proc/cpuinfo on every matmul.
-    commands::train::quiet_candle_threads();
+    tactile_bench::train::quiet_candle_threads();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

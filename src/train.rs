@@ -1,4 +1,4 @@
-//! `tactile-bench train`: train the pose network on a dataset folder (design.md §4).
+//! The `train` stage: train the pose network on a dataset folder (`estimator::train`).
 //!
 //! Writes MODEL_DIR/{model.safetensors, model.json, split.json, train_log.csv, last.*}.
 //! Settings come from the defaults of `estimator::TrainConfig`, then `--config FILE` (TOML,
@@ -9,8 +9,9 @@ use estimator::{Dataset, Model, NetConfig, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
-#[derive(Debug, clap::Args)]
-pub struct Args {
+/// The `train` stage's settings (the command's flags).
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainOptions {
     /// Dataset folder (images/ + targets.csv).
     #[arg(long)]
     pub data: PathBuf,
@@ -50,7 +51,7 @@ pub struct Args {
 }
 
 /// Build the configuration from defaults, file and flags.
-pub fn config_from(args: &Args) -> Result<TrainConfig> {
+fn config_from(args: &TrainOptions) -> Result<TrainConfig> {
     let mut c = match &args.config {
         Some(p) => {
             let s =
@@ -93,9 +94,36 @@ pub fn config_from(args: &Args) -> Result<TrainConfig> {
     Ok(c)
 }
 
-pub fn run(args: Args) -> Result<()> {
+/// What [`train`] gave: the best epoch and the saved model's test-split MAE.
+#[derive(Debug, Clone)]
+pub struct TrainReport {
+    pub out: PathBuf,
+    pub best_epoch: usize,
+    pub best_val_loss: f64,
+    pub test_mae_x_mm: f64,
+    pub test_mae_yaw_deg: f64,
+    pub test_images: usize,
+}
+
+impl std::fmt::Display for TrainReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "best epoch {} (val MSE {:.5}); test MAE x {:.3} mm, yaw {:.2}° on {} images; model in {}",
+            self.best_epoch,
+            self.best_val_loss,
+            self.test_mae_x_mm,
+            self.test_mae_yaw_deg,
+            self.test_images,
+            self.out.display()
+        )
+    }
+}
+
+/// Train the network `args` describe, with a progress bar and the epoch log on stderr.
+pub fn train(args: &TrainOptions) -> Result<TrainReport> {
     quiet_candle_threads();
-    let config = config_from(&args)?;
+    let config = config_from(args)?;
     let ds = Dataset::load(&args.data)?;
     eprintln!(
         "training on {} samples: width {}, stem {}×{}/{}{}, hidden {}, {} epochs, batch {}, lr {}",
@@ -154,16 +182,14 @@ pub fn run(args: Args) -> Result<()> {
         mx += (p.x_mm - ds.samples[i].x_mm).abs() / n;
         my += (p.yaw_deg - ds.samples[i].yaw_deg).abs() / n;
     }
-    println!(
-        "best epoch {} (val MSE {:.5}); test MAE x {:.3} mm, yaw {:.2}° on {} images; model in {}",
-        report.best_epoch,
-        report.best_val_loss,
-        mx,
-        my,
-        idx.len(),
-        args.out.display()
-    );
-    Ok(())
+    Ok(TrainReport {
+        out: args.out.clone(),
+        best_epoch: report.best_epoch,
+        best_val_loss: report.best_val_loss,
+        test_mae_x_mm: mx,
+        test_mae_yaw_deg: my,
+        test_images: idx.len(),
+    })
 }
 
 /// candle 0.11 runs element-wise ops on its own spin-waiting thread pool (sized by

@@ -3,14 +3,14 @@
 //! `--xs` values (edge distance, mm) left to right, rows the `--yaws` values (degrees) top to
 //! bottom; tiles are separated by a 4 px mid-grey border. The layout is also printed.
 
-use super::generate::{load_config, load_shape};
 use super::render::take_image;
-use crate::fsutil::write_atomic;
 use anyhow::{Context, Result};
 use image::{GrayImage, Luma};
 use shapes::{EdgePose, Pose2};
 use sim::TactileSensor;
 use std::path::PathBuf;
+use tactile_bench::generate::{load_config, load_shape};
+use tactile_bench::io::write_atomic;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

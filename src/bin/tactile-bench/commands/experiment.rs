@@ -11,10 +11,12 @@
 //! can split a sweep; `experiment merge DIR... [--out OUT]` (or `--merge DIR...`) joins the
 //! shards' summaries into `OUT/summary.csv` (default: the first DIR).
 
-use crate::experiment::{merge_summaries, plan_experiment_file, run_experiment, RunOptions, Shard};
 use anyhow::{bail, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::path::PathBuf;
+use tactile_bench::experiment::{
+    merge_summaries, plan_experiment_file, run_experiment, RunOptions, Shard,
+};
 
 #[derive(Debug, clap::Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -94,7 +96,7 @@ pub fn run(args: Args) -> Result<()> {
         shard,
         jobs: args.jobs,
     };
-    let on_done = |row: &crate::experiment::SummaryRow| {
+    let on_done = |row: &tactile_bench::experiment::SummaryRow| {
         bar.set_message(row.run.clone());
         bar.inc(1);
     };

@@ -4,11 +4,11 @@
 //! median over R repetitions into fresh temporary folders (removed afterwards). The machine
 //! is shared, so medians are reported with the min and max beside them.
 
-use super::generate::{load_config, load_shape};
 use anyhow::{Context, Result};
 use sim::dataset::{generate, ExistingOutput, GenerateConfig, GenerateOptions};
 use std::path::PathBuf;
 use std::time::Instant;
+use tactile_bench::generate::{load_config, load_shape};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -85,7 +85,7 @@ pub fn run(args: Args) -> Result<()> {
             );
             println!(
                 "{t:>7} | {:>17.1} | {lo:>9.1} | {hi:>9.1} | {steps:>12.0}",
-                crate::stats::median(&mut rates)
+                tactile_bench::io::median(&mut rates)
             );
         }
         Ok(())

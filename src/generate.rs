@@ -1,18 +1,19 @@
-//! `tactile-bench generate --samples N --seed S --out DIR [--shape …] [--config FILE]
-//! [--threads T] [--force | --resume]`: a synthetic tactile dataset (design.md §3) in the
-//! folder format of `sim::dataset` (`images/NNNNNN.png`, `targets.csv`, `meta.json`).
-//! The output is byte-identical for the same seed whatever `--threads`.
+//! The `generate` stage: a synthetic tactile dataset (the simulated sensor of the `sim`
+//! crate) in the folder format of `sim::dataset` (`images/NNNNNN.png`, `targets.csv`,
+//! `meta.json`; see `docs/dataset.md`). The output is byte-identical for the same seed
+//! whatever the thread count.
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use shapes::Contour;
-use sim::dataset::{generate, ExistingOutput, GenerateConfig, GenerateOptions};
+use sim::dataset::{ExistingOutput, GenerateConfig};
 use sim::SimConfig;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-#[derive(Debug, clap::Args)]
-pub struct Args {
+/// The `generate` stage's settings (the command's flags).
+#[derive(Debug, Clone, clap::Args)]
+pub struct GenerateOptions {
     /// Number of samples (≥ 1).
     #[arg(long)]
     pub samples: usize,
@@ -64,7 +65,31 @@ pub fn progress_bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
-pub fn run(args: Args) -> Result<()> {
+/// What [`generate`] wrote, for its one-line summary.
+#[derive(Debug, Clone)]
+pub struct GenerateReport {
+    pub out: PathBuf,
+    pub summary: sim::dataset::GenerateSummary,
+    pub seconds: f64,
+}
+
+impl std::fmt::Display for GenerateReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = &self.summary;
+        write!(
+            f,
+            "wrote {} samples to {} ({} already present), {:.1} samples/s, {:.0} physics steps/sample",
+            s.written,
+            self.out.display(),
+            s.skipped,
+            s.written as f64 / self.seconds.max(1e-9),
+            s.mean_steps
+        )
+    }
+}
+
+/// Generate the dataset `args` describe, with a progress bar on stderr.
+pub fn generate(args: &GenerateOptions) -> Result<GenerateReport> {
     if args.samples == 0 {
         anyhow::bail!("--samples must be ≥ 1, got 0");
     }
@@ -78,7 +103,7 @@ pub fn run(args: Args) -> Result<()> {
         seed: args.seed,
         config,
     };
-    let opts = GenerateOptions {
+    let opts = sim::dataset::GenerateOptions {
         threads: args.threads,
         existing: if args.force {
             ExistingOutput::Overwrite
@@ -90,22 +115,18 @@ pub fn run(args: Args) -> Result<()> {
     };
     let pb = progress_bar(args.samples as u64, "generate");
     let t0 = std::time::Instant::now();
-    let summary = generate(&cfg, shape, &args.out, &opts, &|| pb.inc(1))?;
+    let summary = sim::dataset::generate(&cfg, shape, &args.out, &opts, &|| pb.inc(1))?;
     pb.finish_and_clear();
-    let secs = t0.elapsed().as_secs_f64();
-    println!(
-        "wrote {} samples to {} ({} already present), {:.1} samples/s, {:.0} physics steps/sample",
-        summary.written,
-        args.out.display(),
-        summary.skipped,
-        summary.written as f64 / secs.max(1e-9),
-        summary.mean_steps
-    );
+    let seconds = t0.elapsed().as_secs_f64();
     if summary.cap_hits > 0 {
         eprintln!(
             "warning: {} samples stopped at the settle step cap (settle.max_steps)",
             summary.cap_hits
         );
     }
-    Ok(())
+    Ok(GenerateReport {
+        out: args.out.clone(),
+        summary,
+        seconds,
+    })
 }

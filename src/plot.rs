@@ -1,7 +1,11 @@
-//! Plots for servo runs and experiments (plotters, bitmap backend, written atomically as
-//! PNG): trajectories over their contour (paper Figs. 7–8) and an experiment summary.
+//! Every plot the bench draws (plotters, bitmap backend): trajectories over their contour
+//! (paper Figs. 7–8) and an experiment summary, written atomically as PNG; the offline
+//! evaluation's ordered predictions and σ profile (paper Fig. 4); the p_MC tuning curve
+//! (paper Fig. 6).
 
-use crate::fsutil::write_atomic;
+use crate::evaluate::Ordered;
+use crate::io::write_atomic;
+use estimator::TuneRow;
 use plotters::prelude::*;
 use shapes::{Contour, Point2};
 use std::path::Path;
@@ -9,15 +13,21 @@ use thiserror::Error;
 
 /// A plot could not be drawn or written.
 #[derive(Debug, Error)]
-pub enum ReportError {
+pub enum PlotError {
     #[error("plot {path}: {message}")]
     Draw { path: String, message: String },
     #[error("plot {path}: nothing to plot ({what})")]
     Empty { path: String, what: String },
+    #[error("plot {path}: {source}")]
+    Write {
+        path: String,
+        #[source]
+        source: crate::io::IoError,
+    },
 }
 
-fn draw_err(path: &Path, e: impl std::fmt::Display) -> ReportError {
-    ReportError::Draw {
+fn draw_err(path: &Path, e: impl std::fmt::Display) -> PlotError {
+    PlotError::Draw {
         path: path.display().to_string(),
         message: e.to_string(),
     }
@@ -33,12 +43,15 @@ const PALETTE: [RGBColor; 6] = [
     RGBColor(23, 190, 207),
 ];
 
-fn encode_and_write(path: &Path, buf: Vec<u8>, w: u32, h: u32) -> Result<(), ReportError> {
+fn encode_and_write(path: &Path, buf: Vec<u8>, w: u32, h: u32) -> Result<(), PlotError> {
     let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| draw_err(path, "bad buffer"))?;
     let mut png = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .map_err(|e| draw_err(path, e))?;
-    write_atomic(path, &png).map_err(|e| draw_err(path, format!("{e:#}")))
+    write_atomic(path, &png).map_err(|source| PlotError::Write {
+        path: path.display().to_string(),
+        source,
+    })
 }
 
 /// Draw `contour` and each labelled trajectory (sensor positions, mm) on one square plot
@@ -47,7 +60,7 @@ pub fn plot_trajectories(
     contour: &dyn Contour,
     runs: &[(&str, &[Point2<f64>])],
     path: &Path,
-) -> Result<(), ReportError> {
+) -> Result<(), PlotError> {
     plot_trajectories_titled(contour, runs, path, contour.name())
 }
 
@@ -57,7 +70,7 @@ pub fn plot_trajectories_titled(
     runs: &[(&str, &[Point2<f64>])],
     path: &Path,
     title: &str,
-) -> Result<(), ReportError> {
+) -> Result<(), PlotError> {
     let outline = contour.polyline(720);
     let all = outline
         .iter()
@@ -72,7 +85,7 @@ pub fn plot_trajectories_titled(
         hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
     }
     if lo.x > hi.x {
-        return Err(ReportError::Empty {
+        return Err(PlotError::Empty {
             path: path.display().to_string(),
             what: "no finite points".into(),
         });
@@ -168,9 +181,9 @@ pub fn plot_summary(
     panels: &[(&str, &[SummaryBar])],
     path: &Path,
     title: &str,
-) -> Result<(), ReportError> {
+) -> Result<(), PlotError> {
     if panels.iter().all(|(_, b)| b.is_empty()) {
-        return Err(ReportError::Empty {
+        return Err(PlotError::Empty {
             path: path.display().to_string(),
             what: "no finished runs with metrics".into(),
         });
@@ -246,6 +259,248 @@ pub fn plot_summary(
     encode_and_write(path, buf, w, h)
 }
 
+// ---------------------------------------------------------------------------------------
+// Offline evaluation (paper Fig. 4), drawn straight to the file.
+
+/// A plotters error as the offline plots report it.
+fn e<E: std::fmt::Display>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("plot: {e}")
+}
+
+/// Test predictions ordered by true value, ±2σ bars, the Kalman-filtered sequence and the
+/// ground truth (paper Fig. 4).
+pub(crate) fn plot_ordered(o: &Ordered, label: &str, path: &Path) -> anyhow::Result<()> {
+    let root = BitMapBackend::new(path, (900, 450)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let n = o.truth.len();
+    let lo = o
+        .pred
+        .iter()
+        .zip(&o.var)
+        .map(|(p, v)| p - 2.0 * v.sqrt())
+        .chain(o.truth.iter().copied())
+        .fold(f64::INFINITY, f64::min);
+    let hi = o
+        .pred
+        .iter()
+        .zip(&o.var)
+        .map(|(p, v)| p + 2.0 * v.sqrt())
+        .chain(o.truth.iter().copied())
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (-1.0, 1.0)
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("test predictions ordered by true {label}"),
+            ("sans-serif", 20),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0f64..n.max(1) as f64, lo..hi)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("sample (ordered)")
+        .y_desc(label)
+        .draw()
+        .map_err(e)?;
+    chart
+        .draw_series((0..n).map(|i| {
+            let s = 2.0 * o.var[i].sqrt();
+            PathElement::new(
+                vec![(i as f64, o.pred[i] - s), (i as f64, o.pred[i] + s)],
+                BLUE.mix(0.15),
+            )
+        }))
+        .map_err(e)?
+        .label("±2σ")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], BLUE.mix(0.3)));
+    chart
+        .draw_series((0..n).map(|i| Circle::new((i as f64, o.pred[i]), 2, BLUE.filled())))
+        .map_err(e)?
+        .label("prediction")
+        .legend(|(x, y)| Circle::new((x + 7, y), 3, BLUE.filled()));
+    chart
+        .draw_series(LineSeries::new(
+            (0..n).map(|i| (i as f64, o.filt[i])),
+            RED.stroke_width(2),
+        ))
+        .map_err(e)?
+        .label("Kalman filtered")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], RED));
+    chart
+        .draw_series(LineSeries::new(
+            (0..n).map(|i| (i as f64, o.truth[i])),
+            BLACK.stroke_width(2),
+        ))
+        .map_err(e)?
+        .label("ground truth")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], BLACK));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// Predicted σ and the absolute error against the true value, for x and yaw.
+pub(crate) fn plot_sigma(ox: &Ordered, oy: &Ordered, path: &Path) -> anyhow::Result<()> {
+    let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let (l, r) = root.split_horizontally(500);
+    for (area, o, label) in [(&l, ox, "x (mm)"), (&r, oy, "yaw (deg)")] {
+        let xs = (
+            o.truth.first().copied().unwrap_or(-1.0),
+            o.truth.last().copied().unwrap_or(1.0),
+        );
+        let xs = if xs.1 > xs.0 {
+            xs
+        } else {
+            (xs.0 - 1.0, xs.0 + 1.0)
+        };
+        let smax = o.var.iter().map(|v| v.sqrt()).fold(0.0, f64::max).max(1e-6);
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("σ vs true {label}"), ("sans-serif", 20))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(55)
+            .build_cartesian_2d(xs.0..xs.1, 0.0..1.05 * smax)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(label)
+            .y_desc("σ")
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(
+                o.truth
+                    .iter()
+                    .zip(&o.var)
+                    .map(|(t, v)| Circle::new((*t, v.sqrt()), 2, BLUE.filled())),
+            )
+            .map_err(e)?;
+        let err: Vec<(f64, f64)> = o
+            .truth
+            .iter()
+            .zip(&o.pred)
+            .map(|(t, p)| (*t, (t - p).abs()))
+            .collect();
+        chart
+            .draw_series(
+                err.iter()
+                    .map(|&(t, a)| Circle::new((t, a.min(1.05 * smax)), 1, RED.mix(0.5).filled())),
+            )
+            .map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// p_MC tuning (paper Fig. 6), drawn straight to the file.
+
+/// NLL and MAE against p_MC, the chosen p marked (paper Fig. 6).
+pub(crate) fn plot_tuning(rows: &[TuneRow], best_p: f64, path: &Path) -> anyhow::Result<()> {
+    let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (l, r) = root.split_horizontally(500);
+    let pmax = rows.iter().map(|r| r.p).fold(0.0, f64::max).max(1e-3);
+    let series: [(&str, Vec<(f64, f64)>); 1] = [(
+        "NLL (nats / sample)",
+        rows.iter().map(|r| (r.p, r.nll)).collect(),
+    )];
+    draw_panel(&l, "NLL vs p_MC", &series, pmax, Some(best_p))?;
+    let mae: [(&str, Vec<(f64, f64)>); 2] = [
+        (
+            "MAE x (mm)",
+            rows.iter().map(|r| (r.p, r.mae_x_mm)).collect(),
+        ),
+        (
+            "MAE yaw / 10 (deg)",
+            rows.iter().map(|r| (r.p, r.mae_yaw_deg / 10.0)).collect(),
+        ),
+    ];
+    draw_panel(&r, "MAE vs p_MC", &mae, pmax, Some(best_p))?;
+    root.present()?;
+    Ok(())
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    series: &[(&str, Vec<(f64, f64)>)],
+    xmax: f64,
+    mark: Option<f64>,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let ys = series
+        .iter()
+        .flat_map(|s| s.1.iter().map(|p| p.1))
+        .filter(|v| v.is_finite());
+    let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    let (lo, hi) = if lo.is_finite() {
+        (lo, hi.max(lo + 1e-6))
+    } else {
+        (0.0, 1.0)
+    };
+    // Keep the interesting part visible: NLL at p → 0 is orders of magnitude higher.
+    let hi = hi.min(lo + 4.0 * lo.abs() + 5.0);
+    let pad = 0.05 * (hi - lo);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.0..xmax, (lo - pad)..(hi + pad))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("p_MC")
+        .draw()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let colours = [BLUE, RED, GREEN];
+    for (k, (name, pts)) in series.iter().enumerate() {
+        let c = colours[k % 3];
+        chart
+            .draw_series(LineSeries::new(
+                // Points above the axis are left out (plotters would pin them to its top).
+                pts.iter().copied().filter(|p| p.1 <= hi + pad),
+                c.stroke_width(2),
+            ))
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], c));
+    }
+    if let Some(p) = mark {
+        chart
+            .draw_series(LineSeries::new(
+                vec![(p, lo - pad), (p, hi + pad)],
+                BLACK.mix(0.4),
+            ))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -288,7 +543,7 @@ mod tests {
         assert!(image::open(&path)?.width() == 1040);
         plot_summary(&[("one bar", &bars[..1])], &dir.path().join("one.png"), "x")?;
         let e = plot_summary(&[("S100", &[])], &dir.path().join("e.png"), "x");
-        assert!(matches!(e, Err(ReportError::Empty { .. })));
+        assert!(matches!(e, Err(PlotError::Empty { .. })));
         Ok(())
     }
 }

@@ -53,10 +53,10 @@ pub enum FaultArg {
 
 #[cfg(feature = "hardware")]
 pub fn run(args: Args) -> anyhow::Result<()> {
-    use crate::backend::{SimRobot, SimRobotOptions};
+    use anyhow::Context;
     use hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
     use hardware::HardwareConfig;
-    use anyhow::Context;
+    use tactile_bench::backend::{SimRobot, SimRobotOptions};
 
     let object =
         shapes::load_shape(&args.shape).with_context(|| format!("--shape {}", args.shape))?;

@@ -2,12 +2,12 @@
 //! [--s MM] [--shape …] [--config FILE] [--noise-seed N] --out FILE.png`: one tactile image,
 //! taken the way a dataset sample is (press at the sheared pose, slide to the labelled pose).
 
-use super::generate::{load_config, load_shape};
-use crate::fsutil::write_atomic;
 use anyhow::{Context, Result};
 use shapes::{EdgePose, Pose2};
 use sim::{SensorConfig, TactileSensor};
 use std::path::PathBuf;
+use tactile_bench::generate::{load_config, load_shape};
+use tactile_bench::io::write_atomic;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

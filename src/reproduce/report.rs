@@ -1,17 +1,30 @@
 //! The report `reproduce` writes: numbers gathered from the stages' own output files
-//! (`offline.json`, each run's `metrics.json`, the model's `mc.json`), the paper's figures beside
-//! them, and the plots.
+//! (`offline.json`, each run's `metrics.json`, the model's `model.json` and `mc.json`), read
+//! into their typed structs, the paper's figures beside them, and the plots.
+//!
+//! `summary.json` keeps every number the report shows. Its nested objects (`net`, `offline`,
+//! each run's `metrics`) are written with their keys sorted, as they always were.
 
 use anyhow::{Context, Result};
-use serde::Serialize;
+use serde::{Serialize, Serializer};
 use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
-use crate::commands::reproduce::ReproduceConfig;
+use super::config::ReproduceConfig;
+use crate::evaluate::Offline;
+use crate::experiment::RunMetrics;
+use estimator::NetConfig;
+
+/// Serialise `v` through a `serde_json::Value`, which sorts object keys.
+fn sorted_keys<T: Serialize, S: Serializer>(v: &T, s: S) -> Result<S::Ok, S::Error> {
+    serde_json::to_value(v)
+        .map_err(serde::ser::Error::custom)?
+        .serialize(s)
+}
 
 /// The paper's figures we compare against (Vázquez & Lepora), quoted from its text.
-pub mod paper {
+pub(crate) mod paper {
     pub const MAE_X_MM: f64 = 0.325;
     pub const MAE_YAW_DEG: f64 = 3.17;
     pub const MAE_X_MM_FILTERED: f64 = 0.13;
@@ -27,7 +40,7 @@ pub mod paper {
 }
 
 /// Folder name of one servo run.
-pub fn run_name(shape: &str, filter: &str) -> String {
+pub(crate) fn run_name(shape: &str, filter: &str) -> String {
     let stem = Path::new(shape)
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
@@ -36,7 +49,7 @@ pub fn run_name(shape: &str, filter: &str) -> String {
 }
 
 /// Copy what `tune` left in the model folder (tune.csv, plots, mc.json) into `dest`.
-pub fn copy_tune_outputs(model: &Path, dest: &Path) -> Result<()> {
+pub(crate) fn copy_tune_outputs(model: &Path, dest: &Path) -> Result<()> {
     std::fs::create_dir_all(dest).with_context(|| format!("creating {}", dest.display()))?;
     let entries =
         std::fs::read_dir(model).with_context(|| format!("reading {}", model.display()))?;
@@ -65,7 +78,11 @@ pub struct Latency {
 }
 
 /// Median batch-1 latency over the first `count` images of the dataset.
-pub fn measure_latency(model: &estimator::Model, data: &Path, count: usize) -> Result<Latency> {
+pub(crate) fn measure_latency(
+    model: &estimator::Model,
+    data: &Path,
+    count: usize,
+) -> Result<Latency> {
     let mut names: Vec<_> = std::fs::read_dir(data.join("images"))
         .with_context(|| format!("reading {}", data.join("images").display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -95,8 +112,8 @@ pub fn measure_latency(model: &estimator::Model, data: &Path, count: usize) -> R
         predictor.predict(img)?;
         prob.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    let d = crate::stats::median(&mut det);
-    let p = crate::stats::median(&mut prob);
+    let d = crate::io::median(&mut det);
+    let p = crate::io::median(&mut prob);
     Ok(Latency {
         deterministic_ms: d,
         probabilistic_ms: p,
@@ -109,22 +126,11 @@ pub fn measure_latency(model: &estimator::Model, data: &Path, count: usize) -> R
 #[derive(Debug, Clone, Serialize)]
 pub struct ServoRun {
     pub shape: String,
+    /// The run's label: its filter (`none`, `kalman`) or a variant's name.
     pub filter: String,
     pub dir: String,
-    pub metrics: serde_json::Value,
-}
-
-impl ServoRun {
-    fn num(&self, key: &str) -> Option<f64> {
-        self.metrics.get(key).and_then(|v| v.as_f64())
-    }
-    fn text(&self, key: &str) -> String {
-        match self.metrics.get(key) {
-            Some(serde_json::Value::String(s)) => s.clone(),
-            Some(v) => v.to_string(),
-            None => "—".into(),
-        }
-    }
+    #[serde(serialize_with = "sorted_keys")]
+    pub metrics: RunMetrics,
 }
 
 /// Everything the report shows.
@@ -135,8 +141,10 @@ pub struct Summary {
     pub p_mc: f64,
     pub n_mc: usize,
     pub placement: String,
-    pub net: serde_json::Value,
-    pub offline: serde_json::Value,
+    #[serde(serialize_with = "sorted_keys")]
+    pub net: NetConfig,
+    #[serde(serialize_with = "sorted_keys")]
+    pub offline: Offline,
     pub sigma: SigmaProfile,
     pub latency: Latency,
     pub servo: Vec<ServoRun>,
@@ -144,15 +152,16 @@ pub struct Summary {
     pub total_seconds: f64,
 }
 
-fn read_json(path: &Path) -> Result<serde_json::Value> {
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
 }
 
 impl Summary {
+    /// Gather the numbers from the stages' output folders.
     #[allow(clippy::too_many_arguments)]
-    pub fn collect(
+    pub(crate) fn collect(
         config: &ReproduceConfig,
         model: &estimator::Model,
         offline_dir: &Path,
@@ -163,7 +172,7 @@ impl Summary {
         total_seconds: f64,
     ) -> Result<Self> {
         let mc = model.tuned_mc();
-        let net = serde_json::to_value(&model.info().net)?;
+        let net = model.info().net.clone();
         let offline = read_json(&offline_dir.join("offline.json"))?;
         let sigma = SigmaProfile::from_predictions(&offline_dir.join("predictions.csv"))?;
         let servo = jobs
@@ -204,16 +213,6 @@ impl Summary {
         }
         seen
     }
-
-    fn offline_num(&self, key: &str) -> Option<f64> {
-        match key {
-            "sigma_x_mm_centre" => Some(self.sigma.x_centre_mm),
-            "sigma_x_mm_ends" => Some(self.sigma.x_ends_mm),
-            "sigma_yaw_deg_centre" => Some(self.sigma.yaw_centre_deg),
-            "sigma_yaw_deg_ends" => Some(self.sigma.yaw_ends_deg),
-            _ => self.offline.get(key).and_then(|v| v.as_f64()),
-        }
-    }
 }
 
 /// Mean predicted σ in the middle fifth of each label range and in its outer fifths
@@ -228,7 +227,7 @@ pub struct SigmaProfile {
 
 impl SigmaProfile {
     /// From `evaluate`'s `predictions.csv` (label and σ columns).
-    pub fn from_predictions(path: &Path) -> Result<Self> {
+    pub(crate) fn from_predictions(path: &Path) -> Result<Self> {
         let mut rdr =
             csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
         let headers = rdr.headers()?.clone();
@@ -285,7 +284,7 @@ impl SigmaProfile {
 }
 
 /// Overlay the unfiltered and filtered trajectories of each shape on its contour.
-pub fn plot_servo_overlays(summary: &Summary, out: &Path) -> Result<()> {
+pub(crate) fn plot_servo_overlays(summary: &Summary, out: &Path) -> Result<()> {
     for shape in summary.shapes() {
         let contour = shapes::load_shape(shape)?;
         let mut traj = Vec::new();
@@ -296,7 +295,7 @@ pub fn plot_servo_overlays(summary: &Summary, out: &Path) -> Result<()> {
                 format!(
                     "{} ({})",
                     run.filter,
-                    fmt_opt(run.num("s100_percent"), 1, " % S100")
+                    fmt_opt(run.metrics.s100_percent, 1, " % S100")
                 ),
                 pts,
             ));
@@ -306,11 +305,7 @@ pub fn plot_servo_overlays(summary: &Summary, out: &Path) -> Result<()> {
             .map(|(l, p)| (l.as_str(), p.as_slice()))
             .collect();
         let name = run_name(shape, "trajectories");
-        crate::report::plot_trajectories(
-            contour.as_ref(),
-            &runs,
-            &out.join(format!("{name}.png")),
-        )?;
+        crate::plot::plot_trajectories(contour.as_ref(), &runs, &out.join(format!("{name}.png")))?;
     }
     Ok(())
 }
@@ -322,11 +317,18 @@ fn fmt_opt(v: Option<f64>, digits: usize, unit: &str) -> String {
     }
 }
 
-/// The fidelity checks of design.md §8, each stated from this run's numbers.
+/// The fidelity checks: each compares one of the paper's qualitative results with this
+/// run's numbers and says in words what it checks (also listed in `docs/fidelity.md`).
 fn findings(md: &mut String, s: &Summary) {
-    let _ = writeln!(md, "## Fidelity checks (design.md §8)\n");
+    let _ = writeln!(md, "## Fidelity checks\n");
+    let _ = writeln!(
+        md,
+        "Each line checks one result of the paper against this run's numbers; \
+         **no** marks a result this run does not reproduce.\n"
+    );
     let yes = |b: bool| if b { "yes" } else { "**no**" };
-    if let (Some(x), Some(y)) = (s.offline_num("mae_x_mm"), s.offline_num("mae_yaw_deg")) {
+    {
+        let (x, y) = (s.offline.mae_x_mm, s.offline.mae_yaw_deg);
         let _ = writeln!(
             md,
             "- Raw errors in the paper's band (x 0.2–0.5 mm, yaw 2–5°): {} (x {x:.3} mm, yaw {y:.2}°).",
@@ -344,11 +346,12 @@ fn findings(md: &mut String, s: &Summary) {
         sg.yaw_centre_deg,
         sg.yaw_ends_deg
     );
-    for (name, raw, filt) in [
-        ("x", "mae_x_mm", "mae_x_mm_filtered"),
-        ("yaw", "mae_yaw_deg", "mae_yaw_deg_filtered"),
+    let o = &s.offline;
+    for (name, r, f) in [
+        ("x", o.mae_x_mm, o.mae_x_mm_filtered),
+        ("yaw", o.mae_yaw_deg, o.mae_yaw_deg_filtered),
     ] {
-        if let (Some(r), Some(f)) = (s.offline_num(raw), s.offline_num(filt)) {
+        {
             let cut = 100.0 * (1.0 - f / r);
             let _ = writeln!(
                 md,
@@ -368,14 +371,14 @@ fn findings(md: &mut String, s: &Summary) {
             .find(|r| r.shape == "disk" && r.filter == filter)
     };
     if let (Some(raw), Some(filt)) = (disk("none"), disk("kalman")) {
-        if let (Some(m0), Some(m1)) = (raw.num("mae_mm"), filt.num("mae_mm")) {
+        if let (Some(m0), Some(m1)) = (raw.metrics.mae_mm, filt.metrics.mae_mm) {
             let _ = writeln!(
                 md,
                 "- Disk: filtered trajectory more accurate: {} (MAE {m0:.3} → {m1:.3} mm; paper 0.24 → 0.14).",
                 yes(m1 < m0)
             );
         }
-        if let (Some(a), Some(b)) = (raw.num("s100_percent"), filt.num("s100_percent")) {
+        if let (Some(a), Some(b)) = (raw.metrics.s100_percent, filt.metrics.s100_percent) {
             let _ = writeln!(
                 md,
                 "- Disk: filtered trajectory smoother: {} (S100 {a:.1} → {b:.1} %; paper 93 → 98 %).",
@@ -391,37 +394,33 @@ fn findings(md: &mut String, s: &Summary) {
             md,
             "- Beyond the paper, disk with `{}`: MAE {} mm, S100 {} %.",
             r.filter,
-            fmt_opt(r.num("mae_mm"), 3, ""),
-            fmt_opt(r.num("s100_percent"), 1, ""),
+            fmt_opt(r.metrics.mae_mm, 3, ""),
+            fmt_opt(r.metrics.s100_percent, 1, ""),
         );
     }
     let _ = writeln!(md);
 }
 
-/// "ResNet18 family, width 8, stem 7×7/4, hidden 8192, p_tr 0.1" from model.json's `net`.
-fn describe_net(net: &serde_json::Value) -> String {
-    let g = |k: &str| {
-        net.get(k)
-            .map(|v| v.to_string())
-            .unwrap_or_else(|| "?".into())
-    };
-    let pool = if net.get("stem_pool").and_then(|v| v.as_bool()) == Some(true) {
-        " + 2×2 pool"
-    } else {
-        ""
-    };
+/// "ResNet18 family, width 8, stem 7×7/4, hidden 8192, p_tr 0.1" from model.json's `net`
+/// (numbers spelled as in the JSON).
+fn describe_net(net: &NetConfig) -> String {
+    /// A number as the JSON writes it (`0.1`, `8`).
+    fn g<T: Serialize>(v: &T) -> String {
+        serde_json::to_string(v).unwrap_or_else(|_| "?".into())
+    }
+    let pool = if net.stem_pool { " + 2×2 pool" } else { "" };
     format!(
         "ResNet18 family, base width {}, stem {k}×{k}/{}{pool}, FC hidden {}, p_tr {}",
-        g("width"),
-        g("stem_stride"),
-        g("hidden"),
-        g("p_tr"),
-        k = g("stem_kernel"),
+        g(&net.width),
+        g(&net.stem_stride),
+        g(&net.hidden),
+        g(&net.p_tr),
+        k = g(&net.stem_kernel),
     )
 }
 
 /// The report as Markdown.
-pub fn markdown(s: &Summary) -> String {
+pub(crate) fn markdown(s: &Summary) -> String {
     let mut md = String::new();
     let f = |v: Option<f64>, d: usize| fmt_opt(v, d, "");
     let _ = writeln!(
@@ -444,69 +443,66 @@ pub fn markdown(s: &Summary) -> String {
 
     let _ = writeln!(md, "## Offline pose estimation (paper Fig. 4)\n");
     let _ = writeln!(md, "| quantity | paper | ours |\n|---|---|---|");
+    let o = &s.offline;
     let rows = [
-        ("MAE x, raw (mm)", paper::MAE_X_MM, "mae_x_mm", 3),
-        ("MAE yaw, raw (deg)", paper::MAE_YAW_DEG, "mae_yaw_deg", 2),
+        ("MAE x, raw (mm)", paper::MAE_X_MM, o.mae_x_mm, 3),
+        ("MAE yaw, raw (deg)", paper::MAE_YAW_DEG, o.mae_yaw_deg, 2),
         (
             "MAE x, Kalman-filtered (mm)",
             paper::MAE_X_MM_FILTERED,
-            "mae_x_mm_filtered",
+            o.mae_x_mm_filtered,
             3,
         ),
         (
             "MAE yaw, Kalman-filtered (deg)",
             paper::MAE_YAW_DEG_FILTERED,
-            "mae_yaw_deg_filtered",
+            o.mae_yaw_deg_filtered,
             2,
         ),
     ];
-    for (label, p, key, d) in rows {
-        let _ = writeln!(md, "| {label} | {p} | {} |", f(s.offline_num(key), d));
+    for (label, p, v, d) in rows {
+        let _ = writeln!(md, "| {label} | {p} | {} |", f(Some(v), d));
     }
-    let ratio = |raw: &str, filt: &str| match (s.offline_num(raw), s.offline_num(filt)) {
-        (Some(r), Some(fv)) if r > 0.0 => Some(fv / r),
-        _ => None,
-    };
+    let ratio = |r: f64, fv: f64| (r > 0.0).then(|| fv / r);
     let _ = writeln!(
         md,
         "| filtered / raw MAE, x | {:.2} | {} |",
         paper::MAE_X_MM_FILTERED / paper::MAE_X_MM,
-        f(ratio("mae_x_mm", "mae_x_mm_filtered"), 2)
+        f(ratio(o.mae_x_mm, o.mae_x_mm_filtered), 2)
     );
     let _ = writeln!(
         md,
         "| filtered / raw MAE, yaw | {:.2} | {} |",
         paper::MAE_YAW_DEG_FILTERED / paper::MAE_YAW_DEG,
-        f(ratio("mae_yaw_deg", "mae_yaw_deg_filtered"), 2)
+        f(ratio(o.mae_yaw_deg, o.mae_yaw_deg_filtered), 2)
     );
-    for (label, key, paper_v) in [
+    let sg = &s.sigma;
+    for (label, v, paper_v) in [
         (
             "σ at the centre of the range, x (mm)",
-            "sigma_x_mm_centre",
+            sg.x_centre_mm,
             Some(paper::SIGMA_CENTRE.0),
         ),
         (
             "σ at the ends of the range, x (mm)",
-            "sigma_x_mm_ends",
+            sg.x_ends_mm,
             Some(paper::SIGMA_EXTREMES.0),
         ),
         (
             "σ at the centre of the range, yaw (deg)",
-            "sigma_yaw_deg_centre",
+            sg.yaw_centre_deg,
             Some(paper::SIGMA_CENTRE.1),
         ),
         (
             "σ at the ends of the range, yaw (deg)",
-            "sigma_yaw_deg_ends",
+            sg.yaw_ends_deg,
             Some(paper::SIGMA_EXTREMES.1),
         ),
-        ("Gaussian NLL (nats)", "nll", None),
-        ("errors within 1σ (expected 0.68)", "coverage_1sigma", None),
-        ("errors within 2σ (expected 0.95)", "coverage_2sigma", None),
+        ("Gaussian NLL (nats)", o.nll, None),
+        ("errors within 1σ (expected 0.68)", o.coverage_1sigma, None),
+        ("errors within 2σ (expected 0.95)", o.coverage_2sigma, None),
     ] {
-        if let Some(v) = s.offline_num(key) {
-            let _ = writeln!(md, "| {label} | {} | {v:.3} |", f(paper_v, 2));
-        }
+        let _ = writeln!(md, "| {label} | {} | {v:.3} |", f(paper_v, 2));
     }
     let _ = writeln!(
         md,
@@ -539,19 +535,19 @@ pub fn markdown(s: &Summary) -> String {
             "| {} | {} | {}{} | {} | {} | {} | {} / {} | {} | {} | {} | {} |",
             r.shape,
             r.filter,
-            f(r.num("mae_mm"), 3),
+            f(r.metrics.mae_mm, 3),
             paper_mae
                 .map(|p| format!(" (paper {p})"))
                 .unwrap_or_default(),
-            f(r.num("mse_mm2"), 3),
-            f(r.num("s100_percent"), 1),
+            f(r.metrics.mse_mm2, 3),
+            f(r.metrics.s100_percent, 1),
             f(paper_s100, 0),
-            f(r.num("mean_contour_distance_mm"), 2),
-            f(r.num("max_contour_distance_mm"), 2),
-            f(r.num("coverage"), 3),
-            r.text("status"),
-            r.text("steps"),
-            f(r.num("mean_step_ms"), 1),
+            f(r.metrics.mean_contour_distance_mm, 2),
+            f(r.metrics.max_contour_distance_mm, 2),
+            f(r.metrics.coverage, 3),
+            r.metrics.status.as_str(),
+            r.metrics.steps,
+            f(Some(r.metrics.mean_step_ms), 1),
         );
     }
     let _ = writeln!(md);

@@ -2,8 +2,9 @@
 //! MC-dropout settings (or the paper's n = 13, p = 0.11 if it is not tuned).
 
 use anyhow::Result;
-use estimator::{DropoutPlacement, McConfig, Model};
+use estimator::Model;
 use std::path::PathBuf;
+use tactile_bench::evaluate::McOverrides;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -14,43 +15,14 @@ pub struct Args {
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
     #[command(flatten)]
-    pub mc: McArgs,
+    pub mc: McOverrides,
     /// Deterministic prediction only (no uncertainty).
     #[arg(long)]
     pub deterministic: bool,
 }
 
-/// MC-dropout settings that override the model's tuned ones (`predict`, `evaluate`).
-#[derive(Debug, clap::Args)]
-pub struct McArgs {
-    /// MC samples (default: the tuned value).
-    #[arg(long)]
-    pub samples: Option<usize>,
-    /// MC dropout rate p_MC in [0, 1) (default: the tuned value).
-    #[arg(long)]
-    pub p: Option<f64>,
-    /// Dropout placement: head_only or every_block (default: the tuned one).
-    #[arg(long)]
-    pub placement: Option<DropoutPlacement>,
-    /// Seed of the MC-dropout masks.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-}
-
-impl McArgs {
-    /// The model's tuned settings with these overrides, validated.
-    pub fn resolve(&self, model: &Model) -> estimator::Result<McConfig> {
-        let t = model.tuned_mc();
-        McConfig::new(
-            self.samples.unwrap_or(t.samples),
-            self.p.unwrap_or(t.p),
-            self.placement.unwrap_or(t.placement),
-        )
-    }
-}
-
 pub fn run(args: Args) -> Result<()> {
-    crate::commands::train::quiet_candle_threads();
+    tactile_bench::train::quiet_candle_threads();
     let model = Model::load(&args.model)?;
     let mc = args.mc.resolve(&model)?;
     let mut pred = model.uncertain(mc, args.mc.seed);

@@ -48,17 +48,13 @@ pub struct Args {
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v[v.len() / 2]
+    tactile_bench::io::median(&mut v)
 }
 
 pub fn run(args: Args) -> Result<()> {
     // candle's matmuls size themselves from RAYON_NUM_THREADS, not from the current pool.
     std::env::set_var("RAYON_NUM_THREADS", args.threads.max(1).to_string());
-    crate::commands::train::quiet_candle_threads();
+    tactile_bench::train::quiet_candle_threads();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads.max(1))
         .build()
@@ -174,7 +170,7 @@ fn simulated_image() -> Result<image::GrayImage> {
     let config = sim::SimConfig::default();
     let shape = shapes::load_shape("disk").context("--shape disk")?;
     let mut sensor = sim::TactileSensor::new(&config.sensor, shape)?;
-    crate::commands::render::take_image(
+    super::render::take_image(
         &mut sensor,
         0.0,
         shapes::EdgePose::new(0.0, 0.0),

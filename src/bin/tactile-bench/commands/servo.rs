@@ -1,0 +1,29 @@
+//! `tactile-bench servo`: one closed-loop run around a shape.
+//!
+//! Starts on the contour at arc length 0 with edge pose (0 mm, 0°) (configurable under
+//! `[servo]` in `--config`), follows the edge once around with the estimator (the network in
+//! `--model`, or the simulator's oracle), with or without the Kalman filter, and writes into
+//! `--out`: `config.toml` (the resolved run config), `trajectory.csv` (one row per step:
+//! `step,x_mm,y_mm,yaw_deg`, the true edge pose, raw and filtered estimates with variances,
+//! progress and step latency), `trajectory.png` (contour and sensor path) and, last,
+//! `metrics.json` (the keys of `tactile-bench metrics` plus `status`, `steps`,
+//! `mean_step_ms` and the estimators' errors against the truth). On a robot or estimator
+//! failure the trajectory so far is saved and the error is reported (exit 2).
+//!
+//! `--config FILE` is a job config (see `configs/quick.toml` for every key, one value each);
+//! flags override its top-level keys. The run itself: [`tactile_bench::experiment::servo`].
+
+use anyhow::Result;
+use tactile_bench::experiment::{servo, ServoOptions};
+
+/// Arguments.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub options: ServoOptions,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    println!("{}", servo(&args.options)?);
+    Ok(())
+}

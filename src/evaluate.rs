@@ -1,0 +1,254 @@
+//! Offline evaluation on the model's test split (paper Fig. 4): the `evaluate` stage.
+//!
+//! Predictions (ADF + MC dropout with the tuned settings) are ordered by ground truth, one
+//! parameter at a time, and fed through a 1-D Kalman filter (`controller::KalmanFilter1d`,
+//! process variance Q per step, measurement variance = the network's variance). Writes
+//! OUT_DIR/offline.json, predictions.csv, offline_x.png, offline_yaw.png, sigma_vs_label.png.
+//!
+//! offline.json: `mae_x_mm`, `mae_yaw_deg` (raw), `*_filtered`, `nll` (mean Gaussian NLL
+//! per sample, x in mm + yaw in degrees, nats), `coverage_1sigma` / `coverage_2sigma`
+//! (fraction of the 2·N errors within 1σ / 2σ, both parameters pooled; expected 0.683 /
+//! 0.954), plus per-parameter coverage and the MC settings used.
+
+use anyhow::Result;
+use controller::KalmanFilter1d;
+use estimator::{Dataset, DropoutPlacement, McConfig, Model, PosePrediction};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// The `evaluate` stage's settings (the command's flags).
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvaluateOptions {
+    /// Model folder (trained, ideally tuned).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// The dataset the model was trained on (its test split is used).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Kalman process variance for x, mm² per step (paper 0.1).
+    #[arg(long, default_value_t = 0.1)]
+    pub q_x: f64,
+    /// Kalman process variance for yaw, deg² per step (paper 1).
+    #[arg(long, default_value_t = 1.0)]
+    pub q_yaw: f64,
+    #[command(flatten)]
+    pub mc: McOverrides,
+}
+
+/// MC-dropout settings that override the model's tuned ones (`predict`, `evaluate`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct McOverrides {
+    /// MC samples (default: the tuned value).
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// MC dropout rate p_MC in [0, 1) (default: the tuned value).
+    #[arg(long)]
+    pub p: Option<f64>,
+    /// Dropout placement: head_only or every_block (default: the tuned one).
+    #[arg(long)]
+    pub placement: Option<DropoutPlacement>,
+    /// Seed of the MC-dropout masks.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl McOverrides {
+    /// The model's tuned settings with these overrides, validated.
+    pub fn resolve(&self, model: &Model) -> estimator::Result<McConfig> {
+        let t = model.tuned_mc();
+        McConfig::new(
+            self.samples.unwrap_or(t.samples),
+            self.p.unwrap_or(t.p),
+            self.placement.unwrap_or(t.placement),
+        )
+    }
+}
+
+/// The numbers of `offline.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Offline {
+    /// MAE of the raw predictions, x (mm) and yaw (deg).
+    pub mae_x_mm: f64,
+    pub mae_yaw_deg: f64,
+    /// MAE after the 1-D Kalman filter over the truth-ordered sequence.
+    pub mae_x_mm_filtered: f64,
+    pub mae_yaw_deg_filtered: f64,
+    /// Mean Gaussian NLL per sample (x in mm + yaw in deg), nats.
+    pub nll: f64,
+    /// Fraction of the errors within 1σ / 2σ, both parameters pooled, then per parameter.
+    pub coverage_1sigma: f64,
+    pub coverage_2sigma: f64,
+    pub coverage_1sigma_x: f64,
+    pub coverage_2sigma_x: f64,
+    pub coverage_1sigma_yaw: f64,
+    pub coverage_2sigma_yaw: f64,
+    /// Test images evaluated.
+    pub n_test: usize,
+    /// The MC-dropout settings used.
+    pub mc_samples: usize,
+    pub p_mc: f64,
+    pub placement: String,
+    /// The Kalman process variances used, mm² and deg² per step.
+    pub q_x_mm2: f64,
+    pub q_yaw_deg2: f64,
+}
+
+/// One parameter's test predictions ordered by ground truth, and their filtered values.
+pub(crate) struct Ordered {
+    pub(crate) truth: Vec<f64>,
+    pub(crate) pred: Vec<f64>,
+    pub(crate) var: Vec<f64>,
+    pub(crate) filt: Vec<f64>,
+}
+
+fn order_and_filter(truth: &[f64], pred: &[f64], var: &[f64], q: f64) -> Ordered {
+    let mut idx: Vec<usize> = (0..truth.len()).collect();
+    idx.sort_by(|&a, &b| truth[a].total_cmp(&truth[b]));
+    let mut kf = KalmanFilter1d::new(q);
+    let mut o = Ordered {
+        truth: vec![],
+        pred: vec![],
+        var: vec![],
+        filt: vec![],
+    };
+    for i in idx {
+        let f = kf
+            .step(Some(pred[i]), var[i])
+            .map(|s| s.0)
+            .unwrap_or(pred[i]);
+        o.truth.push(truth[i]);
+        o.pred.push(pred[i]);
+        o.var.push(var[i]);
+        o.filt.push(f);
+    }
+    o
+}
+
+fn mae(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() / a.len().max(1) as f64
+}
+
+fn coverage(o: &Ordered, k: f64) -> f64 {
+    let n = o.truth.len().max(1) as f64;
+    o.truth
+        .iter()
+        .zip(&o.pred)
+        .zip(&o.var)
+        .filter(|((t, p), v)| (*t - *p).abs() <= k * v.sqrt())
+        .count() as f64
+        / n
+}
+
+impl std::fmt::Display for Offline {
+    /// The one-line summary `evaluate` prints.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "test n={}: MAE x {:.3} → {:.3} mm filtered, yaw {:.2} → {:.2}° filtered; NLL {:.3}; coverage 1σ {:.3}, 2σ {:.3}",
+            self.n_test,
+            self.mae_x_mm,
+            self.mae_x_mm_filtered,
+            self.mae_yaw_deg,
+            self.mae_yaw_deg_filtered,
+            self.nll,
+            self.coverage_1sigma,
+            self.coverage_2sigma,
+        )
+    }
+}
+
+/// Evaluate the model on its test split and write `offline.json`, `predictions.csv` and the
+/// plots into `args.out`.
+pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
+    crate::train::quiet_candle_threads();
+    let model = Model::load(&args.model)?;
+    let mc = args.mc.resolve(&model)?;
+    for (name, q) in [("--q-x", args.q_x), ("--q-yaw", args.q_yaw)] {
+        if !(q.is_finite() && q >= 0.0) {
+            anyhow::bail!("{name} = {q}: the process variance must be ≥ 0");
+        }
+    }
+    if !model.is_tuned() {
+        eprintln!(
+            "note: {} is not tuned; using p_MC = {}, n = {}",
+            args.model.display(),
+            mc.p,
+            mc.samples
+        );
+    }
+    let ds = Dataset::load(&args.data)?;
+    let idx = ds.indices_of(&model.split()?.test)?;
+    let px: Vec<&[u8]> = idx
+        .iter()
+        .map(|&i| ds.samples[i].pixels.as_slice())
+        .collect();
+    let preds: Vec<PosePrediction> = model.uncertain(mc, args.mc.seed).predict_pixels(&px)?;
+    let tx: Vec<f64> = idx.iter().map(|&i| ds.samples[i].x_mm).collect();
+    let ty: Vec<f64> = idx.iter().map(|&i| ds.samples[i].yaw_deg).collect();
+    let ox = order_and_filter(
+        &tx,
+        &preds.iter().map(|p| p.x_mm).collect::<Vec<_>>(),
+        &preds.iter().map(|p| p.var_x_mm2).collect::<Vec<_>>(),
+        args.q_x,
+    );
+    let oy = order_and_filter(
+        &ty,
+        &preds.iter().map(|p| p.yaw_deg).collect::<Vec<_>>(),
+        &preds.iter().map(|p| p.var_yaw_deg2).collect::<Vec<_>>(),
+        args.q_yaw,
+    );
+    let nll = preds
+        .iter()
+        .zip(tx.iter().zip(&ty))
+        .map(|(p, (x, y))| estimator::tune::pose_nll(p, *x, *y))
+        .sum::<f64>()
+        / preds.len().max(1) as f64;
+    let off = Offline {
+        mae_x_mm: mae(&ox.truth, &ox.pred),
+        mae_yaw_deg: mae(&oy.truth, &oy.pred),
+        mae_x_mm_filtered: mae(&ox.truth, &ox.filt),
+        mae_yaw_deg_filtered: mae(&oy.truth, &oy.filt),
+        nll,
+        coverage_1sigma: 0.5 * (coverage(&ox, 1.0) + coverage(&oy, 1.0)),
+        coverage_2sigma: 0.5 * (coverage(&ox, 2.0) + coverage(&oy, 2.0)),
+        coverage_1sigma_x: coverage(&ox, 1.0),
+        coverage_2sigma_x: coverage(&ox, 2.0),
+        coverage_1sigma_yaw: coverage(&oy, 1.0),
+        coverage_2sigma_yaw: coverage(&oy, 2.0),
+        n_test: idx.len(),
+        mc_samples: mc.samples,
+        p_mc: mc.p,
+        placement: mc.placement.to_string(),
+        q_x_mm2: args.q_x,
+        q_yaw_deg2: args.q_yaw,
+    };
+    std::fs::create_dir_all(&args.out)?;
+    crate::io::write_atomic(
+        &args.out.join("offline.json"),
+        serde_json::to_string_pretty(&off)?.as_bytes(),
+    )?;
+    let mut csv =
+        String::from("sensor_image,x_mm,yaw_deg,pred_x_mm,pred_yaw_deg,sigma_x_mm,sigma_yaw_deg\n");
+    for (p, &i) in preds.iter().zip(&idx) {
+        let s = &ds.samples[i];
+        csv.push_str(&format!(
+            "{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
+            s.name,
+            s.x_mm,
+            s.yaw_deg,
+            p.x_mm,
+            p.yaw_deg,
+            p.var_x_mm2.sqrt(),
+            p.var_yaw_deg2.sqrt()
+        ));
+    }
+    crate::io::write_atomic(&args.out.join("predictions.csv"), csv.as_bytes())?;
+    crate::plot::plot_ordered(&ox, "x (mm)", &args.out.join("offline_x.png"))?;
+    crate::plot::plot_ordered(&oy, "yaw (deg)", &args.out.join("offline_yaw.png"))?;
+    crate::plot::plot_sigma(&ox, &oy, &args.out.join("sigma_vs_label.png"))?;
+    Ok(off)
+}

@@ -1,0 +1,424 @@
+//! Sweeps: expand an experiment file (a job config whose values may be lists) to its runs,
+//! pick a shard's share, and run them on a thread pool, skipping finished ones on resume.
+
+use super::job::{job_from_table, load_job_shape, EstimatorChoice, JobConfig};
+use super::run::{run_servo_job, ModelCache, RunMetrics};
+use super::summary::{summary_name, summary_text, write_summary_plot, SummaryRow};
+use super::{io_err, toml_error, write, ExperimentError};
+use std::path::{Path, PathBuf};
+
+/// One sweep axis: a dotted key and its values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Axis {
+    pub key: String,
+    pub values: Vec<toml::Value>,
+}
+
+/// One run of a plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedRun {
+    /// Position in the full cartesian product (0-based), the same in every shard.
+    pub index: usize,
+    /// Folder name under the experiment's output folder.
+    pub name: String,
+    /// (axis key, value as text) for every axis.
+    pub axis_values: Vec<(String, String)>,
+    pub job: JobConfig,
+}
+
+/// An expanded experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExperimentPlan {
+    pub axes: Vec<Axis>,
+    pub runs: Vec<PlannedRun>,
+}
+
+pub(super) fn collect_axes(
+    prefix: &str,
+    table: &toml::Table,
+    out: &mut Vec<Axis>,
+) -> Result<(), ExperimentError> {
+    for (k, v) in table {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Array(a) if a.is_empty() => {
+                return Err(ExperimentError::EmptyList { key })
+            }
+            toml::Value::Array(a) => out.push(Axis {
+                key,
+                values: a.clone(),
+            }),
+            toml::Value::Table(t) => collect_axes(&key, t, out)?,
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+fn set_path(table: &mut toml::Table, key: &str, value: toml::Value) {
+    let mut parts = key.split('.').peekable();
+    let mut t = table;
+    while let Some(p) = parts.next() {
+        if parts.peek().is_none() {
+            t.insert(p.to_string(), value);
+            return;
+        }
+        let Some(toml::Value::Table(next)) = t.get_mut(p) else {
+            return;
+        };
+        t = next;
+    }
+}
+
+fn value_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// A folder-name-safe short form of an axis value (a CSV path becomes its file stem).
+pub(super) fn short(key: &str, v: &toml::Value) -> String {
+    let text = value_text(v);
+    let text = if key == "shape" && text.contains(['/', '\\', '.']) {
+        Path::new(&text)
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or(text)
+    } else {
+        text
+    };
+    text.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// Expand an experiment file (a job config whose values may be lists) into its runs.
+/// Every run's config is checked (unknown keys, values, shapes) before anything runs.
+pub fn plan_experiment(text: &str, origin: &str) -> Result<ExperimentPlan, ExperimentError> {
+    let table: toml::Table = toml::from_str(text).map_err(|e| toml_error(origin, text, e))?;
+    let mut axes = Vec::new();
+    collect_axes("", &table, &mut axes)?;
+    let rank = |k: &str| match k {
+        "shape" => 0,
+        "filter" => 1,
+        "seed" => 2,
+        _ => 3,
+    };
+    axes.sort_by(|a, b| (rank(&a.key), &a.key).cmp(&(rank(&b.key), &b.key)));
+    let total: usize = axes.iter().map(|a| a.values.len()).product();
+    let mut runs = Vec::with_capacity(total);
+    for index in 0..total {
+        // Mixed-radix digits, first axis slowest.
+        let mut rem = index;
+        let mut picks = vec![0usize; axes.len()];
+        for (i, a) in axes.iter().enumerate().rev() {
+            picks[i] = rem % a.values.len();
+            rem /= a.values.len();
+        }
+        let mut t = table.clone();
+        let mut axis_values = Vec::new();
+        let mut name = format!("{index:04}");
+        for (a, &p) in axes.iter().zip(&picks) {
+            let v = a.values[p].clone();
+            let label = match a.key.as_str() {
+                "shape" | "filter" => short(&a.key, &v),
+                "seed" => format!("s{}", short(&a.key, &v)),
+                k => format!("{}={}", k.rsplit('.').next().unwrap_or(k), short(k, &v)),
+            };
+            name.push('_');
+            name.push_str(&label);
+            axis_values.push((a.key.clone(), value_text(&v)));
+            set_path(&mut t, &a.key, v);
+        }
+        let job = job_from_table(t, origin)?;
+        job.validate()?;
+        runs.push(PlannedRun {
+            index,
+            name,
+            axis_values,
+            job,
+        });
+    }
+    // Shapes are loaded once per distinct spec, so a bad file is reported before any run.
+    let mut seen = std::collections::BTreeSet::new();
+    for r in &runs {
+        if seen.insert(r.job.shape.clone()) {
+            load_job_shape(&r.job)?;
+        }
+    }
+    Ok(ExperimentPlan { axes, runs })
+}
+
+/// [`plan_experiment`] on a file.
+pub fn plan_experiment_file(path: &Path) -> Result<ExperimentPlan, ExperimentError> {
+    let text = std::fs::read_to_string(path).map_err(|e| io_err(path, e))?;
+    plan_experiment(&text, &path.display().to_string())
+}
+
+/// `--shard K/N`: K in 1..=N.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub k: usize,
+    pub n: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = ExperimentError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let err = || ExperimentError::Shard {
+            spec: s.to_string(),
+        };
+        let (k, n) = s.split_once('/').ok_or_else(err)?;
+        let k: usize = k.trim().parse().map_err(|_| err())?;
+        let n: usize = n.trim().parse().map_err(|_| err())?;
+        if n == 0 || k == 0 || k > n {
+            return Err(err());
+        }
+        Ok(Shard { k, n })
+    }
+}
+
+impl Shard {
+    /// Whether run `index` belongs to this shard (every N-th run, starting at K−1).
+    pub fn contains(&self, index: usize) -> bool {
+        index % self.n == self.k - 1
+    }
+}
+
+/// How to run a plan.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunOptions {
+    /// Skip runs whose folder already has `metrics.json` (with the same config).
+    pub resume: bool,
+    pub shard: Option<Shard>,
+    /// Worker threads; 0 = the number of cores.
+    pub jobs: usize,
+}
+
+/// What [`run_experiment`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExperimentReport {
+    pub rows: Vec<SummaryRow>,
+    /// Runs executed now (not skipped).
+    pub ran: usize,
+    /// Runs skipped because they had finished before.
+    pub skipped: usize,
+    pub summary_csv: PathBuf,
+}
+
+fn finished_metrics(dir: &Path) -> Option<RunMetrics> {
+    let text = std::fs::read_to_string(dir.join("metrics.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// Run a plan into `out`: one folder per run, then the summary CSV and plot. Runs are
+/// spread over `options.jobs` threads. A failing run does not stop the others; if any
+/// failed, the summary is still written and [`ExperimentError::SomeFailed`] is returned.
+pub fn run_experiment(
+    plan: &ExperimentPlan,
+    out: &Path,
+    options: RunOptions,
+    on_run_done: &(dyn Fn(&SummaryRow) + Sync),
+) -> Result<ExperimentReport, ExperimentError> {
+    use rayon::prelude::*;
+    let selected: Vec<&PlannedRun> = plan
+        .runs
+        .iter()
+        .filter(|r| options.shard.is_none_or(|s| s.contains(r.index)))
+        .collect();
+    // Decide what to skip, checking finished folders against the plan.
+    let mut todo = Vec::new();
+    let mut done_rows = Vec::new();
+    for r in &selected {
+        let dir = out.join(&r.name);
+        let Some(m) = finished_metrics(&dir) else {
+            todo.push(*r);
+            continue;
+        };
+        if !options.resume {
+            return Err(ExperimentError::NotEmpty {
+                dir: out.display().to_string(),
+            });
+        }
+        let on_disk = std::fs::read_to_string(dir.join("config.toml")).unwrap_or_default();
+        if on_disk != r.job.to_toml()? {
+            return Err(ExperimentError::ConfigMismatch {
+                dir: dir.display().to_string(),
+            });
+        }
+        done_rows.push(SummaryRow {
+            run: r.name.clone(),
+            index: r.index,
+            axis_values: r.axis_values.clone(),
+            metrics: Some(m),
+            error: None,
+        });
+    }
+    let skipped = done_rows.len();
+    // Load every model once, up front: a missing folder fails before any run starts.
+    let mut models = ModelCache::default();
+    for r in &todo {
+        if let (EstimatorChoice::Net, Some(m)) = (r.job.estimator, &r.job.model) {
+            models.load(m)?;
+        }
+    }
+    std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
+    let threads = if options.jobs == 0 {
+        std::thread::available_parallelism().map_or(2, |n| n.get())
+    } else {
+        options.jobs
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| io_err(out, std::io::Error::other(e)))?;
+    let new_rows: Vec<SummaryRow> = pool.install(|| {
+        todo.par_iter()
+            .map(|r| {
+                let mut models = models.clone();
+                let result = run_servo_job(&r.job, &out.join(&r.name), &mut models, &mut |_| {});
+                let row = SummaryRow {
+                    run: r.name.clone(),
+                    index: r.index,
+                    axis_values: r.axis_values.clone(),
+                    metrics: result.as_ref().ok().cloned(),
+                    error: result.err().map(|e| e.to_string()),
+                };
+                on_run_done(&row);
+                row
+            })
+            .collect()
+    });
+    let ran = new_rows.len();
+    let mut rows = done_rows;
+    rows.extend(new_rows);
+    rows.sort_by_key(|r| r.index);
+    let axis_keys: Vec<String> = plan.axes.iter().map(|a| a.key.clone()).collect();
+    let summary_csv = out.join(summary_name(options.shard));
+    let text = summary_text(&axis_keys, &rows).map_err(|e| super::csv_err(&summary_csv, e))?;
+    write(&summary_csv, &text)?;
+    write_summary_plot(&axis_keys, &rows, &out.join("summary.png"))?;
+    let failed: Vec<&SummaryRow> = rows.iter().filter(|r| r.error.is_some()).collect();
+    if let Some(first) = failed.first() {
+        return Err(ExperimentError::SomeFailed {
+            failed: failed.len(),
+            total: rows.len(),
+            first: format!("{}: {}", first.run, first.error.clone().unwrap_or_default()),
+        });
+    }
+    Ok(ExperimentReport {
+        rows,
+        ran,
+        skipped,
+        summary_csv,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::FilterChoice;
+
+    #[test]
+    fn lists_expand_to_the_cartesian_product() -> Result<(), ExperimentError> {
+        let text = r#"
+            shape = ["disk", "clover"]
+            filter = ["none", "kalman"]
+            seed = [1, 2, 3]
+            estimator = "oracle"
+            [servo.pi]
+            kp_x = [0.4, 0.5]
+        "#;
+        let plan = plan_experiment(text, "t.toml")?;
+        assert_eq!(plan.runs.len(), 24);
+        let keys: Vec<&str> = plan.axes.iter().map(|a| a.key.as_str()).collect();
+        assert_eq!(keys, ["shape", "filter", "seed", "servo.pi.kp_x"]);
+        let r = &plan.runs[0];
+        assert_eq!(r.name, "0000_disk_none_s1_kp_x=0.4");
+        assert_eq!(r.job.shape, "disk");
+        assert_eq!(r.job.filter, FilterChoice::None);
+        assert_eq!(r.job.servo.pi.kp_x, 0.4);
+        let last = &plan.runs[23];
+        assert_eq!(last.job.shape, "clover");
+        assert_eq!(last.job.seed, 3);
+        assert_eq!(last.job.filter, FilterChoice::Kalman);
+        assert_eq!(last.job.servo.pi.kp_x, 0.5);
+        // Names are unique.
+        let names: std::collections::BTreeSet<_> = plan.runs.iter().map(|r| &r.name).collect();
+        assert_eq!(names.len(), 24);
+        Ok(())
+    }
+
+    #[test]
+    fn bad_experiment_files_are_one_line_errors() {
+        use ExperimentError as E;
+        let oracle = "shape = \"disk\"\nestimator = \"oracle\"";
+        type Check = fn(&ExperimentError) -> bool;
+        let cases: Vec<(String, Check)> = vec![
+            (
+                "shape = []".into(),
+                |e| matches!(e, E::EmptyList { key } if key == "shape"),
+            ),
+            (
+                format!("{oracle}\ncolour = 3"),
+                |e| matches!(e, E::Parse { message, .. } if message.contains("colour")),
+            ),
+            (
+                "shape = \"hexagon\"\nestimator = \"oracle\"".into(),
+                |e| matches!(e, E::Shape { spec, .. } if spec == "hexagon"),
+            ),
+            (
+                "shape = \"disk\"".into(),
+                |e| matches!(e, E::Invalid { field, .. } if field == "model"),
+            ),
+            (format!("{oracle}\n[servo]\nlost_distance_mm = -1"), |e| {
+                matches!(e, E::InvalidPart { field: "servo", source }
+                if matches!(source.downcast_ref(), Some(controller::ConfigError::NotPositive {
+                    field: "lost_distance_mm", ..
+                })))
+            }),
+            (
+                format!("{oracle}\nfilter = \"none\"\n[servo]\nuse_filter = true"),
+                |e| matches!(e, E::Invalid { field, .. } if field == "servo.use_filter"),
+            ),
+            (
+                "shape = [\"disk\"".into(),
+                |e| matches!(e, E::Parse { path, line: Some(1), .. } if path == "t.toml"),
+            ),
+        ];
+        for (text, want) in cases {
+            let e = plan_experiment(&text, "t.toml").unwrap_err();
+            assert!(want(&e), "{text:?}: {e:?}");
+            assert!(!e.to_string().contains('\n'), "{e}");
+        }
+    }
+
+    #[test]
+    fn shards_partition_the_runs() -> Result<(), ExperimentError> {
+        let shards: Vec<Shard> = ["1/3", "2/3", "3/3"]
+            .iter()
+            .map(|s| s.parse())
+            .collect::<Result<_, _>>()?;
+        for i in 0..20 {
+            assert_eq!(shards.iter().filter(|s| s.contains(i)).count(), 1);
+        }
+        for bad in ["0/3", "4/3", "1/0", "x", "1-3"] {
+            assert!(
+                matches!(bad.parse::<Shard>(), Err(ExperimentError::Shard { .. })),
+                "{bad}"
+            );
+        }
+        Ok(())
+    }
+}

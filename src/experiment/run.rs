@@ -1,0 +1,533 @@
+//! One servo job: open the backend and the estimator, run the loop, and write the run
+//! folder (`config.toml`, `trajectory.csv`, `trajectory.png`, then `metrics.json`). Also the
+//! `servo` stage as a library call ([`ServoOptions`], [`servo`]).
+
+use super::job::{
+    derive_seed, load_job_shape, BackendChoice, EstimatorChoice, FilterChoice, JobConfig,
+};
+use super::{io_err, write, ExperimentError};
+use crate::backend::{open_robot, BackendSpec, SimRobotOptions};
+use crate::estimate::{NetEstimator, OracleEstimator};
+use crate::plot::plot_trajectories_titled;
+use controller::{
+    run_servo_with, Limiter, LimiterConfig, PoseEstimator, ServoOutcome, ServoRecord, ServoStatus,
+};
+use estimator::Model;
+use serde::{Deserialize, Serialize};
+use shapes::{wrap_deg, Contour};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Loaded models by folder, shared between runs (a model is immutable and cheap to clone).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct ModelCache {
+    models: HashMap<PathBuf, Model>,
+}
+
+impl ModelCache {
+    /// Load (once) the model folder `dir`.
+    pub fn load(&mut self, dir: &Path) -> Result<Model, ExperimentError> {
+        if let Some(m) = self.models.get(dir) {
+            return Ok(m.clone());
+        }
+        if !dir.is_dir() {
+            return Err(ExperimentError::ModelNotFound {
+                path: dir.display().to_string(),
+            });
+        }
+        let m = Model::load(dir).map_err(|source| ExperimentError::Model {
+            path: dir.display().to_string(),
+            source,
+        })?;
+        self.models.insert(dir.to_path_buf(), m.clone());
+        Ok(m)
+    }
+}
+
+/// The contents of a run's `metrics.json`: the `metrics` command's keys (null where a
+/// metric cannot be computed: MAE/MSE on non-circles, or fewer than 3 points), the run's
+/// status, step count and mean step latency, and the estimators' errors against the truth
+/// where the backend knows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunMetrics {
+    pub mae_mm: Option<f64>,
+    pub mse_mm2: Option<f64>,
+    pub s100_percent: Option<f64>,
+    pub mean_contour_distance_mm: Option<f64>,
+    pub max_contour_distance_mm: Option<f64>,
+    pub coverage: Option<f64>,
+    /// `completed`, `lost_off_contour`, `lost_no_estimate`, `step_cap` or `failed`.
+    pub status: ServoStatus,
+    pub steps: usize,
+    pub mean_step_ms: f64,
+    /// Mean |raw estimate − true| of x, mm, and of yaw, deg (sim only).
+    pub raw_x_mae_mm: Option<f64>,
+    pub raw_yaw_mae_deg: Option<f64>,
+    /// The same for the filtered estimates (filter on, sim only).
+    pub filtered_x_mae_mm: Option<f64>,
+    pub filtered_yaw_mae_deg: Option<f64>,
+    /// Why the metrics are missing, or why the run failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+}
+
+impl RunMetrics {
+    /// Metrics of an outcome against its contour. Each metric is computed on its own, so
+    /// one that cannot be (S100 of a straight path, MAE of a non-circle) leaves the others.
+    pub(crate) fn of(outcome: &ServoOutcome, contour: &dyn Contour) -> Self {
+        use shapes::metrics;
+        let traj = outcome.trajectory();
+        let mut notes: Vec<String> = Vec::new();
+        let mut keep = |r: Result<f64, shapes::ShapeError>, what: &str| match r {
+            Ok(v) => Some(v),
+            Err(e) => {
+                let msg = format!("{what}: {e}");
+                if !notes.contains(&msg) {
+                    notes.push(msg);
+                }
+                None
+            }
+        };
+        let radial = contour
+            .circle()
+            .map(|(c, r)| metrics::radial_errors(&traj, c, r));
+        let (mae_mm, mse_mm2) = match radial {
+            Some(Ok((mae, mse))) => (Some(mae), Some(mse)),
+            Some(Err(e)) => {
+                keep(Err(e), "mae/mse");
+                (None, None)
+            }
+            None => (None, None),
+        };
+        let dist = metrics::contour_distances(contour, &traj);
+        let (mean_d, max_d) = match dist {
+            Ok((a, b)) => (Some(a), Some(b)),
+            Err(e) => {
+                keep(Err(e), "contour distance");
+                (None, None)
+            }
+        };
+        let s100 = keep(metrics::s100_percent(contour, &traj), "s100");
+        let cov = keep(
+            metrics::coverage(contour, &traj, metrics::COVERAGE_RADIUS_MM),
+            "coverage",
+        );
+        let note = (!notes.is_empty()).then(|| notes.join("; "));
+        let m = MetricValues {
+            mae_mm,
+            mse_mm2,
+            s100_percent: s100,
+            mean_contour_distance_mm: mean_d,
+            max_contour_distance_mm: max_d,
+            coverage: cov,
+        };
+        let err_mean = |f: &dyn Fn(&ServoRecord) -> Option<f64>| {
+            let v: Vec<f64> = outcome.records.iter().filter_map(f).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        Self {
+            mae_mm: m.mae_mm,
+            mse_mm2: m.mse_mm2,
+            s100_percent: m.s100_percent,
+            mean_contour_distance_mm: m.mean_contour_distance_mm,
+            max_contour_distance_mm: m.max_contour_distance_mm,
+            coverage: m.coverage,
+            status: outcome.status,
+            steps: outcome.records.len(),
+            mean_step_ms: outcome.mean_step_ms(),
+            raw_x_mae_mm: err_mean(&|r| Some((r.raw?.x_mm - r.true_edge?.x_mm).abs())),
+            raw_yaw_mae_deg: err_mean(&|r| {
+                Some(wrap_deg(r.raw?.yaw_deg - r.true_edge?.yaw_deg).abs())
+            }),
+            filtered_x_mae_mm: err_mean(&|r| Some((r.filtered?.x_mm - r.true_edge?.x_mm).abs())),
+            filtered_yaw_mae_deg: err_mean(&|r| {
+                Some(wrap_deg(r.filtered?.yaw_deg - r.true_edge?.yaw_deg).abs())
+            }),
+            note: outcome.error.as_ref().map(|e| e.to_string()).or(note),
+        }
+    }
+}
+
+struct MetricValues {
+    mae_mm: Option<f64>,
+    mse_mm2: Option<f64>,
+    s100_percent: Option<f64>,
+    mean_contour_distance_mm: Option<f64>,
+    max_contour_distance_mm: Option<f64>,
+    coverage: Option<f64>,
+}
+
+/// The header of `trajectory.csv`.
+const TRAJECTORY_HEADER: [&str; 17] = [
+    "step",
+    "x_mm",
+    "y_mm",
+    "yaw_deg",
+    "true_x_mm",
+    "true_yaw_deg",
+    "raw_x_mm",
+    "raw_yaw_deg",
+    "raw_var_x_mm2",
+    "raw_var_yaw_deg2",
+    "filtered_x_mm",
+    "filtered_yaw_deg",
+    "filtered_var_x_mm2",
+    "filtered_var_yaw_deg2",
+    "progress_mm",
+    "step_ms",
+    "contour_distance_mm",
+];
+
+/// `trajectory.csv` text of an outcome: one row per step, empty cells where a value is
+/// unknown (no truth on hardware, no estimate, filter off).
+fn trajectory_csv(outcome: &ServoOutcome, contour: &dyn Contour) -> Result<Vec<u8>, csv::Error> {
+    let opt = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
+    let mut w = crate::io::csv_writer();
+    w.write_record(TRAJECTORY_HEADER)?;
+    for r in &outcome.records {
+        let cells = [
+            r.step.to_string(),
+            format!("{:.6}", r.pose.x_mm),
+            format!("{:.6}", r.pose.y_mm),
+            format!("{:.6}", r.pose.yaw_deg),
+            opt(r.true_edge.map(|t| t.x_mm)),
+            opt(r.true_edge.map(|t| t.yaw_deg)),
+            opt(r.raw.map(|m| m.x_mm)),
+            opt(r.raw.map(|m| m.yaw_deg)),
+            opt(r.raw.map(|m| m.var_x_mm2)),
+            opt(r.raw.map(|m| m.var_yaw_deg2)),
+            opt(r.filtered.map(|m| m.x_mm)),
+            opt(r.filtered.map(|m| m.yaw_deg)),
+            opt(r.filtered.map(|m| m.var_x_mm2)),
+            opt(r.filtered.map(|m| m.var_yaw_deg2)),
+            format!("{:.6}", r.progress_mm),
+            format!("{:.3}", r.step_ms),
+            format!("{:.6}", contour.signed_distance(r.pose.position())),
+        ];
+        w.write_record(&cells)?;
+    }
+    crate::io::csv_bytes(w)
+}
+
+/// Run one job into `dir`: write `config.toml`, run the servo loop, write `trajectory.csv`
+/// and `trajectory.png`, then `metrics.json`. On a robot or estimator failure the
+/// trajectory so far is written, `metrics.json` is not, and the error is returned.
+/// `models` is used (and filled) for the network; `on_step` sees every step.
+pub(crate) fn run_servo_job(
+    job: &JobConfig,
+    dir: &Path,
+    models: &mut ModelCache,
+    on_step: &mut dyn FnMut(&ServoRecord),
+) -> Result<RunMetrics, ExperimentError> {
+    job.validate()?;
+    let contour = load_job_shape(job)?;
+    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+    write(&dir.join("config.toml"), job.to_toml()?.as_bytes())?;
+    // An interrupted earlier attempt may have left a metrics.json only if it finished, so
+    // a rerun starts by removing it: the folder is "unfinished" until the end.
+    let metrics_path = dir.join("metrics.json");
+    if metrics_path.exists() {
+        std::fs::remove_file(&metrics_path).map_err(|e| io_err(&metrics_path, e))?;
+    }
+
+    let spec = match job.backend {
+        BackendChoice::Sim => BackendSpec::Sim {
+            sensor: Box::new(job.sensor.clone()),
+            object: Arc::clone(&contour),
+            options: SimRobotOptions {
+                image_noise: job.sim.image_noise,
+                seed: derive_seed(job.seed, 1),
+                motion: job.sim.motion,
+            },
+        },
+        BackendChoice::Abb => BackendSpec::Abb {
+            addr: job.robot.clone().unwrap_or_default(),
+            config: job.hardware_config.clone(),
+        },
+    };
+    let opened = open_robot(&spec)?;
+    let mut estimator: Box<dyn PoseEstimator> = match job.estimator {
+        EstimatorChoice::Net => {
+            let dir = job.model.as_deref().unwrap_or(Path::new(""));
+            let model = models.load(dir)?;
+            Box::new(NetEstimator::from_model(
+                &model,
+                job.mc,
+                derive_seed(job.seed, 2),
+            ))
+        }
+        EstimatorChoice::Oracle => {
+            let truth = opened
+                .truth
+                .clone()
+                .ok_or(ExperimentError::OracleNeedsSim)?;
+            Box::new(
+                OracleEstimator::new(
+                    truth,
+                    job.oracle.sd_x_mm,
+                    job.oracle.sd_yaw_deg,
+                    derive_seed(job.seed, 3),
+                )
+                .map_err(ExperimentError::Oracle)?,
+            )
+        }
+    };
+    let bb = contour.bounding_box();
+    let limits = LimiterConfig::around(
+        (bb.min.x, bb.min.y),
+        (bb.max.x, bb.max.y),
+        job.limiter.margin_mm,
+        job.limiter.max_step_mm,
+        job.limiter.max_rotation_deg,
+    );
+    let mut robot = Limiter::new(opened.robot, limits);
+    let outcome = run_servo_with(
+        &mut robot,
+        estimator.as_mut(),
+        contour.as_ref(),
+        &job.servo_config(),
+        on_step,
+    );
+    let traj_path = dir.join("trajectory.csv");
+    let traj_csv =
+        trajectory_csv(&outcome, contour.as_ref()).map_err(|e| super::csv_err(&traj_path, e))?;
+    write(&traj_path, &traj_csv)?;
+    let traj = outcome.trajectory();
+    let png = dir.join("trajectory.png");
+    if traj.is_empty() && png.exists() {
+        // Do not leave an earlier attempt's plot beside this attempt's empty trajectory.
+        std::fs::remove_file(&png).map_err(|e| io_err(&png, e))?;
+    }
+    if !traj.is_empty() {
+        let title = format!(
+            "{} — filter {} — seed {} — {}",
+            contour.name(),
+            job.filter.as_str(),
+            job.seed,
+            outcome.status
+        );
+        plot_trajectories_titled(contour.as_ref(), &[("sensor", &traj)], &png, &title)?;
+    }
+    let metrics = RunMetrics::of(&outcome, contour.as_ref());
+    if let Some(source) = outcome.error {
+        return Err(ExperimentError::RunFailed {
+            dir: dir.display().to_string(),
+            source,
+        });
+    }
+    let json = serde_json::to_vec_pretty(&metrics).map_err(|source| ExperimentError::Json {
+        path: metrics_path.display().to_string(),
+        source,
+    })?;
+    write(&metrics_path, &json)?;
+    Ok(metrics)
+}
+
+/// The `servo` stage: one closed-loop run around a shape, as the `servo` command's flags
+/// give it. A job config file (`config`) is read first; the other fields override its
+/// top-level keys.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServoOptions {
+    /// Model folder (from `train`/`tune`); needed with the default `--estimator net`.
+    #[arg(long, value_name = "MODEL_DIR")]
+    pub model: Option<PathBuf>,
+    /// disk, clover, teardrop, or the path of an x_mm,y_mm outline CSV.
+    #[arg(long)]
+    pub shape: Option<String>,
+    /// Kalman-filter the estimates (`kalman`, the default) or use them raw (`none`).
+    #[arg(long, value_enum)]
+    pub filter: Option<FilterChoice>,
+    /// Master seed: image noise, MC-dropout masks and oracle noise derive from it (default 0).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// A job config TOML (single values); flags override it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Where the estimates come from: the network (`net`, default) or the oracle.
+    #[arg(long, value_enum)]
+    pub estimator: Option<EstimatorChoice>,
+    /// `sim` (default) or `abb` (the ABB arm; needs --robot).
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendChoice>,
+    /// ABB server address, host:port (backend abb).
+    #[arg(long, value_name = "ADDR")]
+    pub robot: Option<String>,
+    /// Hardware config file for backend abb (default: built-in values).
+    #[arg(long, value_name = "FILE")]
+    pub hardware_config: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl ServoOptions {
+    /// The job these options and their config file describe, checked.
+    pub fn job(&self) -> Result<JobConfig, ExperimentError> {
+        let file = match &self.config {
+            Some(p) => Some((
+                std::fs::read_to_string(p).map_err(|e| io_err(p, e))?,
+                p.display().to_string(),
+            )),
+            None => None,
+        };
+        let text = |s: String| toml::Value::String(s);
+        let mut o: Vec<(&str, toml::Value)> = Vec::new();
+        if let Some(s) = &self.shape {
+            o.push(("shape", text(s.clone())));
+        }
+        if let Some(f) = self.filter {
+            o.push(("filter", text(f.as_str().into())));
+        }
+        if let Some(s) = self.seed {
+            let s = i64::try_from(s).map_err(|_| ExperimentError::Invalid {
+                field: "--seed".into(),
+                message: "must be below 2^63".into(),
+            })?;
+            o.push(("seed", toml::Value::Integer(s)));
+        }
+        if let Some(m) = &self.model {
+            o.push(("model", text(m.display().to_string())));
+        }
+        if let Some(e) = self.estimator {
+            let e = match e {
+                EstimatorChoice::Net => "net",
+                EstimatorChoice::Oracle => "oracle",
+            };
+            o.push(("estimator", text(e.into())));
+        }
+        if let Some(b) = self.backend {
+            let b = match b {
+                BackendChoice::Sim => "sim",
+                BackendChoice::Abb => "abb",
+            };
+            o.push(("backend", text(b.into())));
+        }
+        if let Some(r) = &self.robot {
+            o.push(("robot", text(r.clone())));
+        }
+        if let Some(h) = &self.hardware_config {
+            o.push(("hardware_config", text(h.display().to_string())));
+        }
+        JobConfig::from_toml_with_overrides(
+            file.as_ref()
+                .map(|(t, origin)| (t.as_str(), origin.as_str())),
+            o,
+        )
+    }
+}
+
+/// What one `servo` run gave, for its one-line summary.
+#[derive(Debug, Clone)]
+pub struct ServoReport {
+    pub out: PathBuf,
+    pub metrics: RunMetrics,
+}
+
+impl std::fmt::Display for ServoReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let m = &self.metrics;
+        let v = |v: Option<f64>, unit: &str| {
+            v.map(|v| format!("{v:.3}{unit}"))
+                .unwrap_or_else(|| "n/a".into())
+        };
+        write!(
+            f,
+            "{}: {} after {} steps ({:.1} ms/step); MAE {}, S100 {}, mean distance {}, coverage {}",
+            self.out.display(),
+            m.status,
+            m.steps,
+            m.mean_step_ms,
+            v(m.mae_mm, " mm"),
+            v(m.s100_percent, " %"),
+            v(m.mean_contour_distance_mm, " mm"),
+            v(m.coverage, ""),
+        )
+    }
+}
+
+/// Run the job `options` describe into `options.out`, with a progress bar on stderr.
+pub fn servo(options: &ServoOptions) -> Result<ServoReport, ExperimentError> {
+    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+    let job = options.job()?;
+    let contour = load_job_shape(&job)?;
+    let expected = (contour.perimeter() / job.servo.pi.step_mm).ceil() as u64;
+    let bar = ProgressBar::with_draw_target(Some(expected), ProgressDrawTarget::stderr());
+    bar.set_style(
+        ProgressStyle::with_template(
+            "servo {msg} [{bar:40}] {pos}/{len} steps {per_sec} eta {eta}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_message(format!("{} / {}", contour.name(), job.filter.as_str()));
+    let mut models = ModelCache::default();
+    let result = run_servo_job(&job, &options.out, &mut models, &mut |_| bar.inc(1));
+    bar.finish_and_clear();
+    Ok(ServoReport {
+        out: options.out.clone(),
+        metrics: result?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use controller::ServoStatus;
+
+    fn outcome(poses: &[shapes::Pose2]) -> ServoOutcome {
+        ServoOutcome {
+            records: poses
+                .iter()
+                .enumerate()
+                .map(|(step, &pose)| ServoRecord {
+                    step,
+                    pose,
+                    true_edge: None,
+                    raw: None,
+                    filtered: None,
+                    progress_mm: 0.0,
+                    step_ms: 2.0,
+                })
+                .collect(),
+            status: ServoStatus::LostOffContour,
+            error: None,
+            perimeter_mm: 1.0,
+        }
+    }
+
+    #[test]
+    fn metrics_that_cannot_be_computed_leave_the_others() {
+        let disk = shapes::Disk::default();
+        // A straight path: no area, so no S100; the distances still exist.
+        let line: Vec<shapes::Pose2> = (0..5)
+            .map(|i| shapes::Pose2::new(50.0, i as f64, 0.0))
+            .collect();
+        let m = RunMetrics::of(&outcome(&line), &disk);
+        assert!(m.s100_percent.is_none());
+        assert!(m.note.as_deref().is_some_and(|n| n.contains("s100")));
+        assert!(m.mae_mm.is_some() && m.mean_contour_distance_mm.is_some());
+        assert_eq!(m.steps, 5);
+        assert_eq!(m.mean_step_ms, 2.0);
+        assert!(m.raw_x_mae_mm.is_none());
+        // Too few points: every trajectory metric is missing, with a note.
+        let m = RunMetrics::of(&outcome(&line[..1]), &disk);
+        assert!(m.mae_mm.is_none() && m.coverage.is_none() && m.note.is_some());
+    }
+
+    #[test]
+    fn trajectory_csv_has_the_documented_columns_and_empty_unknowns() -> Result<(), csv::Error> {
+        let disk = shapes::Disk::default();
+        let pose = shapes::Pose2::new(50.0, 0.0, 0.0);
+        let text = String::from_utf8(trajectory_csv(&outcome(&[pose]), &disk)?).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some(TRAJECTORY_HEADER.join(",").as_str()));
+        assert_eq!(
+            lines.next(),
+            Some("0,50.000000,0.000000,0.000000,,,,,,,,,,,0.000000,2.000,0.000000")
+        );
+        assert!(text.ends_with('\n') && !text.contains('\r'));
+        Ok(())
+    }
+}

@@ -1,0 +1,278 @@
+//! Running the stages in order: generate → train → tune → evaluate → servo (every shape ×
+//! filter and variant, two at a time) → report.
+
+use super::config::{ReproduceConfig, PAPER_CONFIG, QUICK_CONFIG};
+use super::report::{self, Summary};
+use crate::io::write_atomic;
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// How `reproduce` was asked to run (the command's flags).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReproduceOptions {
+    /// The small variant (configs/reproduce-quick.toml): the whole pipeline in under 3 minutes.
+    #[arg(long)]
+    pub quick: bool,
+    /// Folder for README.md, tables and plots.
+    #[arg(long, default_value = "results")]
+    pub out: PathBuf,
+    /// A reproduce config (TOML) instead of the embedded one.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Folder for the dataset and the model (large; never committed). Default: OUT/work.
+    #[arg(long)]
+    pub work: Option<PathBuf>,
+    /// Keep a complete dataset and trained model found in the work folder instead of redoing them.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+struct Stages {
+    total: usize,
+    done: usize,
+    started: Instant,
+    timings: Vec<(String, f64)>,
+}
+
+impl Stages {
+    fn run<T>(&mut self, name: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        self.done += 1;
+        eprintln!(
+            "[{}/{}] {name} (t = {:.0} s)",
+            self.done,
+            self.total,
+            self.started.elapsed().as_secs_f64()
+        );
+        let t = Instant::now();
+        let out = f().with_context(|| format!("reproduce stage '{name}'"))?;
+        let secs = t.elapsed().as_secs_f64();
+        eprintln!("      {name} done in {secs:.1} s");
+        self.timings.push((name.to_string(), secs));
+        Ok(out)
+    }
+}
+
+/// One servo run of the stage: its shape, report label, filter and job config file.
+struct ServoRun {
+    shape: String,
+    label: String,
+    filter: crate::experiment::FilterChoice,
+    job: Option<PathBuf>,
+}
+
+fn filter_of(name: &str) -> crate::experiment::FilterChoice {
+    match name {
+        "none" => crate::experiment::FilterChoice::None,
+        _ => crate::experiment::FilterChoice::Kalman,
+    }
+}
+
+/// Regenerate the paper's results into `args.out` (see the module docs for the stages).
+pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
+    let (text, origin) = match &args.config {
+        Some(p) => (
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            p.display().to_string(),
+        ),
+        None if args.quick => (
+            QUICK_CONFIG.to_string(),
+            "configs/reproduce-quick.toml".into(),
+        ),
+        None => (PAPER_CONFIG.to_string(), "configs/reproduce.toml".into()),
+    };
+    let cfg = ReproduceConfig::from_toml(&text, &origin)?;
+    let stage = cfg.stage_options()?;
+    let out = args.out.clone();
+    let work = args.work.clone().unwrap_or_else(|| out.join("work"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::create_dir_all(&work).with_context(|| format!("creating {}", work.display()))?;
+    let data = work.join("data");
+    let model = work.join("model");
+
+    let mut stages = Stages {
+        total: 6,
+        done: 0,
+        started: Instant::now(),
+        timings: Vec::new(),
+    };
+
+    // 1. Data.
+    let data_complete = data.join("targets.csv").exists() && data.join("meta.json").exists();
+    stages.run("generate", || {
+        if args.resume && data_complete {
+            eprintln!("      keeping the dataset in {}", data.display());
+            return Ok(());
+        }
+        let exists = data.exists();
+        let opts = crate::generate::GenerateOptions {
+            samples: cfg.generate.samples,
+            seed: cfg.seed,
+            shape: cfg.generate.shape.clone(),
+            out: data.clone(),
+            resume: exists,
+            force: !exists,
+            ..stage.generate.clone()
+        };
+        println!("{}", crate::generate::generate(&opts)?);
+        Ok(())
+    })?;
+
+    // 2. Training.
+    let model_complete =
+        model.join("model.safetensors").exists() && model.join("model.json").exists();
+    stages.run("train", || {
+        if args.resume && model_complete {
+            eprintln!("      keeping the model in {}", model.display());
+            return Ok(());
+        }
+        if model.exists() {
+            std::fs::remove_dir_all(&model)
+                .with_context(|| format!("clearing {}", model.display()))?;
+        }
+        let opts = crate::train::TrainOptions {
+            data: data.clone(),
+            out: model.clone(),
+            seed: Some(cfg.seed),
+            ..stage.train.clone()
+        };
+        println!("{}", crate::train::train(&opts)?);
+        Ok(())
+    })?;
+
+    // 3. Tuning p_MC by NLL on the validation split.
+    stages.run("tune", || {
+        let opts = crate::tune::TuneOptions {
+            model: model.clone(),
+            data: data.clone(),
+            ..stage.tune.clone()
+        };
+        println!("{}", crate::tune::tune(&opts)?);
+        report::copy_tune_outputs(&model, &out.join("tune"))
+    })?;
+
+    // 4. Offline evaluation with the Kalman filter (paper Fig. 4).
+    let offline_dir = out.join("offline");
+    stages.run("evaluate", || {
+        let opts = crate::evaluate::EvaluateOptions {
+            model: model.clone(),
+            data: data.clone(),
+            out: offline_dir.clone(),
+            ..stage.evaluate.clone()
+        };
+        let offline = crate::evaluate::evaluate(&opts)?;
+        println!(
+            "{offline}; wrote {}",
+            offline_dir.join("offline.json").display()
+        );
+        Ok(())
+    })?;
+
+    // 5. Closed-loop servoing: every shape × filter, two runs at a time. Labels are the
+    // filter names, plus one per variant, whose overrides go into a job config in the work
+    // folder. A `--config JOB.toml` among the stage's args is the base every variant extends.
+    let servo_dir = out.join("servo");
+    let base_job = match &stage.servo.config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str::<toml::Table>(&text)
+                .map_err(|e| crate::experiment::toml_error(&p.display().to_string(), &text, e))?
+        }
+        None => toml::Table::new(),
+    };
+    let mut runs: Vec<ServoRun> = Vec::new();
+    for sh in &cfg.servo.shapes {
+        for f in &cfg.servo.filters {
+            runs.push(ServoRun {
+                shape: sh.clone(),
+                label: f.clone(),
+                filter: filter_of(f),
+                job: stage.servo.config.clone(),
+            });
+        }
+        for v in &cfg.servo.variants {
+            let mut job = base_job.clone();
+            job.insert("shape".into(), toml::Value::String(sh.clone()));
+            let mut servo = match job.remove("servo") {
+                Some(toml::Value::Table(t)) => t,
+                _ => toml::Table::new(),
+            };
+            servo.extend(v.servo.clone());
+            job.insert("servo".into(), toml::Value::Table(servo));
+            let path = work.join(format!("servo-{}.toml", report::run_name(sh, &v.name)));
+            write_atomic(&path, toml::to_string_pretty(&job)?.as_bytes())?;
+            runs.push(ServoRun {
+                shape: sh.clone(),
+                label: v.name.clone(),
+                filter: filter_of(&v.filter),
+                job: Some(path),
+            });
+        }
+    }
+    let jobs: Vec<(String, String)> = runs
+        .iter()
+        .map(|r| (r.shape.clone(), r.label.clone()))
+        .collect();
+    stages.run("servo", || {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .context("building the servo thread pool")?;
+        let results: Vec<Result<()>> = pool.install(|| {
+            use rayon::prelude::*;
+            runs.par_iter()
+                .map(|r| {
+                    let opts = crate::experiment::ServoOptions {
+                        model: Some(model.clone()),
+                        shape: Some(r.shape.clone()),
+                        filter: Some(r.filter),
+                        seed: Some(cfg.seed),
+                        out: servo_dir.join(report::run_name(&r.shape, &r.label)),
+                        config: r.job.clone(),
+                        ..stage.servo.clone()
+                    };
+                    let done = crate::experiment::servo(&opts)
+                        .with_context(|| format!("servo {} / {}", r.shape, r.label))?;
+                    println!("{done}");
+                    Ok(())
+                })
+                .collect()
+        });
+        results.into_iter().collect::<Result<Vec<()>>>().map(|_| ())
+    })?;
+
+    // 6. Latency, tables, plots, README.
+    let timings = stages.timings.clone();
+    let started = stages.started;
+    stages.run("report", || {
+        let trained = estimator::Model::load(&model)?;
+        let latency = report::measure_latency(&trained, &data, 40)?;
+        let summary = Summary::collect(
+            &cfg,
+            &trained,
+            &offline_dir,
+            &servo_dir,
+            &jobs,
+            latency,
+            timings,
+            started.elapsed().as_secs_f64(),
+        )?;
+        report::plot_servo_overlays(&summary, &out)?;
+        let json = serde_json::to_vec_pretty(&summary)?;
+        write_atomic(&out.join("summary.json"), &json)?;
+        let cfg_toml = toml::to_string_pretty(&cfg)?;
+        write_atomic(&out.join("reproduce-config.toml"), cfg_toml.as_bytes())?;
+        write_atomic(
+            &out.join("README.md"),
+            report::markdown(&summary).as_bytes(),
+        )?;
+        Ok(())
+    })?;
+    eprintln!(
+        "reproduce: finished in {:.0} s; report in {}",
+        stages.started.elapsed().as_secs_f64(),
+        out.join("README.md").display()
+    );
+    Ok(())
+}
