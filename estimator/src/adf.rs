@@ -115,7 +115,7 @@ fn saturated(m: f32, v: f32) -> bool {
 /// Fast f32 version of [`relu_moments`] for the network's hot loop. Branch-free (selects
 /// only, so the loop vectorises): one exponential per element, Φ by Zelen & Severo's
 /// polynomial in φ (Abramowitz & Stegun 26.2.17, |error| < 7.5e-8), polynomials by fused
-/// multiply-add, and the limits where |μ/σ| > 5 ([`saturated`]) or σ = 0. The variance is
+/// multiply-add, and the limits where |μ/σ| > 5 (`saturated`) or σ = 0. The variance is
 /// computed in units of σ² as `σ²·[(1+α²)Φ + αφ − (αΦ + φ)²]`.
 #[inline(always)]
 pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {

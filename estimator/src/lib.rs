@@ -9,7 +9,7 @@
 //!   fused net, so its mean with zero input variance *is* the deterministic forward pass.
 //! - With head-only dropout the trunk runs once in ADF and only the last layer is sampled
 //!   (the hidden layer's Gaussian is shared by all samples), so n = 13 samples cost little
-//!   more than one ADF pass; the sweep in [`tune`] reuses the hidden Gaussians across p.
+//!   more than one ADF pass; the sweep in [`tune`](mod@tune) reuses the hidden Gaussians across p.
 //! - Every random draw comes from a seeded ChaCha8 stream (candle's CPU RNG cannot be seeded).
 //!
 //! Units: inputs are 128×128 8-bit gray images; outputs are x in mm and yaw in degrees,
