@@ -35,6 +35,7 @@ pub struct EvaluateOptions {
     #[arg(long, default_value_t = 1.0)]
     pub q_yaw: f64,
     #[command(flatten)]
+    /// MC-dropout overrides of the tuned settings.
     pub mc: McOverrides,
 }
 
@@ -71,29 +72,39 @@ impl McOverrides {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Offline {
-    /// MAE of the raw predictions, x (mm) and yaw (deg).
+    /// MAE of the raw x predictions, mm.
     pub mae_x_mm: f64,
+    /// MAE of the raw yaw predictions, deg.
     pub mae_yaw_deg: f64,
-    /// MAE after the 1-D Kalman filter over the truth-ordered sequence.
+    /// MAE of x after the 1-D Kalman filter over the truth-ordered sequence, mm.
     pub mae_x_mm_filtered: f64,
+    /// MAE of the filtered yaw, deg.
     pub mae_yaw_deg_filtered: f64,
     /// Mean Gaussian NLL per sample (x in mm + yaw in deg), nats.
     pub nll: f64,
-    /// Fraction of the errors within 1σ / 2σ, both parameters pooled, then per parameter.
+    /// Fraction of the errors within 1σ, both parameters pooled.
     pub coverage_1sigma: f64,
+    /// Fraction within 2σ, both parameters pooled.
     pub coverage_2sigma: f64,
+    /// Fraction of x errors within 1σ.
     pub coverage_1sigma_x: f64,
+    /// Fraction of x errors within 2σ.
     pub coverage_2sigma_x: f64,
+    /// Fraction of yaw errors within 1σ.
     pub coverage_1sigma_yaw: f64,
+    /// Fraction of yaw errors within 2σ.
     pub coverage_2sigma_yaw: f64,
     /// Test images evaluated.
     pub n_test: usize,
-    /// The MC-dropout settings used.
+    /// MC samples per prediction.
     pub mc_samples: usize,
+    /// MC-dropout rate.
     pub p_mc: f64,
+    /// Dropout placement (`head_only`, `every_block`).
     pub placement: String,
-    /// The Kalman process variances used, mm² and deg² per step.
+    /// Kalman process variance of x, mm² per step.
     pub q_x_mm2: f64,
+    /// Kalman process variance of yaw, deg² per step.
     pub q_yaw_deg2: f64,
 }
 

@@ -68,8 +68,11 @@ pub fn progress_bar(len: u64, what: &str) -> ProgressBar {
 /// What [`generate`] wrote, for its one-line summary.
 #[derive(Debug, Clone)]
 pub struct GenerateReport {
+    /// The dataset folder.
     pub out: PathBuf,
+    /// What the generator did (written, skipped, settle statistics).
     pub summary: sim::dataset::GenerateSummary,
+    /// Wall time, s.
     pub seconds: f64,
 }
 

@@ -12,6 +12,7 @@ pub struct IoError {
     /// What was being done, with the file: "creating FILE", "renaming TMP to FILE".
     pub what: String,
     #[source]
+    /// The I/O error.
     pub source: std::io::Error,
 }
 

@@ -13,6 +13,8 @@
 //! `clap::Args`, so the command line and `reproduce`'s config parse the same flags the same
 //! way.
 
+#![warn(missing_docs)]
+
 pub mod backend;
 pub mod estimate;
 pub mod evaluate;

@@ -97,11 +97,17 @@ fn config_from(args: &TrainOptions) -> Result<TrainConfig> {
 /// What [`train`] gave: the best epoch and the saved model's test-split MAE.
 #[derive(Debug, Clone)]
 pub struct TrainReport {
+    /// The model folder.
     pub out: PathBuf,
+    /// The epoch whose weights were kept (best validation loss).
     pub best_epoch: usize,
+    /// Its validation MSE (normalised labels).
     pub best_val_loss: f64,
+    /// Test-split MAE of the kept model, x (mm).
     pub test_mae_x_mm: f64,
+    /// Test-split MAE of the kept model, yaw (deg).
     pub test_mae_yaw_deg: f64,
+    /// Test images evaluated.
     pub test_images: usize,
 }
 

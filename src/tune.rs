@@ -73,9 +73,13 @@ fn parse_p_list(s: &str) -> Result<Vec<f64>> {
 /// What [`tune`] chose, for its one-line summary.
 #[derive(Debug, Clone)]
 pub struct TuneReport {
+    /// The row of the chosen p_MC.
     pub best: TuneRow,
+    /// MC samples per prediction.
     pub samples: usize,
+    /// Dropout placement.
     pub placement: DropoutPlacement,
+    /// Validation images used.
     pub images: usize,
     /// The `mc.json` written into the model folder.
     pub mc_json: PathBuf,

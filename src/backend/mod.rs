@@ -19,13 +19,18 @@ use thiserror::Error;
 pub enum BackendSpec {
     /// The simulated TacTip over `object`.
     Sim {
+        /// The sensor model.
         sensor: Box<SensorConfig>,
+        /// The object under the sensor.
         object: Arc<dyn Contour>,
+        /// Image noise, seed and motion between poses.
         options: SimRobotOptions,
     },
     /// The ABB arm at `addr` (`host:port`), with an optional hardware config file.
     Abb {
+        /// The RAPID server, `host:port`.
         addr: String,
+        /// A hardware config file (`None`: the built-in defaults).
         config: Option<PathBuf>,
     },
 }
@@ -33,7 +38,9 @@ pub enum BackendSpec {
 /// An opened robot, and the truth cell where the backend publishes the true edge pose
 /// (simulators only).
 pub struct OpenedRobot {
+    /// The robot, behind the limiter its config asks for.
     pub robot: Box<dyn Robot>,
+    /// Where the true edge pose is published (`None` on real hardware).
     pub truth: Option<TruthCell>,
 }
 
@@ -45,7 +52,8 @@ impl std::fmt::Debug for OpenedRobot {
     }
 }
 
-/// Why a backend could not be opened.
+/// Why a backend could not be opened. Each variant's `#[error]` text is its documentation.
+#[allow(missing_docs)]
 #[derive(Debug, Error)]
 pub enum BackendError {
     #[error("simulator: {0}")]

@@ -146,10 +146,13 @@ pub struct JobConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hardware_config: Option<PathBuf>,
     #[serde(default)]
+    /// Noise of the oracle estimator (`estimator = "oracle"`).
     pub oracle: OracleConfig,
     #[serde(default)]
+    /// Simulator-backend settings.
     pub sim: SimSettings,
     #[serde(default)]
+    /// The safety limiter around the robot.
     pub limiter: LimiterSettings,
     /// Controller, filter noise, start pose and stop rules (`servo.use_filter` follows
     /// `filter`).

@@ -43,6 +43,8 @@ use thiserror::Error;
 pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
 /// Errors of jobs and experiments: one line, naming the file, field or value at fault.
+/// Each variant's `#[error]` text is its documentation; `source` is the cause where one exists.
+#[allow(missing_docs)]
 #[derive(Debug, Error)]
 pub enum ExperimentError {
     #[error("{path}{}: {message}", line.map(|l| format!(", line {l}")).unwrap_or_default())]

@@ -10,7 +10,9 @@ use std::path::{Path, PathBuf};
 /// One sweep axis: a dotted key and its values.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Axis {
+    /// Dotted key, e.g. `servo.pi.kp_x`.
     pub key: String,
+    /// The values the sweep takes (at least one).
     pub values: Vec<toml::Value>,
 }
 
@@ -23,13 +25,16 @@ pub struct PlannedRun {
     pub name: String,
     /// (axis key, value as text) for every axis.
     pub axis_values: Vec<(String, String)>,
+    /// The run's job, checked.
     pub job: JobConfig,
 }
 
 /// An expanded experiment.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExperimentPlan {
+    /// The sweep axes, ordered shape, filter, seed, then by key.
     pub axes: Vec<Axis>,
+    /// Every run of the cartesian product, in index order.
     pub runs: Vec<PlannedRun>,
 }
 
@@ -169,7 +174,9 @@ pub fn plan_experiment_file(path: &Path) -> Result<ExperimentPlan, ExperimentErr
 /// `--shard K/N`: K in 1..=N.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shard {
+    /// This shard, from 1.
     pub k: usize,
+    /// The number of shards.
     pub n: usize,
 }
 
@@ -201,6 +208,7 @@ impl Shard {
 pub struct RunOptions {
     /// Skip runs whose folder already has `metrics.json` (with the same config).
     pub resume: bool,
+    /// Run only this shard's share of the plan.
     pub shard: Option<Shard>,
     /// Worker threads; 0 = the number of cores.
     pub jobs: usize,
@@ -209,11 +217,13 @@ pub struct RunOptions {
 /// What [`run_experiment`] did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExperimentReport {
+    /// One row per run of the shard, in index order.
     pub rows: Vec<SummaryRow>,
     /// Runs executed now (not skipped).
     pub ran: usize,
     /// Runs skipped because they had finished before.
     pub skipped: usize,
+    /// Where the summary was written.
     pub summary_csv: PathBuf,
 }
 

@@ -52,21 +52,31 @@ impl ModelCache {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunMetrics {
+    /// Radial MAE against the ideal circle, mm (circles only).
     pub mae_mm: Option<f64>,
+    /// Radial MSE against the ideal circle, mm² (circles only).
     pub mse_mm2: Option<f64>,
+    /// Smoothness S100, %.
     pub s100_percent: Option<f64>,
+    /// Mean |distance| of the trajectory to the contour, mm.
     pub mean_contour_distance_mm: Option<f64>,
+    /// Largest |distance| of the trajectory to the contour, mm.
     pub max_contour_distance_mm: Option<f64>,
+    /// Fraction of the contour's arc length the trajectory passed near.
     pub coverage: Option<f64>,
     /// `completed`, `lost_off_contour`, `lost_no_estimate`, `step_cap` or `failed`.
     pub status: ServoStatus,
+    /// Servo steps taken.
     pub steps: usize,
+    /// Mean wall time of a step, ms.
     pub mean_step_ms: f64,
-    /// Mean |raw estimate − true| of x, mm, and of yaw, deg (sim only).
+    /// Mean |raw x estimate − true|, mm (sim only).
     pub raw_x_mae_mm: Option<f64>,
+    /// Mean |raw yaw estimate − true|, deg (sim only).
     pub raw_yaw_mae_deg: Option<f64>,
-    /// The same for the filtered estimates (filter on, sim only).
+    /// Mean |filtered x estimate − true|, mm (filter on, sim only).
     pub filtered_x_mae_mm: Option<f64>,
+    /// Mean |filtered yaw estimate − true|, deg (filter on, sim only).
     pub filtered_yaw_mae_deg: Option<f64>,
     /// Why the metrics are missing, or why the run failed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -421,7 +431,9 @@ impl ServoOptions {
 /// What one `servo` run gave, for its one-line summary.
 #[derive(Debug, Clone)]
 pub struct ServoReport {
+    /// The run folder.
     pub out: PathBuf,
+    /// What the run's `metrics.json` holds.
     pub metrics: RunMetrics,
 }
 

@@ -11,11 +11,15 @@ use std::path::{Path, PathBuf};
 /// One row of `summary.csv`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SummaryRow {
+    /// The run's folder name.
     pub run: String,
+    /// Position in the full plan.
     pub index: usize,
+    /// (axis key, value as text) for every axis.
     pub axis_values: Vec<(String, String)>,
     /// `None` for a run that failed (no metrics.json).
     pub metrics: Option<RunMetrics>,
+    /// Why the run failed, if it did.
     pub error: Option<String>,
 }
 

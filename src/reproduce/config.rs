@@ -27,10 +27,15 @@ pub struct ReproduceConfig {
     pub name: String,
     /// Master seed: the dataset, the split, training, MC dropout and the servo noise all derive from it.
     pub seed: u64,
+    /// The dataset stage.
     pub generate: GenerateStage,
+    /// Extra `train` flags.
     pub train: StageArgs,
+    /// Extra `tune` flags.
     pub tune: StageArgs,
+    /// Extra `evaluate` flags.
     pub evaluate: StageArgs,
+    /// The closed-loop stage.
     pub servo: ServoStage,
 }
 
@@ -52,6 +57,7 @@ pub struct GenerateStage {
 #[serde(deny_unknown_fields)]
 pub struct StageArgs {
     #[serde(default)]
+    /// Extra flags of the stage's command.
     pub args: Vec<String>,
 }
 
@@ -59,7 +65,9 @@ pub struct StageArgs {
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServoStage {
+    /// Shapes to servo around.
     pub shapes: Vec<String>,
+    /// Filter settings per shape (`kalman`, `none`).
     pub filters: Vec<String>,
     /// Extra `servo` flags; a `--config JOB.toml` among them is the base every variant extends.
     #[serde(default)]
