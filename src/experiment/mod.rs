@@ -82,6 +82,12 @@ pub enum ExperimentError {
         #[source]
         source: estimator::EstimatorError,
     },
+    #[error("reading {path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("{path}: {source}")]
     Io {
         path: String,

@@ -377,7 +377,10 @@ impl ServoOptions {
     pub fn job(&self) -> Result<JobConfig, ExperimentError> {
         let file = match &self.config {
             Some(p) => Some((
-                std::fs::read_to_string(p).map_err(|e| io_err(p, e))?,
+                std::fs::read_to_string(p).map_err(|source| ExperimentError::Read {
+                    path: p.display().to_string(),
+                    source,
+                })?,
                 p.display().to_string(),
             )),
             None => None,

@@ -91,14 +91,19 @@ fn main() -> ExitCode {
 
 /// The error and its sources on one line, `a: b: c`. A source that the message before it
 /// already quotes (library errors name their cause, so that `to_string()` alone says
-/// everything) is not repeated, and only the first line of each is kept (candle appends
-/// backtraces).
+/// everything) is not repeated: one whose text, or one of whose lines (TOML errors draw the
+/// offending line), is already in the message. Only the first line of a cause is kept
+/// (candle appends backtraces).
 fn one_line(e: &anyhow::Error) -> String {
     let mut line = String::new();
     for cause in e.chain() {
-        let text = cause.to_string();
-        let text = text.lines().next().unwrap_or("");
-        if line.contains(text) {
+        let full = cause.to_string();
+        let quoted = full
+            .lines()
+            .map(str::trim)
+            .any(|l| l.len() >= 8 && line.contains(l));
+        let text = full.lines().next().unwrap_or("");
+        if quoted || line.contains(text) {
             continue;
         }
         if !line.is_empty() {
