@@ -219,6 +219,20 @@ pub enum ConfigError {
         field: &'static str,
         detail: String,
     },
+    /// The `[limits]` table, as the controller's limiter checks it.
+    #[error("{path}: limits: {source}")]
+    Limits {
+        path: PathBuf,
+        #[source]
+        source: controller::ConfigError,
+    },
+    /// The `[preprocess]` table, as the preprocessing checks it.
+    #[error("{path}: preprocess: {source}")]
+    Preprocess {
+        path: PathBuf,
+        #[source]
+        source: crate::preprocess::PreprocessError,
+    },
 }
 
 impl HardwareConfig {
@@ -308,7 +322,10 @@ impl HardwareConfig {
             ));
         }
         if let Some(l) = &self.limits {
-            l.validate().map_err(|e| bad("limits", e.to_string()))?;
+            l.validate().map_err(|source| ConfigError::Limits {
+                path: path.to_path_buf(),
+                source,
+            })?;
         }
         if a.zone.iter().any(|v| *v < 0.0) {
             return Err(bad("arm.zone", format!("must be ≥ 0, got {:?}", a.zone)));
@@ -328,7 +345,10 @@ impl HardwareConfig {
         }
         self.preprocess
             .validate()
-            .map_err(|e| bad("preprocess", e.to_string()))?;
+            .map_err(|source| ConfigError::Preprocess {
+                path: path.to_path_buf(),
+                source,
+            })?;
         Ok(())
     }
 }
@@ -354,45 +374,39 @@ mod tests {
 
     #[test]
     fn typo_and_bad_values_name_the_field() {
-        let e = HardwareConfig::from_toml("[arm]\nlinear_sped_mm_s = 3\n", Path::new("h.toml"))
-            .unwrap_err()
-            .to_string();
+        let bad = |text: &str| HardwareConfig::from_toml(text, Path::new("h.toml")).unwrap_err();
+        let e = bad("[arm]\nlinear_sped_mm_s = 3\n");
         assert!(
-            e.contains("h.toml") && e.contains("linear_sped_mm_s"),
+            matches!(&e, ConfigError::Parse { path, detail }
+                if path == Path::new("h.toml") && detail.contains("linear_sped_mm_s")),
             "{e}"
         );
-        let e = HardwareConfig::from_toml(
-            "[arm]\ntcp_quaternion = [2, 0, 0, 0]\n",
-            Path::new("h.toml"),
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.contains("arm.tcp_quaternion"), "{e}");
-        let e = HardwareConfig::from_toml("[sensor]\nsource = \"replay\"\n", Path::new("h.toml"))
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("sensor.replay_dir"), "{e}");
-        let e = HardwareConfig::from_toml(
-            "[preprocess]\nthreshold = { block = 60, offset = 5 }\n",
-            Path::new("h.toml"),
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.contains("block 60"), "{e}");
-        let e = HardwareConfig::from_toml("[arm]\nlinear_speed_mm_s = 250\n", Path::new("h.toml"))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("arm.linear_speed_mm_s") && e.contains("cap"),
-            "{e}"
-        );
-        let e = HardwareConfig::from_toml(
+        let invalid = |e: &ConfigError| match e {
+            ConfigError::Invalid { field, .. } => Some(*field),
+            _ => None,
+        };
+        let e = bad("[arm]\ntcp_quaternion = [2, 0, 0, 0]\n");
+        assert_eq!(invalid(&e), Some("arm.tcp_quaternion"), "{e}");
+        let e = bad("[sensor]\nsource = \"replay\"\n");
+        assert_eq!(invalid(&e), Some("sensor.replay_dir"), "{e}");
+        let e = bad("[arm]\nlinear_speed_mm_s = 250\n");
+        assert_eq!(invalid(&e), Some("arm.linear_speed_mm_s"), "{e}");
+        let e = bad("[preprocess]\nthreshold = { block = 60, offset = 5 }\n");
+        assert!(matches!(e, ConfigError::Preprocess { .. }), "{e}");
+        assert!(e.to_string().contains("block 60"), "{e}");
+        let e = bad(
             "[limits]\nx_min_mm = 5\nx_max_mm = -5\ny_min_mm = 0\ny_max_mm = 1\nmax_step_mm = 1\nmax_rotation_deg = 1\n",
-            Path::new("h.toml"),
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.contains("limits") && e.contains("empty"), "{e}");
+        );
+        assert!(
+            matches!(
+                e,
+                ConfigError::Limits {
+                    source: controller::ConfigError::BoxEmpty(_),
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 }
 

@@ -22,8 +22,14 @@ pub enum HardwareError {
     Sensor(#[from] SensorError),
     #[error("arm pose: {0}")]
     Frame(#[from] FrameError),
-    #[error("{0}")]
-    Other(String),
+    /// The server serves no tactile images, so it is not the emulator.
+    #[error(
+        "the robot at {peer} does not serve tactile images (it is not the abb-emulator): set \
+         [sensor] source = \"camera\" or \"replay\" in the hardware config"
+    )]
+    NotEmulator { peer: String },
+    #[error("sensor.replay_dir is not set")]
+    ReplayDirNotSet,
 }
 
 /// Where [`AbbRobot::read_image`] gets its image.
@@ -111,12 +117,9 @@ impl AbbRobot {
         self.client.set_zone(&arm.zone())?;
         if matches!(self.images, ImageSource::Emulator) {
             self.truth = self.client.emu_edge_pose().map_err(|e| match e {
-                AbbError::Nack { .. } => HardwareError::Other(format!(
-                    "the robot at {} does not serve tactile images (it is not the \
-                     abb-emulator): set [sensor] source = \"camera\" or \"replay\" in the \
-                     hardware config",
-                    self.client.peer()
-                )),
+                AbbError::Nack { .. } => HardwareError::NotEmulator {
+                    peer: self.client.peer().to_string(),
+                },
                 e => e.into(),
             })?;
         }
@@ -251,7 +254,7 @@ pub fn open_image_source(config: &HardwareConfig) -> Result<ImageSource, Hardwar
                 .sensor
                 .replay_dir
                 .as_deref()
-                .ok_or_else(|| HardwareError::Other("sensor.replay_dir is not set".into()))?;
+                .ok_or(HardwareError::ReplayDirNotSet)?;
             Ok(ImageSource::Device(Box::new(
                 super::sensor::ReplaySensor::open(dir)?,
             )))

@@ -7,7 +7,7 @@ use hardware::config::{ConnectionConfig, HardwareConfig};
 use hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
 use hardware::protocol::{encode_reply, ArmPose, Reply, Request};
 use hardware::sensor::{SensorError, TactileCamera};
-use hardware::{AbbRobot, ImageSource};
+use hardware::{AbbRobot, HardwareError, ImageSource};
 use image::{GrayImage, Luma};
 use shapes::{Contour, Disk, EdgePose, Pose2};
 use std::io::Read;
@@ -305,11 +305,10 @@ fn a_real_rapid_server_that_nacks_emulator_codes_is_reported_clearly() {
             }
         }
     });
-    let e = AbbRobot::connect(&addr, config()).unwrap_err().to_string();
-    assert!(
-        e.contains("not the abb-emulator") && e.contains("source"),
-        "{e}"
-    );
+    let e = AbbRobot::connect(&addr, config()).unwrap_err();
+    assert!(matches!(e, HardwareError::NotEmulator { .. }), "{e}");
+    let e = e.to_string();
+    assert!(e.contains("[sensor] source") && !e.contains('\n'), "{e}");
 }
 
 #[test]
