@@ -10,7 +10,7 @@
 //! (fraction of the 2·N errors within 1σ / 2σ, both parameters pooled; expected 0.683 /
 //! 0.954), plus per-parameter coverage and the MC settings used.
 
-use anyhow::Result;
+use crate::error::{Result, StageError};
 use controller::KalmanFilter1d;
 use estimator::{Dataset, DropoutPlacement, McConfig, Model, PosePrediction};
 use serde::{Deserialize, Serialize};
@@ -180,7 +180,9 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     let mc = args.mc.resolve(&model)?;
     for (name, q) in [("--q-x", args.q_x), ("--q-yaw", args.q_yaw)] {
         if !(q.is_finite() && q >= 0.0) {
-            anyhow::bail!("{name} = {q}: the process variance must be ≥ 0");
+            return Err(StageError::Flag(format!(
+                "{name} = {q}: the process variance must be ≥ 0"
+            )));
         }
     }
     if !model.is_tuned() {

@@ -3,7 +3,7 @@
 //! `meta.json`; see `docs/dataset.md`). The output is byte-identical for the same seed
 //! whatever the thread count.
 
-use anyhow::{Context, Result};
+use crate::error::{Result, StageError};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use shapes::Contour;
 use sim::dataset::{ExistingOutput, GenerateConfig};
@@ -50,7 +50,10 @@ pub fn load_config(path: Option<&Path>) -> Result<SimConfig> {
 
 /// The object of `--shape SPEC`.
 pub fn load_shape(spec: &str) -> Result<Arc<dyn Contour>> {
-    shapes::load_shape(spec).with_context(|| format!("--shape {spec}"))
+    shapes::load_shape(spec).map_err(|source| StageError::Shape {
+        spec: spec.to_string(),
+        source,
+    })
 }
 
 /// A progress bar on stderr (hidden when stderr is not a terminal).
@@ -94,10 +97,10 @@ impl std::fmt::Display for GenerateReport {
 /// Generate the dataset `args` describe, with a progress bar on stderr.
 pub fn generate(args: &GenerateOptions) -> Result<GenerateReport> {
     if args.samples == 0 {
-        anyhow::bail!("--samples must be ≥ 1, got 0");
+        return Err(StageError::Flag("--samples must be ≥ 1, got 0".into()));
     }
     if args.threads == 0 {
-        anyhow::bail!("--threads must be ≥ 1, got 0");
+        return Err(StageError::Flag("--threads must be ≥ 1, got 0".into()));
     }
     let config = load_config(args.config.as_deref())?;
     let shape = load_shape(&args.shape)?;

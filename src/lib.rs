@@ -9,13 +9,15 @@
 //!
 //! A stage takes a typed options struct ([`generate::GenerateOptions`],
 //! [`train::TrainOptions`], [`tune::TuneOptions`], [`evaluate::EvaluateOptions`],
-//! [`experiment::ServoOptions`]) and returns a typed result. The options derive
+//! [`experiment::ServoOptions`]) and returns a typed result or a typed error
+//! ([`error::StageError`], [`experiment::ExperimentError`]). The options derive
 //! `clap::Args`, so the command line and `reproduce`'s config parse the same flags the same
 //! way.
 
 #![warn(missing_docs)]
 
 pub mod backend;
+pub mod error;
 pub mod estimate;
 pub mod evaluate;
 pub mod experiment;

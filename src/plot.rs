@@ -18,6 +18,9 @@ pub enum PlotError {
     Draw { path: String, message: String },
     #[error("plot {path}: nothing to plot ({what})")]
     Empty { path: String, what: String },
+    /// plotters failed to draw (the offline and tuning figures).
+    #[error("plot: {0}")]
+    Render(String),
     #[error("plot {path}: {source}")]
     Write {
         path: String,
@@ -262,14 +265,14 @@ pub fn plot_summary(
 // ---------------------------------------------------------------------------------------
 // Offline evaluation (paper Fig. 4), drawn straight to the file.
 
-/// A plotters error as the offline plots report it.
-fn e<E: std::fmt::Display>(e: E) -> anyhow::Error {
-    anyhow::anyhow!("plot: {e}")
+/// A plotters error as the offline and tuning plots report it.
+fn e<E: std::fmt::Display>(e: E) -> PlotError {
+    PlotError::Render(e.to_string())
 }
 
 /// Test predictions ordered by true value, ±2σ bars, the Kalman-filtered sequence and the
 /// ground truth (paper Fig. 4).
-pub(crate) fn plot_ordered(o: &Ordered, label: &str, path: &Path) -> anyhow::Result<()> {
+pub(crate) fn plot_ordered(o: &Ordered, label: &str, path: &Path) -> Result<(), PlotError> {
     let root = BitMapBackend::new(path, (900, 450)).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
     let n = o.truth.len();
@@ -352,7 +355,7 @@ pub(crate) fn plot_ordered(o: &Ordered, label: &str, path: &Path) -> anyhow::Res
 }
 
 /// Predicted σ and the absolute error against the true value, for x and yaw.
-pub(crate) fn plot_sigma(ox: &Ordered, oy: &Ordered, path: &Path) -> anyhow::Result<()> {
+pub(crate) fn plot_sigma(ox: &Ordered, oy: &Ordered, path: &Path) -> Result<(), PlotError> {
     let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
     let (l, r) = root.split_horizontally(500);
@@ -409,9 +412,9 @@ pub(crate) fn plot_sigma(ox: &Ordered, oy: &Ordered, path: &Path) -> anyhow::Res
 // p_MC tuning (paper Fig. 6), drawn straight to the file.
 
 /// NLL and MAE against p_MC, the chosen p marked (paper Fig. 6).
-pub(crate) fn plot_tuning(rows: &[TuneRow], best_p: f64, path: &Path) -> anyhow::Result<()> {
+pub(crate) fn plot_tuning(rows: &[TuneRow], best_p: f64, path: &Path) -> Result<(), PlotError> {
     let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
-    root.fill(&WHITE)?;
+    root.fill(&WHITE).map_err(e)?;
     let (l, r) = root.split_horizontally(500);
     let pmax = rows.iter().map(|r| r.p).fold(0.0, f64::max).max(1e-3);
     let series: [(&str, Vec<(f64, f64)>); 1] = [(
@@ -430,7 +433,7 @@ pub(crate) fn plot_tuning(rows: &[TuneRow], best_p: f64, path: &Path) -> anyhow:
         ),
     ];
     draw_panel(&r, "MAE vs p_MC", &mae, pmax, Some(best_p))?;
-    root.present()?;
+    root.present().map_err(e)?;
     Ok(())
 }
 
@@ -440,7 +443,7 @@ fn draw_panel<DB: DrawingBackend>(
     series: &[(&str, Vec<(f64, f64)>)],
     xmax: f64,
     mark: Option<f64>,
-) -> anyhow::Result<()>
+) -> Result<(), PlotError>
 where
     DB::ErrorType: 'static,
 {
@@ -465,12 +468,8 @@ where
         .x_label_area_size(35)
         .y_label_area_size(55)
         .build_cartesian_2d(0.0..xmax, (lo - pad)..(hi + pad))
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc("p_MC")
-        .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(e)?;
+    chart.configure_mesh().x_desc("p_MC").draw().map_err(e)?;
     let colours = [BLUE, RED, GREEN];
     for (k, (name, pts)) in series.iter().enumerate() {
         let c = colours[k % 3];
@@ -480,7 +479,7 @@ where
                 pts.iter().copied().filter(|p| p.1 <= hi + pad),
                 c.stroke_width(2),
             ))
-            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .map_err(e)?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], c));
     }
@@ -490,14 +489,14 @@ where
                 vec![(p, lo - pad), (p, hi + pad)],
                 BLACK.mix(0.4),
             ))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            .map_err(e)?;
     }
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(e)?;
     Ok(())
 }
 

@@ -4,7 +4,7 @@
 //! Settings come from the defaults of `estimator::TrainConfig`, then `--config FILE` (TOML,
 //! the same field names; `[net]` and `[adf]` tables), then the flags.
 
-use anyhow::{Context, Result};
+use crate::error::{Result, StageError};
 use estimator::{Dataset, Model, NetConfig, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -54,10 +54,15 @@ pub struct TrainOptions {
 fn config_from(args: &TrainOptions) -> Result<TrainConfig> {
     let mut c = match &args.config {
         Some(p) => {
-            let s =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str::<TrainConfig>(&s)
-                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?
+            let s = std::fs::read_to_string(p).map_err(|source| StageError::Read {
+                path: p.display().to_string(),
+                source,
+            })?;
+            toml::from_str::<TrainConfig>(&s).map_err(|source| StageError::TrainConfig {
+                path: p.display().to_string(),
+                message: source.message().to_string(),
+                source: Box::new(source),
+            })?
         }
         None => TrainConfig::default(),
     };
@@ -148,8 +153,7 @@ pub fn train(args: &TrainOptions) -> Result<TrainReport> {
     bar.set_style(
         ProgressStyle::with_template(
             "epoch {prefix} [{bar:30}] {pos}/{len} batches  {msg}  eta {eta}",
-        )
-        .map_err(|e| anyhow::anyhow!("progress template: {e}"))?
+        )?
         .progress_chars("=> "),
     );
     let report = estimator::train(&ds, &config, &args.out, args.resume, |p| {

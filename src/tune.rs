@@ -4,7 +4,7 @@
 //! The NLL is the true Gaussian NLL per sample (x in mm plus yaw in degrees, nats); the
 //! reference implementation passes the variance as the standard deviation, which we do not.
 
-use anyhow::{bail, Context, Result};
+use crate::error::{Result, StageError};
 use estimator::tune::{best_row, write_tuned};
 use estimator::{Dataset, DropoutPlacement, McConfig, Model, TuneRow, TuneSpec, TunedMc};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -43,16 +43,23 @@ fn parse_p_list(s: &str) -> Result<Vec<f64>> {
     let num = |t: &str| -> Result<f64> {
         t.trim()
             .parse::<f64>()
-            .with_context(|| format!("--p: '{t}' is not a number"))
+            .map_err(|source| StageError::NotANumber {
+                text: t.to_string(),
+                source,
+            })
     };
     let v: Vec<f64> = if s.contains(':') {
         let f: Vec<&str> = s.split(':').collect();
         if f.len() != 3 {
-            bail!("--p '{s}': expected START:STOP:STEP");
+            return Err(StageError::Flag(format!(
+                "--p '{s}': expected START:STOP:STEP"
+            )));
         }
         let (a, b, st) = (num(f[0])?, num(f[1])?, num(f[2])?);
         if st.is_nan() || st <= 0.0 || b < a {
-            bail!("--p '{s}': need STEP > 0 and STOP ≥ START");
+            return Err(StageError::Flag(format!(
+                "--p '{s}': need STEP > 0 and STOP ≥ START"
+            )));
         }
         let n = ((b - a) / st + 1e-9).floor() as usize;
         (0..=n)
@@ -65,7 +72,7 @@ fn parse_p_list(s: &str) -> Result<Vec<f64>> {
         McConfig::new(1, p, DropoutPlacement::HeadOnly)?;
     }
     if v.is_empty() {
-        bail!("--p '{s}': no values");
+        return Err(StageError::Flag(format!("--p '{s}': no values")));
     }
     Ok(v)
 }
@@ -115,10 +122,9 @@ pub fn tune(args: &TuneOptions) -> Result<TuneReport> {
         idx.truncate(args.max_images);
     }
     let bar = ProgressBar::new(ps.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("tune p_MC [{bar:30}] {pos}/{len}  eta {eta}")
-            .map_err(|e| anyhow::anyhow!("progress template: {e}"))?,
-    );
+    bar.set_style(ProgressStyle::with_template(
+        "tune p_MC [{bar:30}] {pos}/{len}  eta {eta}",
+    )?);
     let spec = TuneSpec {
         ps,
         samples: args.samples,
@@ -144,7 +150,7 @@ pub fn tune(args: &TuneOptions) -> Result<TuneReport> {
         ));
     }
     crate::io::write_atomic(&args.model.join("tune.csv"), csv.as_bytes())?;
-    let best = best_row(&rows).context("every p gave a non-finite NLL")?;
+    let best = best_row(&rows).ok_or(StageError::NoFiniteNll)?;
     let pmax = rows.iter().map(|r| r.p).fold(f64::NEG_INFINITY, f64::max);
     if rows.len() > 1 && best.p >= pmax {
         eprintln!("warning: the best p_MC is the largest one swept ({pmax}); widen --p");
