@@ -1,6 +1,6 @@
 //! Robot backends behind [`controller::Robot`]: the simulator ([`SimRobot`]) and, with the
-//! `hardware` feature, the ABB arm (`crate::hardware::open_abb_robot`). [`open_robot`] picks
-//! one from a [`BackendSpec`]; the servo loop never knows which it got.
+//! `hardware` feature, the ABB arm (`hardware::AbbRobot`). [`open_robot`] picks one from a
+//! [`BackendSpec`]; the servo loop never knows which it got.
 
 pub mod sim;
 
@@ -19,13 +19,18 @@ use thiserror::Error;
 pub enum BackendSpec {
     /// The simulated TacTip over `object`.
     Sim {
+        /// The sensor model.
         sensor: Box<SensorConfig>,
+        /// The object under the sensor.
         object: Arc<dyn Contour>,
+        /// Image noise, seed and motion between poses.
         options: SimRobotOptions,
     },
     /// The ABB arm at `addr` (`host:port`), with an optional hardware config file.
     Abb {
+        /// The RAPID server, `host:port`.
         addr: String,
+        /// A hardware config file (`None`: the built-in defaults).
         config: Option<PathBuf>,
     },
 }
@@ -33,7 +38,9 @@ pub enum BackendSpec {
 /// An opened robot, and the truth cell where the backend publishes the true edge pose
 /// (simulators only).
 pub struct OpenedRobot {
+    /// The robot, behind the limiter its config asks for.
     pub robot: Box<dyn Robot>,
+    /// Where the true edge pose is published (`None` on real hardware).
     pub truth: Option<TruthCell>,
 }
 
@@ -45,14 +52,24 @@ impl std::fmt::Debug for OpenedRobot {
     }
 }
 
-/// Why a backend could not be opened.
+/// Why a backend could not be opened. Each variant's `#[error]` text is its documentation.
+#[allow(missing_docs)]
 #[derive(Debug, Error)]
 pub enum BackendError {
     #[error("simulator: {0}")]
-    Sim(::sim::SimError),
-    /// The hardware backend failed to connect or set up (message with its cause chain).
-    #[error("{0}")]
-    Hardware(String),
+    Sim(#[source] ::sim::SimError),
+    /// The hardware config file could not be loaded.
+    #[cfg(feature = "hardware")]
+    #[error(transparent)]
+    HardwareConfig(#[from] hardware::config::ConfigError),
+    /// The arm at `addr` failed to connect or set up.
+    #[cfg(feature = "hardware")]
+    #[error("ABB robot at {addr}: {source}")]
+    Hardware {
+        addr: String,
+        #[source]
+        source: hardware::HardwareError,
+    },
     #[error(
         "backend 'abb' needs the 'hardware' feature: rebuild with `cargo build --features hardware`"
     )]
@@ -84,12 +101,31 @@ pub fn open_robot(spec: &BackendSpec) -> Result<OpenedRobot, BackendError> {
     }
 }
 
+/// Connect to the RAPID server (or the emulator) at `addr` with the hardware config at
+/// `config` (`None`: the built-in defaults, which suit the loopback emulator), send the
+/// set-up commands, and return the arm behind [`controller::Limiter`] when the config has
+/// `[limits]`.
 #[cfg(feature = "hardware")]
 fn open_abb(addr: &str, config: Option<&std::path::Path>) -> Result<OpenedRobot, BackendError> {
-    // The truth cell is filled only by the loopback emulator (a real arm has no true pose),
+    use hardware::{AbbRobot, HardwareConfig};
+    let cfg = match config {
+        Some(p) => HardwareConfig::load(p)?,
+        None => HardwareConfig::default(),
+    };
+    let limits = cfg.limits;
+    let mut robot = AbbRobot::connect(addr, cfg).map_err(|source| BackendError::Hardware {
+        addr: addr.to_string(),
+        source,
+    })?;
+    // The truth is published only by the loopback emulator (a real arm has no true pose),
     // so `--estimator oracle` works against the emulator and fails clearly on hardware.
-    let (robot, truth) = crate::hardware::open_abb_robot_with_truth(addr, config)
-        .map_err(|e| BackendError::Hardware(format!("{e:#}")))?;
+    let cell = TruthCell::default();
+    let sink = cell.clone();
+    let truth = robot.publish_truth(move |t| sink.set(t)).then_some(cell);
+    let robot: Box<dyn Robot> = match limits {
+        Some(l) => Box::new(controller::Limiter::new(robot, l)),
+        None => Box::new(robot),
+    };
     Ok(OpenedRobot { robot, truth })
 }
 

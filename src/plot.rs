@@ -1,0 +1,548 @@
+//! Every plot the bench draws (plotters, bitmap backend): trajectories over their contour
+//! (paper Figs. 7–8) and an experiment summary, written atomically as PNG; the offline
+//! evaluation's ordered predictions and σ profile (paper Fig. 4); the p_MC tuning curve
+//! (paper Fig. 6).
+
+use crate::evaluate::Ordered;
+use crate::io::write_atomic;
+use estimator::TuneRow;
+use plotters::prelude::*;
+use shapes::{Contour, Point2};
+use std::path::Path;
+use thiserror::Error;
+
+/// A plot could not be drawn or written.
+#[derive(Debug, Error)]
+pub enum PlotError {
+    #[error("plot {path}: {message}")]
+    Draw { path: String, message: String },
+    #[error("plot {path}: nothing to plot ({what})")]
+    Empty { path: String, what: String },
+    /// plotters failed to draw (the offline and tuning figures).
+    #[error("plot: {0}")]
+    Render(String),
+    #[error("plot {path}: {source}")]
+    Write {
+        path: String,
+        #[source]
+        source: crate::io::IoError,
+    },
+}
+
+fn draw_err(path: &Path, e: impl std::fmt::Display) -> PlotError {
+    PlotError::Draw {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Colours for successive series (the contour is drawn in black).
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(23, 190, 207),
+];
+
+fn encode_and_write(path: &Path, buf: Vec<u8>, w: u32, h: u32) -> Result<(), PlotError> {
+    let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| draw_err(path, "bad buffer"))?;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|e| draw_err(path, e))?;
+    write_atomic(path, &png).map_err(|source| PlotError::Write {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Draw `contour` and each labelled trajectory (sensor positions, mm) on one square plot
+/// with equal axes, and write it as a PNG at `path`. An empty trajectory is skipped.
+pub fn plot_trajectories(
+    contour: &dyn Contour,
+    runs: &[(&str, &[Point2<f64>])],
+    path: &Path,
+) -> Result<(), PlotError> {
+    plot_trajectories_titled(contour, runs, path, contour.name())
+}
+
+/// [`plot_trajectories`] with a caption.
+pub fn plot_trajectories_titled(
+    contour: &dyn Contour,
+    runs: &[(&str, &[Point2<f64>])],
+    path: &Path,
+    title: &str,
+) -> Result<(), PlotError> {
+    let outline = contour.polyline(720);
+    let all = outline
+        .iter()
+        .chain(runs.iter().flat_map(|(_, t)| t.iter()))
+        .filter(|p| p.x.is_finite() && p.y.is_finite());
+    let (mut lo, mut hi) = (
+        Point2::new(f64::MAX, f64::MAX),
+        Point2::new(f64::MIN, f64::MIN),
+    );
+    for p in all {
+        lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+        hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
+    }
+    if lo.x > hi.x {
+        return Err(PlotError::Empty {
+            path: path.display().to_string(),
+            what: "no finite points".into(),
+        });
+    }
+    // Equal axes: a square window around the centre, 5 % margin.
+    let c = Point2::new((lo.x + hi.x) / 2.0, (lo.y + hi.y) / 2.0);
+    let half = ((hi.x - lo.x).max(hi.y - lo.y) / 2.0 * 1.05).max(1.0);
+    let (w, h) = (800u32, 860u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+        let build = |hx: f64, hy: f64| {
+            ChartBuilder::on(&root)
+                .caption(title, ("sans-serif", 24))
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(50)
+                .build_cartesian_2d(c.x - hx..c.x + hx, c.y - hy..c.y + hy)
+        };
+        // Equal scales: measure the plotting area once, then widen the longer side's range.
+        let (pw, ph) = build(half, half)
+            .map_err(|e| draw_err(path, e))?
+            .plotting_area()
+            .dim_in_pixel();
+        let (pw, ph) = (pw.max(1) as f64, ph.max(1) as f64);
+        let (hx, hy) = if pw >= ph {
+            (half * pw / ph, half)
+        } else {
+            (half, half * ph / pw)
+        };
+        root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+        let mut chart = build(hx, hy).map_err(|e| draw_err(path, e))?;
+        chart
+            .configure_mesh()
+            .x_desc("x (mm)")
+            .y_desc("y (mm)")
+            .disable_mesh()
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+        let mut closed: Vec<(f64, f64)> = outline.iter().map(|p| (p.x, p.y)).collect();
+        if let Some(&first) = closed.first() {
+            closed.push(first);
+        }
+        chart
+            .draw_series(LineSeries::new(closed, BLACK.stroke_width(2)))
+            .map_err(|e| draw_err(path, e))?
+            .label("contour")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+        for (i, (label, traj)) in runs.iter().enumerate() {
+            if traj.is_empty() {
+                continue;
+            }
+            let colour = PALETTE[i % PALETTE.len()];
+            let pts: Vec<(f64, f64)> = traj
+                .iter()
+                .filter(|p| p.x.is_finite() && p.y.is_finite())
+                .map(|p| (p.x, p.y))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(pts, colour.stroke_width(1)))
+                .map_err(|e| draw_err(path, e))?
+                .label(*label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+        root.present().map_err(|e| draw_err(path, e))?;
+    }
+    encode_and_write(path, buf, w, h)
+}
+
+/// One bar of a summary plot: a group label (e.g. `disk / kalman`), the mean of a metric
+/// over the runs in the group, and its min and max.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SummaryBar {
+    pub label: String,
+    pub mean: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+/// Two bar panels side by side (e.g. S100 and mean contour distance per group), with
+/// min–max whiskers, written as a PNG at `path`.
+pub fn plot_summary(
+    panels: &[(&str, &[SummaryBar])],
+    path: &Path,
+    title: &str,
+) -> Result<(), PlotError> {
+    if panels.iter().all(|(_, b)| b.is_empty()) {
+        return Err(PlotError::Empty {
+            path: path.display().to_string(),
+            what: "no finished runs with metrics".into(),
+        });
+    }
+    let n = panels.len().max(1) as u32;
+    let (w, h) = (520 * n, 520u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+        let root = root
+            .titled(title, ("sans-serif", 22))
+            .map_err(|e| draw_err(path, e))?;
+        let areas = root.split_evenly((1, n as usize));
+        for (area, (name, bars)) in areas.iter().zip(panels) {
+            if bars.is_empty() {
+                continue;
+            }
+            let top = bars
+                .iter()
+                .map(|b| b.max.max(b.mean))
+                .filter(|v| v.is_finite())
+                .fold(0.0f64, f64::max);
+            let top = if top > 0.0 { top * 1.1 } else { 1.0 };
+            let labels: Vec<String> = bars.iter().map(|b| b.label.clone()).collect();
+            let mut chart = ChartBuilder::on(area)
+                .caption(*name, ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(55)
+                .build_cartesian_2d((0..bars.len() - 1).into_segmented(), 0.0..top)
+                .map_err(|e| draw_err(path, e))?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .x_labels(bars.len())
+                .x_label_formatter(&|v| match v {
+                    SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
+                    _ => String::new(),
+                })
+                .draw()
+                .map_err(|e| draw_err(path, e))?;
+            for (i, b) in bars.iter().enumerate() {
+                let colour = PALETTE[i % PALETTE.len()];
+                if b.mean.is_finite() {
+                    let mut r = Rectangle::new(
+                        [
+                            (SegmentValue::Exact(i), 0.0),
+                            (SegmentValue::Exact(i + 1), b.mean),
+                        ],
+                        colour.filled(),
+                    );
+                    r.set_margin(0, 0, 8, 8);
+                    chart
+                        .draw_series(std::iter::once(r))
+                        .map_err(|e| draw_err(path, e))?;
+                }
+                if b.min.is_finite() && b.max.is_finite() {
+                    chart
+                        .draw_series(std::iter::once(PathElement::new(
+                            vec![
+                                (SegmentValue::CenterOf(i), b.min),
+                                (SegmentValue::CenterOf(i), b.max),
+                            ],
+                            BLACK.stroke_width(2),
+                        )))
+                        .map_err(|e| draw_err(path, e))?;
+                }
+            }
+        }
+        root.present().map_err(|e| draw_err(path, e))?;
+    }
+    encode_and_write(path, buf, w, h)
+}
+
+// ---------------------------------------------------------------------------------------
+// Offline evaluation (paper Fig. 4), drawn straight to the file.
+
+/// A plotters error as the offline and tuning plots report it.
+fn e<E: std::fmt::Display>(e: E) -> PlotError {
+    PlotError::Render(e.to_string())
+}
+
+/// Test predictions ordered by true value, ±2σ bars, the Kalman-filtered sequence and the
+/// ground truth (paper Fig. 4).
+pub(crate) fn plot_ordered(o: &Ordered, label: &str, path: &Path) -> Result<(), PlotError> {
+    let root = BitMapBackend::new(path, (900, 450)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let n = o.truth.len();
+    let lo = o
+        .pred
+        .iter()
+        .zip(&o.var)
+        .map(|(p, v)| p - 2.0 * v.sqrt())
+        .chain(o.truth.iter().copied())
+        .fold(f64::INFINITY, f64::min);
+    let hi = o
+        .pred
+        .iter()
+        .zip(&o.var)
+        .map(|(p, v)| p + 2.0 * v.sqrt())
+        .chain(o.truth.iter().copied())
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (-1.0, 1.0)
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("test predictions ordered by true {label}"),
+            ("sans-serif", 20),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0f64..n.max(1) as f64, lo..hi)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("sample (ordered)")
+        .y_desc(label)
+        .draw()
+        .map_err(e)?;
+    chart
+        .draw_series((0..n).map(|i| {
+            let s = 2.0 * o.var[i].sqrt();
+            PathElement::new(
+                vec![(i as f64, o.pred[i] - s), (i as f64, o.pred[i] + s)],
+                BLUE.mix(0.15),
+            )
+        }))
+        .map_err(e)?
+        .label("±2σ")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], BLUE.mix(0.3)));
+    chart
+        .draw_series((0..n).map(|i| Circle::new((i as f64, o.pred[i]), 2, BLUE.filled())))
+        .map_err(e)?
+        .label("prediction")
+        .legend(|(x, y)| Circle::new((x + 7, y), 3, BLUE.filled()));
+    chart
+        .draw_series(LineSeries::new(
+            (0..n).map(|i| (i as f64, o.filt[i])),
+            RED.stroke_width(2),
+        ))
+        .map_err(e)?
+        .label("Kalman filtered")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], RED));
+    chart
+        .draw_series(LineSeries::new(
+            (0..n).map(|i| (i as f64, o.truth[i])),
+            BLACK.stroke_width(2),
+        ))
+        .map_err(e)?
+        .label("ground truth")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], BLACK));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// Predicted σ and the absolute error against the true value, for x and yaw.
+pub(crate) fn plot_sigma(ox: &Ordered, oy: &Ordered, path: &Path) -> Result<(), PlotError> {
+    let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let (l, r) = root.split_horizontally(500);
+    for (area, o, label) in [(&l, ox, "x (mm)"), (&r, oy, "yaw (deg)")] {
+        let xs = (
+            o.truth.first().copied().unwrap_or(-1.0),
+            o.truth.last().copied().unwrap_or(1.0),
+        );
+        let xs = if xs.1 > xs.0 {
+            xs
+        } else {
+            (xs.0 - 1.0, xs.0 + 1.0)
+        };
+        let smax = o.var.iter().map(|v| v.sqrt()).fold(0.0, f64::max).max(1e-6);
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("σ vs true {label}"), ("sans-serif", 20))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(55)
+            .build_cartesian_2d(xs.0..xs.1, 0.0..1.05 * smax)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc(label)
+            .y_desc("σ")
+            .draw()
+            .map_err(e)?;
+        chart
+            .draw_series(
+                o.truth
+                    .iter()
+                    .zip(&o.var)
+                    .map(|(t, v)| Circle::new((*t, v.sqrt()), 2, BLUE.filled())),
+            )
+            .map_err(e)?;
+        let err: Vec<(f64, f64)> = o
+            .truth
+            .iter()
+            .zip(&o.pred)
+            .map(|(t, p)| (*t, (t - p).abs()))
+            .collect();
+        chart
+            .draw_series(
+                err.iter()
+                    .map(|&(t, a)| Circle::new((t, a.min(1.05 * smax)), 1, RED.mix(0.5).filled())),
+            )
+            .map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// p_MC tuning (paper Fig. 6), drawn straight to the file.
+
+/// NLL and MAE against p_MC, the chosen p marked (paper Fig. 6).
+pub(crate) fn plot_tuning(rows: &[TuneRow], best_p: f64, path: &Path) -> Result<(), PlotError> {
+    let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let (l, r) = root.split_horizontally(500);
+    let pmax = rows.iter().map(|r| r.p).fold(0.0, f64::max).max(1e-3);
+    let series: [(&str, Vec<(f64, f64)>); 1] = [(
+        "NLL (nats / sample)",
+        rows.iter().map(|r| (r.p, r.nll)).collect(),
+    )];
+    draw_panel(&l, "NLL vs p_MC", &series, pmax, Some(best_p))?;
+    let mae: [(&str, Vec<(f64, f64)>); 2] = [
+        (
+            "MAE x (mm)",
+            rows.iter().map(|r| (r.p, r.mae_x_mm)).collect(),
+        ),
+        (
+            "MAE yaw / 10 (deg)",
+            rows.iter().map(|r| (r.p, r.mae_yaw_deg / 10.0)).collect(),
+        ),
+    ];
+    draw_panel(&r, "MAE vs p_MC", &mae, pmax, Some(best_p))?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    series: &[(&str, Vec<(f64, f64)>)],
+    xmax: f64,
+    mark: Option<f64>,
+) -> Result<(), PlotError>
+where
+    DB::ErrorType: 'static,
+{
+    let ys = series
+        .iter()
+        .flat_map(|s| s.1.iter().map(|p| p.1))
+        .filter(|v| v.is_finite());
+    let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    let (lo, hi) = if lo.is_finite() {
+        (lo, hi.max(lo + 1e-6))
+    } else {
+        (0.0, 1.0)
+    };
+    // Keep the interesting part visible: NLL at p → 0 is orders of magnitude higher.
+    let hi = hi.min(lo + 4.0 * lo.abs() + 5.0);
+    let pad = 0.05 * (hi - lo);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.0..xmax, (lo - pad)..(hi + pad))
+        .map_err(e)?;
+    chart.configure_mesh().x_desc("p_MC").draw().map_err(e)?;
+    let colours = [BLUE, RED, GREEN];
+    for (k, (name, pts)) in series.iter().enumerate() {
+        let c = colours[k % 3];
+        chart
+            .draw_series(LineSeries::new(
+                // Points above the axis are left out (plotters would pin them to its top).
+                pts.iter().copied().filter(|p| p.1 <= hi + pad),
+                c.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], c));
+    }
+    if let Some(p) = mark {
+        chart
+            .draw_series(LineSeries::new(
+                vec![(p, lo - pad), (p, hi + pad)],
+                BLACK.mix(0.4),
+            ))
+            .map_err(e)?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shapes::Disk;
+
+    #[test]
+    fn writes_a_trajectory_png() -> Result<(), Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
+        let disk = Disk::default();
+        let a: Vec<Point2<f64>> = disk.polyline(100).iter().map(|p| p * 1.02).collect();
+        let b: Vec<Point2<f64>> = disk.polyline(50);
+        let path = dir.path().join("t.png");
+        plot_trajectories(&disk, &[("raw", &a), ("kalman", &b), ("empty", &[])], &path)?;
+        let img = image::open(&path)?.to_rgb8();
+        assert_eq!(img.dimensions(), (800, 860));
+        // Something other than white was drawn.
+        assert!(img.pixels().any(|p| p.0 != [255, 255, 255]));
+        Ok(())
+    }
+
+    #[test]
+    fn writes_a_summary_png_and_refuses_nothing() -> Result<(), Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
+        let bars = vec![
+            SummaryBar {
+                label: "disk/none".into(),
+                mean: 90.0,
+                min: 88.0,
+                max: 92.0,
+            },
+            SummaryBar {
+                label: "disk/kalman".into(),
+                mean: 96.0,
+                min: 95.0,
+                max: 97.0,
+            },
+        ];
+        let path = dir.path().join("s.png");
+        plot_summary(&[("S100 (%)", &bars), ("distance (mm)", &bars)], &path, "x")?;
+        assert!(image::open(&path)?.width() == 1040);
+        plot_summary(&[("one bar", &bars[..1])], &dir.path().join("one.png"), "x")?;
+        let e = plot_summary(&[("S100", &[])], &dir.path().join("e.png"), "x");
+        assert!(matches!(e, Err(PlotError::Empty { .. })));
+        Ok(())
+    }
+}
