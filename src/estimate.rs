@@ -75,11 +75,18 @@ impl TruthCell {
 
 /// True edge pose + N(0, σ²) noise per parameter, seeded; reports σ² as the variance.
 /// Returns `None` while the backend has published no truth.
+///
+/// The noise is i.i.d. from step to step by default; [`Self::with_correlation`] makes it a
+/// stationary AR(1) process, `e_k = ρ·e_{k−1} + sqrt(1 − ρ²)·σ·z_k`, with the same marginal
+/// σ and lag-1 autocorrelation ρ — errors that persist along a slide, as a real sensor's do.
 #[derive(Debug)]
 pub struct OracleEstimator {
     truth: TruthCell,
     sd_x_mm: f64,
     sd_yaw_deg: f64,
+    correlation: f64,
+    /// The last step's errors in units of σ (`None` before the first estimate).
+    last: Option<(f64, f64)>,
     rng: ChaCha8Rng,
 }
 
@@ -103,8 +110,22 @@ impl OracleEstimator {
             truth,
             sd_x_mm,
             sd_yaw_deg,
+            correlation: 0.0,
+            last: None,
             rng: ChaCha8Rng::seed_from_u64(seed),
         })
+    }
+
+    /// The same oracle with AR(1) noise of lag-1 autocorrelation `rho` per step, in [0, 1)
+    /// (0 is the i.i.d. noise).
+    pub fn with_correlation(mut self, rho: f64) -> Result<Self, EstimateError> {
+        if !(rho.is_finite() && (0.0..1.0).contains(&rho)) {
+            return Err(EstimateError(format!(
+                "oracle correlation must be in [0, 1), got {rho}"
+            )));
+        }
+        self.correlation = rho;
+        Ok(self)
     }
 }
 
@@ -113,8 +134,16 @@ impl PoseEstimator for OracleEstimator {
         let Some(t) = self.truth.get() else {
             return Ok(None);
         };
-        let nx: f64 = StandardNormal.sample(&mut self.rng);
-        let ny: f64 = StandardNormal.sample(&mut self.rng);
+        let zx: f64 = StandardNormal.sample(&mut self.rng);
+        let zy: f64 = StandardNormal.sample(&mut self.rng);
+        let (nx, ny) = match self.last {
+            Some((ex, ey)) => {
+                let (rho, keep) = (self.correlation, (1.0 - self.correlation.powi(2)).sqrt());
+                (rho * ex + keep * zx, rho * ey + keep * zy)
+            }
+            None => (zx, zy),
+        };
+        self.last = Some((nx, ny));
         Ok(Some(Measurement {
             x_mm: t.x_mm + self.sd_x_mm * nx,
             yaw_deg: t.yaw_deg + self.sd_yaw_deg * ny,
@@ -127,6 +156,42 @@ impl PoseEstimator for OracleEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AR(1) option keeps the marginal σ and has the asked lag-1 autocorrelation;
+    /// correlation 0 is the i.i.d. noise, draw for draw.
+    #[test]
+    fn correlated_oracle_noise_is_ar1_with_the_stated_sigma() -> Result<(), EstimateError> {
+        let truth = TruthCell::default();
+        truth.set(Some(EdgePose::new(0.0, 0.0)));
+        let img = GrayImage::new(4, 4);
+        let series = |o: &mut OracleEstimator| -> Result<Vec<f64>, EstimateError> {
+            (0..20_000)
+                .map(|_| Ok(o.estimate(&img)?.map_or(f64::NAN, |m| m.x_mm)))
+                .collect()
+        };
+        let mut ar = OracleEstimator::new(truth.clone(), 0.4, 3.0, 5)?.with_correlation(0.8)?;
+        let v = series(&mut ar)?;
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let var = v.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n;
+        let lag1 = v
+            .windows(2)
+            .map(|w| (w[0] - mean) * (w[1] - mean))
+            .sum::<f64>()
+            / (n * var);
+        assert!((var.sqrt() - 0.4).abs() < 0.03, "σ {}", var.sqrt());
+        assert!((lag1 - 0.8).abs() < 0.02, "lag-1 {lag1}");
+        let iid = series(&mut OracleEstimator::new(truth.clone(), 0.4, 3.0, 5)?)?;
+        let zero =
+            series(&mut OracleEstimator::new(truth.clone(), 0.4, 3.0, 5)?.with_correlation(0.0)?)?;
+        assert_eq!(iid, zero);
+        for bad in [1.0, -0.1, f64::NAN] {
+            assert!(OracleEstimator::new(truth.clone(), 0.4, 3.0, 5)?
+                .with_correlation(bad)
+                .is_err());
+        }
+        Ok(())
+    }
 
     #[test]
     fn oracle_noise_has_the_stated_variance() -> Result<(), EstimateError> {

@@ -404,3 +404,71 @@ fn the_shipped_configs_expand() -> Result<(), Box<dyn std::error::Error>> {
     assert_eq!(quick.runs.len(), 12);
     Ok(())
 }
+
+/// `servo --open-loop --x --yaw` slides along the true contour at that edge pose (every
+/// recorded true pose is it), records the estimates, and writes the resolved flags into
+/// config.toml; the oracle's AR(1) option makes its errors persist from step to step.
+#[test]
+fn open_loop_servo_holds_the_edge_pose_and_records_the_estimates() -> R {
+    let tmp = tempfile::tempdir()?;
+    let job = tmp.path().join("job.toml");
+    std::fs::write(
+        &job,
+        "shape = \"disk\"\nestimator = \"oracle\"\n[oracle]\ncorrelation = 0.9\n[sim]\nimage_noise = false\n",
+    )?;
+    let out = tmp.path().join("slide");
+    ok(&bench(&[
+        "servo",
+        "--config",
+        s(&job),
+        "--filter",
+        "none",
+        "--open-loop",
+        "--x",
+        "1",
+        "--yaw",
+        "-10",
+        "--out",
+        s(&out),
+    ]));
+    let config = std::fs::read_to_string(out.join("config.toml"))?;
+    assert!(config.contains("open_loop = true"), "{config}");
+    let mut rdr = csv::Reader::from_path(out.join("trajectory.csv"))?;
+    let h = rdr.headers()?.clone();
+    let col = |n: &str| h.iter().position(|c| c == n).ok_or(format!("no {n}"));
+    let (tx, ty, rx) = (col("true_x_mm")?, col("true_yaw_deg")?, col("raw_x_mm")?);
+    let mut errors = Vec::new();
+    for row in rdr.records() {
+        let row = row?;
+        let v = |i: usize| -> Result<f64, Box<dyn std::error::Error>> { Ok(row[i].parse()?) };
+        assert!(
+            (v(tx)? - 1.0).abs() < 1e-6 && (v(ty)? + 10.0).abs() < 1e-6,
+            "{row:?}"
+        );
+        errors.push(v(rx)? - v(tx)?);
+    }
+    assert!(errors.len() > 300, "{} steps", errors.len());
+    let n = errors.len() as f64;
+    let m = errors.iter().sum::<f64>() / n;
+    let var: f64 = errors.iter().map(|e| (e - m).powi(2)).sum();
+    let lag1: f64 = errors
+        .windows(2)
+        .map(|w| (w[0] - m) * (w[1] - m))
+        .sum::<f64>()
+        / var;
+    assert!(lag1 > 0.8, "lag-1 autocorrelation {lag1}");
+    // A correlation of 1 would never mix: refused with the field named.
+    std::fs::write(
+        &job,
+        "shape = \"disk\"\nestimator = \"oracle\"\n[oracle]\ncorrelation = 1.0\n",
+    )?;
+    let bad = bench(&[
+        "servo",
+        "--config",
+        s(&job),
+        "--out",
+        s(&tmp.path().join("x")),
+    ]);
+    assert_one_line_error(&bad, "oracle.correlation");
+    Ok(())
+}

@@ -31,10 +31,16 @@ stem_stride = 4
 hidden = 64
 "#;
 
+/// Narrower pose ranges than the default (±5 mm, ±45°) so that the tiny net learns enough
+/// from 500 images in 4 epochs to stay on the disk; a servo lap stays within them.
+const NARROW_RANGES: &str = "[dataset]\nx_range_mm = [-3.0, 3.0]\nyaw_range_deg = [-20.0, 20.0]\n";
+
 #[test]
 fn tiny_net_laps_the_disk_and_writes_every_file() -> R {
     let tmp = tempfile::tempdir()?;
     let data = tmp.path().join("data");
+    let sim_cfg = tmp.path().join("sim.toml");
+    std::fs::write(&sim_cfg, NARROW_RANGES)?;
     ok(
         "generate",
         &bench(&[
@@ -43,6 +49,8 @@ fn tiny_net_laps_the_disk_and_writes_every_file() -> R {
             "500",
             "--seed",
             "3",
+            "--config",
+            s(&sim_cfg),
             "--out",
             s(&data),
         ]),

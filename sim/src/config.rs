@@ -224,11 +224,11 @@ pub struct NoiseConfig {
     /// Standard deviation of a marker's fixed relative size variation. Default 0.05.
     pub marker_radius_sd: f64,
     /// Standard deviation of the camera noise before the threshold, expressed as a shift of
-    /// a marker's boundary, px. Default 0.1.
+    /// a marker's boundary, px. Default 0.04.
     pub camera_noise_px: f64,
     /// Probability that a pixel inside the mask is flipped (per frame). Default 0.0002.
     pub pixel_flip_probability: f64,
-    /// Amplitude of the slow drift of the whole pattern, mm (0 = none). Default 0.1.
+    /// Amplitude of the slow drift of the whole pattern, mm (0 = none). Default 0.15.
     pub drift_mm: f64,
     /// Period of the slow drift, frames. Default 400 (200 mm of sliding at 0.5 mm steps).
     pub drift_period_frames: f64,
@@ -240,9 +240,9 @@ impl Default for NoiseConfig {
             sensor_seed: 0,
             marker_position_sd_mm: 0.08,
             marker_radius_sd: 0.05,
-            camera_noise_px: 0.1,
+            camera_noise_px: 0.04,
             pixel_flip_probability: 0.0002,
-            drift_mm: 0.1,
+            drift_mm: 0.15,
             drift_period_frames: 400.0,
         }
     }
@@ -433,7 +433,7 @@ pub struct DatasetConfig {
     pub shear_yaw_range_deg: [f64; 2],
     /// Press depth of each sample, mm (unlabelled: recorded in `targets.csv`, not a training
     /// target), as a lab rig's tap depth varies around the nominal 3 mm. Each end must lie
-    /// in (0, dome radius). Default [2.5, 3.5].
+    /// in (0, dome radius). Default [1.5, 4.5].
     pub depth_range_mm: [f64; 2],
     /// Render dataset images with the per-frame camera noise of `[sensor.noise]` (the
     /// per-sensor variation is always there). Default true.
@@ -450,7 +450,7 @@ impl Default for DatasetConfig {
             shear_x_range_mm: [-5.0, 5.0],
             shear_y_range_mm: [-5.0, 5.0],
             shear_yaw_range_deg: [-5.0, 5.0],
-            depth_range_mm: [2.5, 3.5],
+            depth_range_mm: [1.5, 4.5],
             noise: true,
             augment: AugmentConfig::default(),
         }

@@ -62,6 +62,10 @@ pub struct OracleConfig {
     pub sd_x_mm: f64,
     /// Standard deviation of the yaw error, deg. Default 3 (paper band 2–5).
     pub sd_yaw_deg: f64,
+    /// Lag-1 autocorrelation of the errors from one step to the next, in [0, 1): 0 (the
+    /// default) draws them i.i.d.; above 0 they follow a stationary AR(1) process with the
+    /// same σ, as a real sensor's errors persist along a slide.
+    pub correlation: f64,
 }
 
 impl Default for OracleConfig {
@@ -69,6 +73,7 @@ impl Default for OracleConfig {
         Self {
             sd_x_mm: 0.3,
             sd_yaw_deg: 3.0,
+            correlation: 0.0,
         }
     }
 }
@@ -196,8 +201,9 @@ impl JobConfig {
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
-    /// A job from an optional TOML file (`(text, origin)`; no lists) with top-level keys
-    /// replaced by `overrides` (command-line flags), checked like a file.
+    /// A job from an optional TOML file (`(text, origin)`; no lists) with keys replaced by
+    /// `overrides` (command-line flags; `table.key` reaches into a table), checked like a
+    /// file.
     pub fn from_toml_with_overrides(
         file: Option<(&str, &str)>,
         overrides: Vec<(&str, toml::Value)>,
@@ -210,7 +216,26 @@ impl JobConfig {
             None => (toml::Table::new(), "command line".to_string()),
         };
         for (k, v) in overrides {
-            table.insert(k.to_string(), v);
+            let mut at = &mut table;
+            let mut parts = k.split('.').peekable();
+            while let Some(part) = parts.next() {
+                if parts.peek().is_none() {
+                    at.insert(part.to_string(), v);
+                    break;
+                }
+                let entry = at
+                    .entry(part.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                at = match entry {
+                    toml::Value::Table(t) => t,
+                    other => {
+                        return Err(ExperimentError::Invalid {
+                            field: part.to_string(),
+                            message: format!("must be a table, got {}", other.type_str()),
+                        })
+                    }
+                };
+            }
         }
         let mut axes = Vec::new();
         super::plan::collect_axes("", &table, &mut axes)?;
@@ -268,6 +293,13 @@ impl JobConfig {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(f, format!("must be finite and >= 0, got {v}")));
             }
+        }
+        let rho = self.oracle.correlation;
+        if !(rho.is_finite() && (0.0..1.0).contains(&rho)) {
+            return Err(bad(
+                "oracle.correlation",
+                format!("must be in [0, 1), got {rho}"),
+            ));
         }
         for (f, v) in [
             ("limiter.max_step_mm", self.limiter.max_step_mm),

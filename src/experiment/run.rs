@@ -280,6 +280,7 @@ pub(crate) fn run_servo_job(
                     job.oracle.sd_yaw_deg,
                     derive_seed(job.seed, 3),
                 )
+                .and_then(|o| o.with_correlation(job.oracle.correlation))
                 .map_err(ExperimentError::Oracle)?,
             )
         }
@@ -367,6 +368,18 @@ pub struct ServoOptions {
     /// Hardware config file for backend abb (default: built-in values).
     #[arg(long, value_name = "FILE")]
     pub hardware_config: Option<PathBuf>,
+    /// Open loop: slide along the true contour holding the start edge pose (`--x`, `--yaw`)
+    /// and apply no correction; the estimates are recorded as usual (`servo.open_loop`).
+    #[arg(long)]
+    pub open_loop: bool,
+    /// Start edge pose: distance from the edge along the outward normal, mm (default 0;
+    /// `servo.start_x_mm`). With `--open-loop`, held along the whole slide.
+    #[arg(long, value_name = "MM", allow_negative_numbers = true)]
+    pub x: Option<f64>,
+    /// Start edge pose: heading relative to the edge normal, degrees (default 0;
+    /// `servo.start_yaw_deg`). With `--open-loop`, held along the whole slide.
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+    pub yaw: Option<f64>,
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -422,6 +435,15 @@ impl ServoOptions {
         }
         if let Some(h) = &self.hardware_config {
             o.push(("hardware_config", text(h.display().to_string())));
+        }
+        if self.open_loop {
+            o.push(("servo.open_loop", toml::Value::Boolean(true)));
+        }
+        if let Some(x) = self.x {
+            o.push(("servo.start_x_mm", toml::Value::Float(x)));
+        }
+        if let Some(y) = self.yaw {
+            o.push(("servo.start_yaw_deg", toml::Value::Float(y)));
         }
         JobConfig::from_toml_with_overrides(
             file.as_ref()

@@ -37,6 +37,23 @@ pub struct ReproduceConfig {
     pub evaluate: StageArgs,
     /// The closed-loop stage.
     pub servo: ServoStage,
+    /// An open-loop slide with the trained model (no correction applied), to measure how the
+    /// estimator's error persists from one step to the next along a slide.
+    #[serde(default)]
+    pub open_loop: Option<OpenLoopStage>,
+}
+
+/// The open-loop slide: one lap of `shape` holding the edge pose (`x_mm`, `yaw_deg`), no
+/// filter, written to `servo/<shape>-open-loop/`.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct OpenLoopStage {
+    /// Shape to slide along.
+    pub shape: String,
+    /// The held distance from the edge along the outward normal, mm.
+    pub x_mm: f64,
+    /// The held heading relative to the edge normal, degrees.
+    pub yaw_deg: f64,
 }
 
 /// The dataset stage.
@@ -108,7 +125,15 @@ impl ReproduceConfig {
                 bail!("{origin}: servo: unknown filter '{f}' (kalman|none)");
             }
         }
+        if let Some(o) = &cfg.open_loop {
+            if !(o.x_mm.is_finite() && o.yaw_deg.is_finite()) {
+                bail!("{origin}: open_loop: x_mm and yaw_deg must be finite");
+            }
+        }
         for v in &cfg.servo.variants {
+            if v.name == "open-loop" {
+                bail!("{origin}: servo.variants: the name 'open-loop' is the open-loop slide's");
+            }
             if v.name.is_empty() || cfg.servo.filters.contains(&v.name) {
                 bail!(
                     "{origin}: servo.variants: name '{}' must be non-empty and differ from the filters",
@@ -196,7 +221,7 @@ mod tests {
         assert_eq!(p.generate.samples, 10_000);
         assert!(q.generate.samples < p.generate.samples);
         let stages = q.stage_options()?;
-        assert_eq!(stages.train.epochs, Some(4));
+        assert_eq!(stages.train.epochs, Some(5));
         assert_eq!(stages.tune.samples, 13);
         Ok(())
     }

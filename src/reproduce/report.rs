@@ -133,6 +133,94 @@ pub struct ServoRun {
     pub metrics: RunMetrics,
 }
 
+/// The run label (folder suffix) of the open-loop slide.
+pub(crate) const OPEN_LOOP_LABEL: &str = "open-loop";
+
+/// The open-loop slide's error statistics, from its `trajectory.csv`.
+#[derive(Debug, Clone, Serialize)]
+pub struct OpenLoopSlide {
+    pub shape: String,
+    pub x_mm: f64,
+    pub yaw_deg: f64,
+    pub steps: usize,
+    /// Lag-1 autocorrelation of the raw error (estimate − truth), per parameter.
+    pub lag1_x: f64,
+    pub lag1_yaw: f64,
+    /// Mean and standard deviation of the raw error along the slide.
+    pub mean_error_x_mm: f64,
+    pub sd_error_x_mm: f64,
+    pub mean_error_yaw_deg: f64,
+    pub sd_error_yaw_deg: f64,
+    pub dir: String,
+}
+
+/// Lag-1 autocorrelation of a series (its mean removed); 0 for a constant or a too-short one.
+pub(crate) fn lag1_autocorrelation(v: &[f64]) -> f64 {
+    let n = v.len();
+    if n < 3 {
+        return 0.0;
+    }
+    let mean = v.iter().sum::<f64>() / n as f64;
+    let var: f64 = v.iter().map(|a| (a - mean).powi(2)).sum();
+    if var <= 0.0 {
+        return 0.0;
+    }
+    v.windows(2)
+        .map(|w| (w[0] - mean) * (w[1] - mean))
+        .sum::<f64>()
+        / var
+}
+
+impl OpenLoopSlide {
+    /// Read the slide's raw errors from `dir/trajectory.csv` (rows without an estimate or a
+    /// truth are skipped).
+    fn read(stage: &super::config::OpenLoopStage, dir: &Path) -> Result<Self> {
+        let path = dir.join("trajectory.csv");
+        let mut rdr =
+            csv::Reader::from_path(&path).with_context(|| format!("reading {}", path.display()))?;
+        let headers = rdr.headers()?.clone();
+        let col = |name: &str| {
+            headers
+                .iter()
+                .position(|h| h == name)
+                .with_context(|| format!("{}: no column {name}", path.display()))
+        };
+        let (rx, tx, ry, ty) = (
+            col("raw_x_mm")?,
+            col("true_x_mm")?,
+            col("raw_yaw_deg")?,
+            col("true_yaw_deg")?,
+        );
+        let (mut ex, mut ey) = (Vec::new(), Vec::new());
+        for row in rdr.records() {
+            let row = row.with_context(|| format!("reading {}", path.display()))?;
+            let num = |i: usize| row.get(i).and_then(|s| s.parse::<f64>().ok());
+            if let (Some(a), Some(b), Some(c), Some(d)) = (num(rx), num(tx), num(ry), num(ty)) {
+                ex.push(a - b);
+                ey.push(shapes::wrap_deg(c - d));
+            }
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let sd = |v: &[f64]| {
+            let m = mean(v);
+            (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt()
+        };
+        Ok(Self {
+            shape: stage.shape.clone(),
+            x_mm: stage.x_mm,
+            yaw_deg: stage.yaw_deg,
+            steps: ex.len(),
+            lag1_x: lag1_autocorrelation(&ex),
+            lag1_yaw: lag1_autocorrelation(&ey),
+            mean_error_x_mm: mean(&ex),
+            sd_error_x_mm: sd(&ex),
+            mean_error_yaw_deg: mean(&ey),
+            sd_error_yaw_deg: sd(&ey),
+            dir: dir.display().to_string(),
+        })
+    }
+}
+
 /// Everything the report shows.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -148,6 +236,8 @@ pub struct Summary {
     pub sigma: SigmaProfile,
     pub latency: Latency,
     pub servo: Vec<ServoRun>,
+    /// The open-loop slide, when the config asks for one.
+    pub open_loop: Option<OpenLoopSlide>,
     pub stage_seconds: Vec<(String, f64)>,
     pub total_seconds: f64,
 }
@@ -187,6 +277,11 @@ impl Summary {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
+        let open_loop = config
+            .open_loop
+            .as_ref()
+            .map(|o| OpenLoopSlide::read(o, &servo_dir.join(run_name(&o.shape, OPEN_LOOP_LABEL))))
+            .transpose()?;
         Ok(Self {
             config: config.clone(),
             samples: config.generate.samples,
@@ -198,6 +293,7 @@ impl Summary {
             sigma,
             latency,
             servo,
+            open_loop,
             stage_seconds,
             total_seconds,
         })
@@ -386,6 +482,36 @@ fn findings(md: &mut String, s: &Summary) {
             );
         }
     }
+    if let Some(o) = &s.open_loop {
+        let _ = writeln!(
+            md,
+            "- Errors along a slide persist from one 0.5 mm step to the next, as a real sensor's do \
+             (lag-1 autocorrelation of the raw error ≥ 0.5 in an open-loop slide, {} at x = {} mm, \
+             yaw = {}°): {} (x {:.2}, yaw {:.2}).",
+            o.shape,
+            o.x_mm,
+            o.yaw_deg,
+            yes(o.lag1_x >= 0.5 && o.lag1_yaw >= 0.5),
+            o.lag1_x,
+            o.lag1_yaw
+        );
+    }
+    let unfinished: Vec<String> = s
+        .servo
+        .iter()
+        .filter(|r| r.metrics.status != controller::ServoStatus::Completed)
+        .map(|r| format!("{} / {}: {}", r.shape, r.filter, r.metrics.status))
+        .collect();
+    let _ = writeln!(
+        md,
+        "- Every lap completes (all shapes, every filter): {}{}.",
+        yes(unfinished.is_empty()),
+        if unfinished.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", unfinished.join("; "))
+        }
+    );
     for r in s.servo.iter().filter(|r| r.shape == "disk") {
         if r.filter == "none" || r.filter == "kalman" {
             continue;
@@ -554,6 +680,31 @@ pub(crate) fn markdown(s: &Summary) -> String {
     for sh in s.shapes() {
         let name = run_name(sh, "trajectories");
         let _ = writeln!(md, "![{sh}]({name}.png)\n");
+    }
+    if let Some(o) = &s.open_loop {
+        let _ = writeln!(
+            md,
+            "### Open-loop slide
+"
+        );
+        let _ = writeln!(
+            md,
+            "One lap of the {} holding x = {} mm, yaw = {}° with no correction ({} steps of 0.5 mm; \
+             [`{}`]({})): the raw error is {:.3} ± {:.3} mm in x and {:.2} ± {:.2}° in yaw (mean ± sd \
+             along the slide), with lag-1 autocorrelation {:.2} (x) and {:.2} (yaw).\n",
+            o.shape,
+            o.x_mm,
+            o.yaw_deg,
+            o.steps,
+            run_name(&o.shape, OPEN_LOOP_LABEL),
+            Path::new("servo").join(run_name(&o.shape, OPEN_LOOP_LABEL)).display(),
+            o.mean_error_x_mm,
+            o.sd_error_x_mm,
+            o.mean_error_yaw_deg,
+            o.sd_error_yaw_deg,
+            o.lag1_x,
+            o.lag1_yaw,
+        );
     }
 
     findings(&mut md, s);

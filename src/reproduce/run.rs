@@ -214,6 +214,29 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         .iter()
         .map(|r| (r.shape.clone(), r.label.clone()))
         .collect();
+    // The open-loop slide runs beside the laps but is reported on its own (its "trajectory"
+    // holds the edge pose by construction, so its lap metrics mean nothing).
+    if let Some(o) = &cfg.open_loop {
+        let mut job = base_job.clone();
+        job.insert("shape".into(), toml::Value::String(o.shape.clone()));
+        let mut servo = match job.remove("servo") {
+            Some(toml::Value::Table(t)) => t,
+            _ => toml::Table::new(),
+        };
+        servo.insert("open_loop".into(), toml::Value::Boolean(true));
+        servo.insert("start_x_mm".into(), toml::Value::Float(o.x_mm));
+        servo.insert("start_yaw_deg".into(), toml::Value::Float(o.yaw_deg));
+        job.insert("servo".into(), toml::Value::Table(servo));
+        let label = report::OPEN_LOOP_LABEL.to_string();
+        let path = work.join(format!("servo-{}.toml", report::run_name(&o.shape, &label)));
+        write_atomic(&path, toml::to_string_pretty(&job)?.as_bytes())?;
+        runs.push(ServoRun {
+            shape: o.shape.clone(),
+            label,
+            filter: filter_of("none"),
+            job: Some(path),
+        });
+    }
     stages.run("servo", || {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(2)

@@ -176,5 +176,6 @@ fn simulated_image() -> Result<image::GrayImage> {
         shapes::EdgePose::new(0.0, 0.0),
         shapes::Pose2::new(0.0, 0.0, 0.0),
         None,
+        None,
     )
 }

@@ -68,6 +68,7 @@ pub fn run(args: Args) -> Result<()> {
                 EdgePose::new(x, yaw),
                 Pose2::new(0.0, 0.0, 0.0),
                 None,
+                None,
             )?;
             let (ox, oy) = (GAP + c as u32 * (tile + GAP), GAP + r as u32 * (tile + GAP));
             for (u, v, p) in img.enumerate_pixels() {

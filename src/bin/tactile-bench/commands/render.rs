@@ -1,6 +1,7 @@
 //! `tactile-bench render --x MM --yaw DEG [--shear-x MM --shear-y MM --shear-yaw DEG]
-//! [--s MM] [--shape …] [--config FILE] [--noise-seed N] --out FILE.png`: one tactile image,
-//! taken the way a dataset sample is (press at the sheared pose, slide to the labelled pose).
+//! [--depth MM] [--s MM] [--shape …] [--config FILE] [--noise-seed N] --out FILE.png`: one
+//! tactile image, taken the way a dataset sample is (press at the sheared pose, slide to the
+//! labelled pose).
 
 use anyhow::{Context, Result};
 use shapes::{EdgePose, Pose2};
@@ -26,6 +27,9 @@ pub struct Args {
     /// Shear perturbation of yaw, degrees.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub shear_yaw: f64,
+    /// Press depth, mm (default: the config's nominal `sensor.contact.depth_mm`).
+    #[arg(long)]
+    pub depth: Option<f64>,
     /// Arc length of the contour point, mm.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub s: f64,
@@ -49,12 +53,16 @@ pub fn take_image(
     s_mm: f64,
     edge: EdgePose,
     shear: Pose2,
+    depth_mm: Option<f64>,
     noise_seed: Option<u64>,
 ) -> Result<sim::GrayImage> {
     let b = sensor.object().point_at(s_mm);
     let target = Pose2::from_edge(&b, edge);
     sensor.try_place(target.compose(&shear))?;
-    sensor.press()?;
+    match depth_mm {
+        Some(d) => sensor.press_to(d)?,
+        None => sensor.press()?,
+    };
     let report = sensor.slide_to(target)?;
     if report.hit_cap {
         eprintln!("warning: the settle stopped at the step cap (settle.max_steps)");
@@ -91,6 +99,7 @@ pub fn run(args: Args) -> Result<()> {
         args.s,
         EdgePose::new(args.x, args.yaw),
         Pose2::new(args.shear_x, args.shear_y, args.shear_yaw),
+        args.depth,
         args.noise_seed,
     )?;
     let png = sim::encode_png(&img).context("encoding PNG")?;
