@@ -64,8 +64,8 @@ pub struct ContactConfig {
     pub push_n: f64,
     /// Half-width of the window over which the membrane's slopes are averaged, for the push
     /// and the pins' tilt (anti-aliasing against the 2.8 mm lattice, and the membrane's own
-    /// stiffness at the rim of the contact; 0 = the slope at the pin), mm. Default 1.4 (half
-    /// the pin spacing).
+    /// stiffness at the rim of the contact; 0 = the slope at the pin), mm. Default 0.7 (a
+    /// quarter of the pin spacing).
     pub slope_window_mm: f64,
     /// Pressing many steps: the depth is reached in this many equal increments, each
     /// settled, so that pins join the contact in order, as a real tap does. Default 2.
@@ -78,7 +78,7 @@ impl Default for ContactConfig {
             depth_mm: 3.0,
             bending_length_mm: 3.0,
             push_n: 0.45,
-            slope_window_mm: 1.4,
+            slope_window_mm: 0.7,
             press_increments: 2,
         }
     }
@@ -224,7 +224,7 @@ pub struct NoiseConfig {
     /// Standard deviation of a marker's fixed relative size variation. Default 0.05.
     pub marker_radius_sd: f64,
     /// Standard deviation of the camera noise before the threshold, expressed as a shift of
-    /// a marker's boundary, px. Default 0.04.
+    /// a marker's boundary, px. Default 0.03.
     pub camera_noise_px: f64,
     /// Probability that a pixel inside the mask is flipped (per frame). Default 0.0002.
     pub pixel_flip_probability: f64,
@@ -240,7 +240,7 @@ impl Default for NoiseConfig {
             sensor_seed: 0,
             marker_position_sd_mm: 0.08,
             marker_radius_sd: 0.05,
-            camera_noise_px: 0.04,
+            camera_noise_px: 0.03,
             pixel_flip_probability: 0.0002,
             drift_mm: 0.15,
             drift_period_frames: 400.0,
