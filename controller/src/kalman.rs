@@ -73,11 +73,15 @@ impl KalmanFilter1d {
 }
 
 /// Two independent [`KalmanFilter1d`]s, one for the edge distance `x` (mm) and one for the
-/// edge yaw (deg), fed by the estimator's means and variances.
+/// edge yaw (deg), fed by the estimator's means and variances — or, in the
+/// `kalman-constant-r` variant ([`PoseFilter::with_constant_r`]), by the means and one fixed
+/// R per parameter, the closed-loop test of whether the per-step R_k is worth having.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PoseFilter {
     x: KalmanFilter1d,
     yaw: KalmanFilter1d,
+    /// (R_x mm², R_yaw deg²) used instead of the measurement's variances.
+    constant_r: Option<(f64, f64)>,
 }
 
 impl PoseFilter {
@@ -90,7 +94,22 @@ impl PoseFilter {
         Self {
             x: KalmanFilter1d::new(q_x_mm2),
             yaw: KalmanFilter1d::new(q_yaw_deg2),
+            constant_r: None,
         }
+    }
+
+    /// The same filter with R fixed at `r_x_mm2` and `r_yaw_deg2` whatever variance the
+    /// estimator reports (a measurement is still skipped when its mean is not finite).
+    pub fn with_constant_r(self, r_x_mm2: f64, r_yaw_deg2: f64) -> Self {
+        Self {
+            constant_r: Some((r_x_mm2, r_yaw_deg2)),
+            ..self
+        }
+    }
+
+    /// The fixed (R_x, R_yaw), if this is the constant-R variant.
+    pub fn constant_r(&self) -> Option<(f64, f64)> {
+        self.constant_r
     }
 
     /// Forget both states.
@@ -110,7 +129,10 @@ impl PoseFilter {
     /// and variances once both parameters are initialised.
     pub fn step(&mut self, m: Option<Measurement>) -> Option<Measurement> {
         let (zx, rx, zy, ry) = match m {
-            Some(m) => (Some(m.x_mm), m.var_x_mm2, Some(m.yaw_deg), m.var_yaw_deg2),
+            Some(m) => match self.constant_r {
+                Some((rx, ry)) => (Some(m.x_mm), rx, Some(m.yaw_deg), ry),
+                None => (Some(m.x_mm), m.var_x_mm2, Some(m.yaw_deg), m.var_yaw_deg2),
+            },
             None => (None, f64::NAN, None, f64::NAN),
         };
         let x = self.x.step(zx, rx);
@@ -274,5 +296,53 @@ mod tests {
             var_yaw_deg2: 4.0,
         };
         assert_eq!(f.step(Some(m)), None);
+    }
+
+    #[test]
+    fn constant_r_ignores_the_reported_variance() {
+        let q = (0.1, 1.0);
+        let mut per_step = PoseFilter::new(q.0, q.1);
+        let mut fixed = PoseFilter::new(q.0, q.1).with_constant_r(0.5, 4.0);
+        assert_eq!(fixed.constant_r(), Some((0.5, 4.0)));
+        let m = |x: f64, vx: f64| Measurement {
+            x_mm: x,
+            yaw_deg: -x,
+            var_x_mm2: vx,
+            var_yaw_deg2: 100.0 * vx,
+        };
+        // The first measurement initialises with the constant R, not the reported one.
+        let out = fixed.step(Some(m(1.0, 9.0))).unwrap();
+        assert!(close(out.var_x_mm2, 0.5, 1e-12) && close(out.var_yaw_deg2, 4.0, 1e-12));
+        // Then the same gains as a per-step filter fed R = (0.5, 4.0) every time.
+        per_step.step(Some(Measurement {
+            var_x_mm2: 0.5,
+            var_yaw_deg2: 4.0,
+            ..m(1.0, 9.0)
+        }));
+        for (x, vx) in [(2.0, 0.01), (0.5, 50.0), (1.5, 1.0)] {
+            let a = fixed.step(Some(m(x, vx))).unwrap();
+            let b = per_step
+                .step(Some(Measurement {
+                    var_x_mm2: 0.5,
+                    var_yaw_deg2: 4.0,
+                    ..m(x, vx)
+                }))
+                .unwrap();
+            assert_eq!(a, b);
+        }
+        // By hand for the second step: P⁻ = 0.5 + 0.1, K = 0.6 / 1.1.
+        let mut f = PoseFilter::new(0.1, 1.0).with_constant_r(0.5, 4.0);
+        f.step(Some(m(1.0, 1e-9)));
+        let out = f.step(Some(m(2.0, 1e-9))).unwrap();
+        let k = 0.6 / 1.1;
+        assert!(close(out.x_mm, 1.0 + k, 1e-12), "{}", out.x_mm);
+        // A non-finite mean is still skipped.
+        let out = f
+            .step(Some(Measurement {
+                x_mm: f64::NAN,
+                ..m(2.0, 1.0)
+            }))
+            .unwrap();
+        assert!(close(out.x_mm, 1.0 + k, 1e-12));
     }
 }

@@ -25,6 +25,20 @@ pub struct KalmanConfig {
     pub q_x_mm2: f64,
     /// Process variance for yaw per step, deg². Default 1.0.
     pub q_yaw_deg2: f64,
+    /// The `kalman-constant-r` variant: a fixed measurement variance R (normally the
+    /// validation mean of the estimator's variance) instead of the per-step R_k. Default
+    /// none (the per-step R_k of the paper).
+    pub constant_r: Option<ConstantR>,
+}
+
+/// A fixed measurement variance per parameter.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConstantR {
+    /// R for x, mm².
+    pub x_mm2: f64,
+    /// R for yaw, deg².
+    pub yaw_deg2: f64,
 }
 
 impl Default for KalmanConfig {
@@ -32,6 +46,18 @@ impl Default for KalmanConfig {
         Self {
             q_x_mm2: PoseFilter::PAPER_Q_X_MM2,
             q_yaw_deg2: PoseFilter::PAPER_Q_YAW_DEG2,
+            constant_r: None,
+        }
+    }
+}
+
+impl KalmanConfig {
+    /// The filter this config describes.
+    pub fn filter(&self) -> PoseFilter {
+        let f = PoseFilter::new(self.q_x_mm2, self.q_yaw_deg2);
+        match self.constant_r {
+            Some(r) => f.with_constant_r(r.x_mm2, r.yaw_deg2),
+            None => f,
         }
     }
 }
@@ -95,6 +121,16 @@ impl ServoConfig {
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} must be finite and >= 0, got {v}"));
+            }
+        }
+        if let Some(r) = self.kalman.constant_r {
+            for (name, v) in [
+                ("kalman.constant_r.x_mm2", r.x_mm2),
+                ("kalman.constant_r.yaw_deg2", r.yaw_deg2),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(format!("{name} must be finite and > 0, got {v}"));
+                }
             }
         }
         for (name, v) in [
@@ -317,9 +353,7 @@ pub fn run_servo_with<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
         return out;
     }
     let mut pi = PiController::new(config.pi);
-    let mut filter = config
-        .use_filter
-        .then(|| PoseFilter::new(config.kalman.q_x_mm2, config.kalman.q_yaw_deg2));
+    let mut filter = config.use_filter.then(|| config.kalman.filter());
     let mut progress = Progress::new(perimeter_mm, contour.arc_length_of(start.position()));
     let cap = config.step_cap(perimeter_mm);
     let mut current = start;

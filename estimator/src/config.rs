@@ -15,9 +15,15 @@ pub enum DropoutPlacement {
     /// once (one ADF pass) and only the head is sampled.
     #[default]
     HeadOnly,
-    /// After every residual block and in the head (closest to the paper's Bayesian ResNet):
-    /// every MC sample runs the whole network.
+    /// After every residual block and in the head (element-wise masks): every MC sample runs
+    /// the whole network. Kept so that models trained with it still load; the framework's
+    /// own placement is [`DropoutPlacement::Framework`].
     EveryBlock,
+    /// The placement of Loquercio et al.'s framework (their `ResNet18ADFDropout`): channel
+    /// dropout (Dropout2d: one keep decision per image and channel) after the stem and, in
+    /// every basic block, after conv1-bn-relu and after the residual add + relu; none in the
+    /// head. The MC samples run as one batch from the first dropout on (the stem runs once).
+    Framework,
 }
 
 impl std::str::FromStr for DropoutPlacement {
@@ -26,8 +32,9 @@ impl std::str::FromStr for DropoutPlacement {
         match s {
             "head_only" | "head-only" | "head" => Ok(Self::HeadOnly),
             "every_block" | "every-block" | "every" => Ok(Self::EveryBlock),
+            "framework" => Ok(Self::Framework),
             _ => Err(format!(
-                "unknown dropout placement '{s}' (expected head_only or every_block)"
+                "unknown dropout placement '{s}' (expected head_only, every_block or framework)"
             )),
         }
     }
@@ -38,6 +45,7 @@ impl std::fmt::Display for DropoutPlacement {
         f.write_str(match self {
             Self::HeadOnly => "head_only",
             Self::EveryBlock => "every_block",
+            Self::Framework => "framework",
         })
     }
 }
@@ -67,7 +75,16 @@ pub struct NetConfig {
     pub p_tr: f64,
     /// Where dropout sits during training. Default head_only.
     pub train_dropout: DropoutPlacement,
+    /// Heteroscedastic head: a second output layer `fc2_logvar` (hidden → 2) predicts the
+    /// log-variance of each normalised label, clamped to [`LOG_VAR_RANGE`], trained with
+    /// β-NLL. Default false (and false in model files written before it existed).
+    #[serde(default)]
+    pub log_var: bool,
 }
+
+/// Clamp of the predicted log-variance (normalised label units): σ from 0.0025 to 2.7 of
+/// the half-range, i.e. 0.012 mm to 13 mm for x over ±5 mm.
+pub const LOG_VAR_RANGE: (f64, f64) = (-12.0, 2.0);
 
 impl Default for NetConfig {
     fn default() -> Self {
@@ -79,6 +96,7 @@ impl Default for NetConfig {
             hidden: 8192,
             p_tr: 0.1,
             train_dropout: DropoutPlacement::HeadOnly,
+            log_var: false,
         }
     }
 }

@@ -275,6 +275,8 @@ pub struct FusedNet {
     fc1: FLinear,
     fc2: FLinear,
     pub(crate) fc2_host: Fc2Host,
+    /// The heteroscedastic head's log-variance layer (when `config.log_var`).
+    pub(crate) logvar: Option<crate::hetero::LogVarHead>,
 }
 
 impl FusedNet {
@@ -326,6 +328,7 @@ impl FusedNet {
             hidden,
         };
         let _ = stage_widths(config);
+        let logvar = crate::hetero::LogVarHead::load(config, map, path)?;
         let mut net = FusedNet {
             config: config.clone(),
             adf_cfg,
@@ -335,6 +338,7 @@ impl FusedNet {
             fc1,
             fc2,
             fc2_host,
+            logvar,
         };
         net.set_adf(adf_cfg)?;
         Ok(net)
@@ -464,12 +468,156 @@ impl FusedNet {
         let mut means = Vec::with_capacity(b);
         let mut vars = Vec::with_capacity(b);
         for i in 0..b {
-            let (m, v) = self
-                .head_terms(&hm[i * h..(i + 1) * h], &hv[i * h..(i + 1) * h])
-                .full();
+            let r = i * h..(i + 1) * h;
+            let (m, mut v) = self.head_terms(&hm[r.clone()], &hv[r.clone()]).full();
+            if let Some(lv) = &self.logvar {
+                let d = lv.terms(&hm[r]).full();
+                v = [v[0] + d[0], v[1] + d[1]];
+            }
             means.push(m);
             vars.push(v);
         }
         Ok((means, vars))
+    }
+
+    /// The framework placement's ADF pass for one image `x` `[1, 1, 128, 128]` and `n` MC
+    /// samples: the stem runs once, then the batch of `n` copies gets a fresh channel keep
+    /// mask (values 0 or 1/(1 − p), from `rng`) after the stem, after every block's
+    /// conv1-bn-relu and after every residual add + relu; no dropout in the head. Returns
+    /// the hidden Gaussians `[n, hidden]`.
+    pub(crate) fn adf_hidden_framework(
+        &self,
+        x: &Tensor,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+        p: f64,
+    ) -> Result<Gaussian> {
+        let floor = self.adf_cfg.var_floor;
+        let mean = self.stem.fwd(x)?;
+        let var = match &self.stem_var {
+            Some(v) => v.broadcast_as(mean.shape())?.contiguous()?,
+            None => mean.zeros_like()?,
+        };
+        let mut g = adf::relu(&Gaussian { mean, var }, floor)?;
+        if self.config.stem_pool {
+            g = adf::max_pool2x2(&g)?;
+        }
+        let mut drop = |g: &Gaussian| -> Result<Gaussian> {
+            let (b, c, _, _) = g.mean.dims4()?;
+            let mut m = vec![0f32; b * c];
+            fill_keep_mask(rng, p, &mut m);
+            let mask = Tensor::from_vec(m, (b, c, 1, 1), g.mean.device())?;
+            Ok(Gaussian {
+                mean: g.mean.broadcast_mul(&mask)?,
+                var: g.var.broadcast_mul(&mask.sqr()?)?,
+            })
+        };
+        let (_, c, hh, ww) = g.mean.dims4()?;
+        let rep =
+            |t: &Tensor| -> Result<Tensor> { Ok(t.broadcast_as((n, c, hh, ww))?.contiguous()?) };
+        g = drop(&Gaussian {
+            mean: rep(&g.mean)?,
+            var: rep(&g.var)?,
+        })?;
+        for b in &self.blocks {
+            let y = drop(&adf::relu(&b.c1.adf(&g)?, floor)?)?;
+            let y = b.c2.adf(&y)?;
+            let s = match &b.down {
+                Some(d) => d.adf(&g)?,
+                None => g.clone(),
+            };
+            g = drop(&adf::relu(&adf::add(&y, &s)?, floor)?)?;
+        }
+        let f = adf::global_avg_pool(&g)?;
+        adf::relu(&self.fc1.adf(&f)?, floor)
+    }
+
+    /// `n` head-dropout samples of one image's hidden Gaussian (`hm`, `hv`) at rate `p`, as
+    /// normalised (mean, total variance), the log-variance head's data variance (if any)
+    /// added to each sample's variance.
+    pub(crate) fn mc_head(
+        &self,
+        hm: &[f32],
+        hv: &[f32],
+        rng: &mut ChaCha8Rng,
+        p: f64,
+        n: usize,
+    ) -> ([f64; 2], [f64; 2]) {
+        let terms = self.head_terms(hm, hv);
+        let lv = self.logvar.as_ref().map(|l| l.terms(hm));
+        crate::hetero::head_mc(&terms, lv.as_ref(), rng, p, n)
+    }
+
+    /// `n` MC samples of one image `x` `[1, 1, 128, 128]` with dropout in the trunk
+    /// (`EveryBlock`: element masks after every block and in the head, the samples as one
+    /// batch from the input; `Framework`: see [`FusedNet::adf_hidden_framework`]), as
+    /// normalised (mean, total variance).
+    pub(crate) fn mc_trunk(
+        &self,
+        x: &Tensor,
+        framework: bool,
+        rng: &mut ChaCha8Rng,
+        p: f64,
+        n: usize,
+    ) -> Result<([f64; 2], [f64; 2])> {
+        let h = self.config.hidden;
+        let g = if framework {
+            self.adf_hidden_framework(x, n, rng, p)?
+        } else {
+            let xs = x.repeat((n, 1, 1, 1))?;
+            self.adf_hidden(&xs, Some((&mut *rng, p)))?
+        };
+        let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
+        let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
+        let mut means = Vec::with_capacity(n);
+        let mut vars = Vec::with_capacity(n);
+        for s in 0..n {
+            let r = s * h..(s + 1) * h;
+            let (m, v) = if framework {
+                // No dropout in the head.
+                let (m, mut v) = self.head_terms(&hm[r.clone()], &hv[r.clone()]).full();
+                if let Some(lv) = &self.logvar {
+                    let d = lv.terms(&hm[r]).full();
+                    v = [v[0] + d[0], v[1] + d[1]];
+                }
+                (m, v)
+            } else {
+                self.mc_head(&hm[r.clone()], &hv[r], rng, p, 1)
+            };
+            means.push(m);
+            vars.push(v);
+        }
+        Ok(crate::adf::combine_mc(&means, &vars))
+    }
+
+    /// Test reference: the deterministic forward of one image with the framework's channel
+    /// masks given explicitly (`masks[k]`, one value per channel, in the order the dropout
+    /// layers run: stem, then conv1 and add of each block), `[1, 2]` normalised outputs.
+    #[cfg(test)]
+    pub(crate) fn forward_channel_masked(&self, x: &Tensor, masks: &[Vec<f32>]) -> Result<Tensor> {
+        let mut k = 0;
+        let mut apply = |h: Tensor| -> Result<Tensor> {
+            let m = &masks[k];
+            k += 1;
+            let t = Tensor::from_vec(m.clone(), (1, m.len(), 1, 1), h.device())?;
+            Ok(h.broadcast_mul(&t)?)
+        };
+        let mut h = self.stem.fwd(x)?.relu()?;
+        if self.config.stem_pool {
+            h = h.max_pool2d(2)?;
+        }
+        h = apply(h)?;
+        for b in &self.blocks {
+            let y = apply(b.c1.fwd(&h)?.relu()?)?;
+            let y = b.c2.fwd(&y)?;
+            let s = match &b.down {
+                Some(d) => d.fwd(&h)?,
+                None => h.clone(),
+            };
+            h = apply((y + s)?.relu()?)?;
+        }
+        let f = h.flatten_from(2)?.mean(2)?;
+        let z = self.fc1.fwd(&f)?.relu()?;
+        self.fc2.fwd(&z)
     }
 }

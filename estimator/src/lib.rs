@@ -23,8 +23,11 @@ pub mod data;
 mod error;
 pub mod fused;
 pub mod head;
+pub mod hetero;
+pub mod method;
 pub mod model;
 pub mod net;
+pub mod quality;
 pub mod train;
 pub mod tune;
 
@@ -36,6 +39,7 @@ pub use config::{
 };
 pub use data::{Dataset, Sample, Split};
 pub use error::{EstimatorError, Result};
+pub use method::{tune_method, Method, MethodTune, MethodTuneSpec};
 pub use model::{Model, ModelInfo, PosePrediction, TunedMc, UncertainPredictor};
 pub use train::{train, EpochLog, LrSchedule, TrainConfig, TrainProgress, TrainReport};
 pub use tune::{tune, TuneRow, TuneSpec};

@@ -4,16 +4,14 @@
 //! ([`ModelInfo`]), `split.json` ([`crate::Split`]), `train_log.csv`, and after tuning
 //! `mc.json` ([`TunedMc`]).
 
-use crate::adf::combine_mc;
 use crate::config::{AdfConfig, DropoutPlacement, LabelRanges, McConfig, NetConfig};
 use crate::data::{check_gray, Split};
 use crate::error::{EstimatorError, Result};
 use crate::fused::{images_to_tensor, FusedNet};
 use crate::net::init_network;
-use crate::net::KeepRule;
 use candle_core::{Device, Tensor};
 use image::GrayImage;
-use rand::{RngCore, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -255,6 +253,7 @@ impl Model {
             model: self.clone(),
             mc,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            var_scale: [1.0, 1.0],
         }
     }
 }
@@ -277,6 +276,7 @@ pub struct UncertainPredictor {
     model: Model,
     mc: McConfig,
     rng: ChaCha8Rng,
+    var_scale: [f64; 2],
 }
 
 impl UncertainPredictor {
@@ -333,39 +333,49 @@ impl UncertainPredictor {
                 let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
                 for b in 0..pixels.len() {
                     let r = b * hidden..(b + 1) * hidden;
-                    let terms = net.head_terms(&hm[r.clone()], &hv[r]);
-                    out.push(terms.mc(&mut self.rng, p, n));
+                    out.push(net.mc_head(&hm[r.clone()], &hv[r], &mut self.rng, p, n));
                 }
             }
-            DropoutPlacement::EveryBlock => {
-                let rule = KeepRule::new(p);
-                let mut bits = vec![0u16; hidden];
+            DropoutPlacement::EveryBlock | DropoutPlacement::Framework => {
                 for px in pixels {
-                    let x = images_to_tensor(&[px])?.repeat((n, 1, 1, 1))?;
-                    let g = net.adf_hidden(&x, Some((&mut self.rng, p)))?;
-                    let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
-                    let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
-                    let mut means = Vec::with_capacity(n);
-                    let mut vars = Vec::with_capacity(n);
-                    for s in 0..n {
-                        let r = s * hidden..(s + 1) * hidden;
-                        let (sm, sv) = net.head_terms(&hm[r.clone()], &hv[r]).sample_seeded(
-                            self.rng.next_u64(),
-                            rule,
-                            &mut bits,
-                        );
-                        means.push(sm);
-                        vars.push(sv);
-                    }
-                    out.push(combine_mc(&means, &vars));
+                    let x = images_to_tensor(&[px])?;
+                    let fw = self.mc.placement == DropoutPlacement::Framework;
+                    out.push(net.mc_trunk(&x, fw, &mut self.rng, p, n)?);
                 }
             }
         }
-        Ok(out)
+        let k = self.var_scale;
+        Ok(out
+            .into_iter()
+            .map(|(m, v)| (m, [v[0] * k[0], v[1] * k[1]]))
+            .collect())
+    }
+
+    /// Multiply the predicted variances by `scale` (x, yaw): post-hoc recalibration, e.g.
+    /// with [`TunedMc::var_scale`]. Default [1, 1] (the raw method).
+    pub fn with_var_scale(mut self, scale: [f64; 2]) -> Self {
+        self.var_scale = scale;
+        self
     }
 }
 
 impl Model {
+    /// The same weights with other ADF constants (e.g. a tuned input variance σ0²).
+    pub fn with_adf(&self, adf: AdfConfig) -> Result<Model> {
+        let mut net = self.inner.net.clone();
+        net.set_adf(adf)?;
+        let mut info = self.inner.info.clone();
+        info.adf = adf;
+        Ok(Model {
+            inner: Arc::new(Inner {
+                dir: self.inner.dir.clone(),
+                info,
+                net,
+                tuned: self.inner.tuned.clone(),
+            }),
+        })
+    }
+
     /// An untrained model with seeded initial weights and labels in [−1, 1] (for benchmarks
     /// and tests of the plumbing; its predictions are meaningless).
     pub fn untrained(net: &NetConfig, adf: AdfConfig, seed: u64) -> Result<Model> {

@@ -16,6 +16,9 @@ use candle_nn::{BatchNorm, Conv2d, Conv2dConfig, Linear, Module, VarBuilder, Var
 use rand::RngCore;
 use rand_chacha::ChaCha8Rng;
 
+/// Initial bias of the log-variance layer (normalised units).
+pub(crate) const INIT_LOG_VAR: f32 = -4.0;
+
 /// Batch-norm epsilon (PyTorch default).
 pub(crate) const BN_EPS: f64 = 1e-5;
 
@@ -89,6 +92,18 @@ impl DropoutCtx<'_> {
         let mask = Tensor::from_vec(m, x.shape(), x.device())?;
         Ok(x.mul(&mask)?)
     }
+
+    /// Channel dropout (Dropout2d) on `[B, C, H, W]`: one keep decision per image and channel.
+    fn apply_channels(&mut self, x: &Tensor) -> Result<Tensor> {
+        if self.p <= 0.0 {
+            return Ok(x.clone());
+        }
+        let (b, c, _, _) = x.dims4()?;
+        let mut m = vec![0f32; b * c];
+        fill_keep_mask(self.rng, self.p, &mut m);
+        let mask = Tensor::from_vec(m, (b, c, 1, 1), x.device())?;
+        Ok(x.broadcast_mul(&mask)?)
+    }
 }
 
 /// Convolution (no bias) followed by batch-norm.
@@ -152,13 +167,30 @@ impl BasicBlock {
         })
     }
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let y = self.c1.forward_t(x, train)?.relu()?;
+        self.forward_drop(x, train, None)
+    }
+    /// With `channels` = Some: the framework's Dropout2d after conv1-bn-relu and after the
+    /// residual add + relu.
+    fn forward_drop(
+        &self,
+        x: &Tensor,
+        train: bool,
+        mut channels: Option<&mut DropoutCtx>,
+    ) -> Result<Tensor> {
+        let mut y = self.c1.forward_t(x, train)?.relu()?;
+        if let Some(d) = channels.as_deref_mut() {
+            y = d.apply_channels(&y)?;
+        }
         let y = self.c2.forward_t(&y, train)?;
         let s = match &self.down {
             Some(d) => d.forward_t(x, train)?,
             None => x.clone(),
         };
-        Ok((y + s)?.relu()?)
+        let out = (y + s)?.relu()?;
+        match channels {
+            Some(d) => d.apply_channels(&out),
+            None => Ok(out),
+        }
     }
 }
 
@@ -171,6 +203,8 @@ pub struct ResNet {
     pub(crate) blocks: Vec<Vec<BasicBlock>>,
     pub(crate) fc1: Linear,
     pub(crate) fc2: Linear,
+    /// The heteroscedastic head's log-variance layer (when `config.log_var`).
+    pub(crate) fc2_logvar: Option<Linear>,
 }
 
 /// Channel width of each stage.
@@ -203,12 +237,18 @@ impl ResNet {
         }
         let fc1 = candle_nn::linear(config.features(), config.hidden, vb.pp("fc1"))?;
         let fc2 = candle_nn::linear(config.hidden, 2, vb.pp("fc2"))?;
+        let fc2_logvar = if config.log_var {
+            Some(candle_nn::linear(config.hidden, 2, vb.pp("fc2_logvar"))?)
+        } else {
+            None
+        };
         Ok(ResNet {
             config: config.clone(),
             stem,
             blocks,
             fc1,
             fc2,
+            fc2_logvar,
         })
     }
 
@@ -219,16 +259,39 @@ impl ResNet {
         &self,
         x: &Tensor,
         train: bool,
-        mut dropout: Option<&mut DropoutCtx>,
+        dropout: Option<&mut DropoutCtx>,
     ) -> Result<Tensor> {
+        Ok(self.forward_heads(x, train, dropout)?.0)
+    }
+
+    /// [`ResNet::forward_t`] with the heteroscedastic head's output too: the means `[B, 2]`
+    /// and, when `config.log_var`, the unclamped log-variances `[B, 2]` (both normalised).
+    pub fn forward_heads(
+        &self,
+        x: &Tensor,
+        train: bool,
+        mut dropout: Option<&mut DropoutCtx>,
+    ) -> Result<(Tensor, Option<Tensor>)> {
         let every = self.config.train_dropout == DropoutPlacement::EveryBlock;
+        let framework = train && self.config.train_dropout == DropoutPlacement::Framework;
         let mut h = self.stem.forward_t(x, train)?.relu()?;
         if self.config.stem_pool {
+            // A per-channel mask commutes with max-pooling, so the framework's dropout after
+            // the stem can come after the pool.
             h = h.max_pool2d(2)?;
+        }
+        if framework {
+            if let Some(d) = dropout.as_deref_mut() {
+                h = d.apply_channels(&h)?;
+            }
         }
         for stage in &self.blocks {
             for b in stage {
-                h = b.forward_t(&h, train)?;
+                h = if framework {
+                    b.forward_drop(&h, train, dropout.as_deref_mut())?
+                } else {
+                    b.forward_t(&h, train)?
+                };
                 if train && every {
                     if let Some(d) = dropout.as_deref_mut() {
                         h = d.apply(&h)?;
@@ -238,12 +301,16 @@ impl ResNet {
         }
         let h = h.flatten_from(2)?.mean(2)?;
         let mut h = self.fc1.forward(&h)?.relu()?;
-        if train {
+        if train && !framework {
             if let Some(d) = dropout {
                 h = d.apply(&h)?;
             }
         }
-        Ok(self.fc2.forward(&h)?)
+        let lv = match &self.fc2_logvar {
+            Some(l) => Some(l.forward(&h)?),
+            None => None,
+        };
+        Ok((self.fc2.forward(&h)?, lv))
     }
 }
 
@@ -285,6 +352,10 @@ pub fn init_network(config: &NetConfig, seed: u64) -> Result<(VarMap, ResNet)> {
             let d = Normal::new(0.0, std)
                 .map_err(|e| crate::EstimatorError::Numerical(e.to_string()))?;
             (0..n).map(|_| d.sample(&mut rng) as f32).collect()
+        } else if name == "fc2_logvar.bias" {
+            // Start at σ² = e⁻⁴ (σ ≈ 0.14 of the half-range, near the errors of a first
+            // epoch): the bias moves about lr per Adam step, too slowly to get there itself.
+            vec![INIT_LOG_VAR; n]
         } else if name.starts_with("fc") {
             let layer = name.rsplit_once('.').map(|(l, _)| l).unwrap_or(name);
             let fan_in = if dims.len() == 2 {

@@ -263,6 +263,7 @@ fn tiny_net() -> NetConfig {
         hidden: 16,
         p_tr: 0.1,
         train_dropout: DropoutPlacement::HeadOnly,
+        log_var: false,
     }
 }
 
@@ -367,6 +368,7 @@ fn tiny_train_config(epochs: usize) -> TrainConfig {
             hidden: 32,
             p_tr: 0.1,
             train_dropout: DropoutPlacement::HeadOnly,
+            log_var: false,
         },
         epochs,
         batch_size: 8,

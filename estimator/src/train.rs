@@ -1,5 +1,6 @@
-//! Training: Adam on the MSE of normalised targets, seeded split, best-by-validation
-//! checkpoint, per-epoch log, exact resume.
+//! Training: Adam on the MSE of normalised targets (β-NLL with the heteroscedastic head,
+//! see [`crate::hetero`]), seeded split, best-by-validation-MSE checkpoint, per-epoch log,
+//! exact resume.
 //!
 //! **Weight decay.** The paper trains with PyTorch's `Adam(lr=0.01, weight_decay=0.001)`, whose
 //! decay is *coupled* L2: `g ← g + wd·θ` before the moment updates. candle only ships AdamW
@@ -62,6 +63,10 @@ pub struct TrainConfig {
     pub val_fraction: f64,
     /// Fraction of samples for the test split (offline evaluation). Default 0.1.
     pub test_fraction: f64,
+    /// β of the β-NLL loss of the heteroscedastic head (`net.log_var`; see
+    /// [`crate::hetero`]): 0 = plain Gaussian NLL, 1 = the mean gets the MSE's gradient.
+    /// Default 0.5. Unused without the head (the loss is then the MSE).
+    pub beta_nll: f64,
 }
 
 impl Default for TrainConfig {
@@ -80,6 +85,7 @@ impl Default for TrainConfig {
             seed: 0,
             val_fraction: 0.1,
             test_fraction: 0.1,
+            beta_nll: 0.5,
         }
     }
 }
@@ -117,6 +123,13 @@ impl TrainConfig {
             if !(0.0..1.0).contains(&b) {
                 return Err(EstimatorError::invalid(n, b, "must be in [0, 1)"));
             }
+        }
+        if !(0.0..=1.0).contains(&self.beta_nll) {
+            return Err(EstimatorError::invalid(
+                "beta_nll",
+                self.beta_nll,
+                "must be in [0, 1]",
+            ));
         }
         if self.eps.is_nan() || self.eps <= 0.0 {
             return Err(EstimatorError::invalid("eps", self.eps, "must be > 0"));
@@ -157,7 +170,8 @@ pub struct TrainProgress {
     /// Minibatches done in this epoch, of `batches`.
     pub batch: usize,
     pub batches: usize,
-    /// Running mean training loss of this epoch (normalised MSE).
+    /// Running mean training loss of this epoch (normalised MSE; β-NLL with the
+    /// heteroscedastic head).
     pub loss: f64,
     /// Training images per second in this epoch.
     pub images_per_s: f64,
@@ -173,6 +187,10 @@ pub struct EpochLog {
     pub val_mae_yaw_deg: f64,
     pub seconds: f64,
     pub images_per_s: f64,
+    /// Validation Gaussian NLL per label (normalised units, nats) with the heteroscedastic
+    /// head's variance; None without the head.
+    #[serde(default)]
+    pub val_nll: Option<f64>,
 }
 
 /// What `train` returns.
@@ -291,32 +309,65 @@ fn targets(ds: &Dataset, idx: &[usize], labels: &LabelRanges) -> Result<Tensor> 
 }
 
 /// Validation: (MSE normalised, MAE x mm, MAE yaw deg), eval mode.
-pub(crate) fn evaluate_loss(
+pub fn evaluate_loss(
     net: &ResNet,
     ds: &Dataset,
     idx: &[usize],
     labels: &LabelRanges,
 ) -> Result<(f64, f64, f64)> {
-    let (mut se, mut ax, mut ay) = (0.0, 0.0, 0.0);
+    let (mse, mx, my, _) = evaluate_val(net, ds, idx, labels)?;
+    Ok((mse, mx, my))
+}
+
+/// [`evaluate_loss`] and, with the heteroscedastic head, the mean Gaussian NLL per label
+/// (normalised units) under its variance.
+pub(crate) fn evaluate_val(
+    net: &ResNet,
+    ds: &Dataset,
+    idx: &[usize],
+    labels: &LabelRanges,
+) -> Result<(f64, f64, f64, Option<f64>)> {
+    let (mut se, mut ax, mut ay, mut nll) = (0.0, 0.0, 0.0, 0.0);
     for chunk in idx.chunks(64) {
         let px: Vec<&[u8]> = chunk
             .iter()
             .map(|&i| ds.samples[i].pixels.as_slice())
             .collect();
-        let y = net
-            .forward_t(&images_to_tensor(&px)?, false, None)?
-            .to_vec2::<f32>()?;
-        for (r, &i) in y.iter().zip(chunk) {
+        let (y, lv) = net.forward_heads(&images_to_tensor(&px)?, false, None)?;
+        let y = y.to_vec2::<f32>()?;
+        let lv = lv.map(|t| t.to_vec2::<f32>()).transpose()?;
+        for (b, (r, &i)) in y.iter().zip(chunk).enumerate() {
             let s = &ds.samples[i];
             let tx = labels.x_mm.normalise(s.x_mm);
             let ty = labels.yaw_deg.normalise(s.yaw_deg);
             se += (r[0] as f64 - tx).powi(2) + (r[1] as f64 - ty).powi(2);
             ax += (labels.x_mm.denormalise(r[0] as f64) - s.x_mm).abs();
             ay += (labels.yaw_deg.denormalise(r[1] as f64) - s.yaw_deg).abs();
+            if let Some(lv) = &lv {
+                for (k, t) in [tx, ty].into_iter().enumerate() {
+                    let v = crate::hetero::variance_of(lv[b][k] as f64);
+                    nll += crate::tune::gaussian_nll(t, r[k] as f64, v);
+                }
+            }
         }
     }
     let n = idx.len().max(1) as f64;
-    Ok((se / (2.0 * n), ax / n, ay / n))
+    let nll = net.fc2_logvar.is_some().then_some(nll / (2.0 * n));
+    Ok((se / (2.0 * n), ax / n, ay / n, nll))
+}
+
+/// The training loss of one batch: β-NLL with the heteroscedastic head, else the MSE.
+fn batch_loss(
+    net: &ResNet,
+    x: &Tensor,
+    y: &Tensor,
+    ctx: &mut DropoutCtx,
+    beta: f64,
+) -> Result<Tensor> {
+    match net.forward_heads(x, true, Some(ctx))? {
+        (pred, Some(lv)) => crate::hetero::beta_nll_loss(&pred, &lv, y, beta),
+        (pred, None) => Ok((pred - y)?.sqr()?.mean_all()?),
+    }
 }
 
 /// Train on `ds`, writing the model folder `out` (see [`crate::model`] for its files).
@@ -428,8 +479,7 @@ pub fn train(
                 rng: &mut rng,
                 p: config.net.p_tr,
             };
-            let pred = net.forward_t(&x, true, Some(&mut ctx))?;
-            let loss = (pred - y)?.sqr()?.mean_all()?;
+            let loss = batch_loss(&net, &x, &y, &mut ctx, config.beta_nll)?;
             let lv = loss.to_scalar::<f32>()? as f64;
             if !lv.is_finite() {
                 return Err(EstimatorError::Numerical(format!(
@@ -452,7 +502,7 @@ pub fn train(
             });
         }
         let train_secs = t0.elapsed().as_secs_f64();
-        let (val_loss, mx, my) = evaluate_loss(&net, ds, &val_idx, &labels)?;
+        let (val_loss, mx, my, val_nll) = evaluate_val(&net, ds, &val_idx, &labels)?;
         let row = EpochLog {
             epoch: epoch + 1,
             train_loss: loss_sum / seen.max(1) as f64,
@@ -461,6 +511,7 @@ pub fn train(
             val_mae_yaw_deg: my,
             seconds: t0.elapsed().as_secs_f64(),
             images_per_s: seen as f64 / train_secs.max(1e-9),
+            val_nll,
         };
         log.push(row);
         let weights = crate::net::weights_map(&varmap)?;
@@ -505,18 +556,19 @@ pub fn train(
 
 fn log_csv(log: &[EpochLog]) -> String {
     let mut s = String::from(
-        "epoch,train_loss,val_loss,val_mae_x_mm,val_mae_yaw_deg,seconds,images_per_s\n",
+        "epoch,train_loss,val_loss,val_mae_x_mm,val_mae_yaw_deg,seconds,images_per_s,val_nll\n",
     );
     for r in log {
         s.push_str(&format!(
-            "{},{:.6},{:.6},{:.4},{:.4},{:.2},{:.1}\n",
+            "{},{:.6},{:.6},{:.4},{:.4},{:.2},{:.1},{}\n",
             r.epoch,
             r.train_loss,
             r.val_loss,
             r.val_mae_x_mm,
             r.val_mae_yaw_deg,
             r.seconds,
-            r.images_per_s
+            r.images_per_s,
+            r.val_nll.map(|v| format!("{v:.6}")).unwrap_or_default()
         ));
     }
     s

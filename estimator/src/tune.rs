@@ -131,16 +131,14 @@ pub fn tune(
                 let mut preds = Vec::with_capacity(idx.len());
                 for b in 0..idx.len() {
                     let r = b * h..(b + 1) * h;
-                    let (mu, var) = net
-                        .head_terms(&hm[r.clone()], &hv[r])
-                        .mc(&mut rng, p, samples);
+                    let (mu, var) = net.mc_head(&hm[r.clone()], &hv[r], &mut rng, p, samples);
                     preds.push(model.to_physical(mu, var)?);
                 }
                 rows.push(row(p, &preds, ds, idx));
                 progress(k + 1, ps.len());
             }
         }
-        DropoutPlacement::EveryBlock => {
+        DropoutPlacement::EveryBlock | DropoutPlacement::Framework => {
             let px: Vec<&[u8]> = idx
                 .iter()
                 .map(|&i| ds.samples[i].pixels.as_slice())
