@@ -39,7 +39,7 @@ pub use config::{
 };
 pub use data::{Dataset, Sample, Split};
 pub use error::{EstimatorError, Result};
-pub use method::{tune_method, Method, MethodTune, MethodTuneSpec};
+pub use method::{assess, tune_method, Assessment, Method, MethodTune, MethodTuneSpec};
 pub use model::{Model, ModelInfo, PosePrediction, TunedMc, UncertainPredictor};
 pub use train::{train, EpochLog, LrSchedule, TrainConfig, TrainProgress, TrainReport};
 pub use tune::{tune, TuneRow, TuneSpec};

@@ -15,8 +15,9 @@
 use crate::config::{AdfConfig, DropoutPlacement, McConfig, NetConfig};
 use crate::data::Dataset;
 use crate::error::{EstimatorError, Result};
+use crate::model::PosePrediction;
 use crate::model::{Model, TunedMc};
-use crate::quality::recalibration_scale;
+use crate::quality::{fit_constant_var, recalibration_scale, ParamQuality};
 use crate::tune::{best_row, tune, TuneRow, TuneSpec};
 use serde::{Deserialize, Serialize};
 
@@ -246,6 +247,97 @@ pub fn tune_method(
     })
 }
 
+/// One method's quality on a held-out split, raw and recalibrated (see [`assess`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Assessment {
+    pub method: Method,
+    pub mc: McConfig,
+    /// ADF input variance σ0² used.
+    pub input_var: f64,
+    /// Recalibration scales (x, yaw) fitted on validation.
+    pub var_scale: [f64; 2],
+    /// Validation NLL (x mm + yaw deg, nats per sample), raw and recalibrated.
+    pub val_nll: f64,
+    pub val_nll_recalibrated: f64,
+    /// Mean predicted variance on validation (mm², deg²): the R of `kalman-constant-r`.
+    pub val_mean_var: [f64; 2],
+    /// Quality on the held-out split, the constant-σ baseline fitted on validation errors.
+    pub x: ParamQuality,
+    pub yaw: ParamQuality,
+    /// The same with the variances scaled by `var_scale`.
+    pub x_recalibrated: ParamQuality,
+    pub yaw_recalibrated: ParamQuality,
+    /// Held-out predictions (raw), in the order of `test`.
+    #[serde(skip)]
+    pub predictions: Vec<PosePrediction>,
+}
+
+/// Errors (prediction − truth) and variances per parameter.
+fn errors(ds: &Dataset, idx: &[usize], preds: &[PosePrediction]) -> ([Vec<f64>; 2], [Vec<f64>; 2]) {
+    let mut e = [Vec::with_capacity(idx.len()), Vec::with_capacity(idx.len())];
+    let mut v = [Vec::with_capacity(idx.len()), Vec::with_capacity(idx.len())];
+    for (p, &i) in preds.iter().zip(idx) {
+        let s = &ds.samples[i];
+        e[0].push(p.x_mm - s.x_mm);
+        e[1].push(p.yaw_deg - s.yaw_deg);
+        v[0].push(p.var_x_mm2);
+        v[1].push(p.var_yaw_deg2);
+    }
+    (e, v)
+}
+
+/// Predict `idx` with `mc` (masks seeded by `seed`).
+fn predict_idx(
+    model: &Model,
+    mc: McConfig,
+    ds: &Dataset,
+    idx: &[usize],
+    seed: u64,
+) -> Result<Vec<PosePrediction>> {
+    let px: Vec<&[u8]> = idx
+        .iter()
+        .map(|&i| ds.samples[i].pixels.as_slice())
+        .collect();
+    model.uncertain(mc, seed).predict_pixels(&px)
+}
+
+/// Assess a tuned method: predict the validation split `val` (for the constant-σ baseline
+/// and the constant R) and the held-out split `test`, and compute every measure of
+/// [`crate::quality`] per parameter, raw and recalibrated.
+pub fn assess(
+    model: &Model,
+    tuned: &MethodTune,
+    ds: &Dataset,
+    val: &[usize],
+    test: &[usize],
+    seed: u64,
+) -> Result<Assessment> {
+    let m = model.with_adf(tuned.adf(model))?;
+    let (ev, vv) = errors(ds, val, &predict_idx(&m, tuned.mc, ds, val, seed)?);
+    let preds = predict_idx(&m, tuned.mc, ds, test, seed.wrapping_add(1))?;
+    let (et, vt) = errors(ds, test, &preds);
+    let k = tuned.var_scale;
+    let q = |j: usize, scale: f64| -> Result<ParamQuality> {
+        let sig: Vec<f64> = vt[j].iter().map(|v| (scale * v).sqrt()).collect();
+        ParamQuality::compute(&et[j], &sig, fit_constant_var(&ev[j])?)
+    };
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    Ok(Assessment {
+        method: tuned.method,
+        mc: tuned.mc,
+        input_var: tuned.best.input_var,
+        var_scale: k,
+        val_nll: tuned.best.row.nll,
+        val_nll_recalibrated: tuned.nll_recalibrated,
+        val_mean_var: [mean(&vv[0]), mean(&vv[1])],
+        x: q(0, 1.0)?,
+        yaw: q(1, 1.0)?,
+        x_recalibrated: q(0, k[0])?,
+        yaw_recalibrated: q(1, k[1])?,
+        predictions: preds,
+    })
+}
+
 /// Predict the samples `idx` with `mc` (masks seeded by `seed`) and fit one variance scale
 /// per parameter by NLL; returns the scales and the NLL (x mm + yaw deg, nats per sample)
 /// after scaling.
@@ -256,22 +348,7 @@ pub fn fit_var_scale(
     idx: &[usize],
     seed: u64,
 ) -> Result<([f64; 2], f64)> {
-    let px: Vec<&[u8]> = idx
-        .iter()
-        .map(|&i| ds.samples[i].pixels.as_slice())
-        .collect();
-    let preds = model.uncertain(mc, seed).predict_pixels(&px)?;
-    let mut ex = Vec::with_capacity(idx.len());
-    let mut ey = Vec::with_capacity(idx.len());
-    let mut vx = Vec::with_capacity(idx.len());
-    let mut vy = Vec::with_capacity(idx.len());
-    for (p, &i) in preds.iter().zip(idx) {
-        let s = &ds.samples[i];
-        ex.push(p.x_mm - s.x_mm);
-        ey.push(p.yaw_deg - s.yaw_deg);
-        vx.push(p.var_x_mm2);
-        vy.push(p.var_yaw_deg2);
-    }
+    let ([ex, ey], [vx, vy]) = errors(ds, idx, &predict_idx(model, mc, ds, idx, seed)?);
     let k = [
         recalibration_scale(&ex, &vx)?,
         recalibration_scale(&ey, &vy)?,
@@ -407,14 +484,15 @@ mod tests {
     #[test]
     fn framework_trains_and_hetero_tunes_with_recalibration() -> R {
         let dir = tempfile::tempdir()?;
-        write_synthetic(dir.path(), 40, 31)?;
+        write_synthetic(dir.path(), 60, 31)?;
         let ds = Dataset::load(dir.path())?;
         let base = TrainConfig {
             epochs: 1,
             batch_size: 8,
             lr: 0.003,
             seed: 2,
-            val_fraction: 0.25,
+            val_fraction: 0.2,
+            test_fraction: 0.2,
             ..Default::default()
         };
         let fw = tempfile::tempdir()?;
@@ -457,6 +535,18 @@ mod tests {
         assert_eq!((t.mc.samples, t.mc.p, t.rows.len()), (1, 0.0, 1));
         assert!(t.var_scale.iter().all(|s| s.is_finite() && *s > 0.0));
         assert!(t.nll_recalibrated <= t.best.row.nll + 1e-9);
+        let test = ds.indices_of(&model.split()?.test)?;
+        let a = assess(&model, &t, &ds, &val, &test, 3)?;
+        assert_eq!(
+            (a.method, a.predictions.len(), a.x.n),
+            (Method::Hetero, test.len(), test.len())
+        );
+        assert!(a.val_mean_var.iter().all(|v| *v > 0.0));
+        // Recalibration only rescales σ: the ranks, hence ρ and AUSE, stay.
+        assert_eq!(a.x.spearman, a.x_recalibrated.spearman);
+        assert_eq!(a.yaw.ause, a.yaw_recalibrated.ause);
+        let want = a.var_scale[0].sqrt() * a.x.mean_sigma;
+        assert!((a.x_recalibrated.mean_sigma - want).abs() < 1e-9 * want);
         // An MSE-only model cannot run the hetero methods.
         let fwm = Model::load(fw.path())?;
         assert!(tune_method(&fwm, &ds, &val, &spec, |_, _| {}).is_err());
