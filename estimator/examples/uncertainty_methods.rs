@@ -70,7 +70,7 @@ fn main() -> R {
         let tune_s = t0.elapsed().as_secs_f64();
         let a = estimator::assess(&model, &tuned, &ds, &val, &test, 1)?;
         // Latency at batch 1 over 30 test images.
-        let mt = model.with_adf(tuned.adf(&model))?;
+        let mt = m.model(&model).with_adf(tuned.adf(&model))?;
         let mut pred = mt.uncertain(tuned.mc, 2);
         let t1 = Instant::now();
         let k = test.len().min(30);

@@ -256,7 +256,7 @@ mod tests {
         let imgs = [image(1), image(2)];
         let px: Vec<&[u8]> = imgs.iter().map(|v| v.as_slice()).collect();
         let x = images_to_tensor(&px)?;
-        let (m, lv) = net.forward_heads(&x, false, None)?;
+        let (m, lv) = net.forward_heads(&x, false, None, false)?;
         let (m, lv) = (m.to_vec2::<f32>()?, lv.ok_or("no head")?.to_vec2::<f32>()?);
         let (am, av) = fused.adf_forward(&x)?;
         for b in 0..2 {

@@ -93,6 +93,16 @@ impl Method {
         Ok(())
     }
 
+    /// `model` as this method runs it: without its log-variance head for the methods that
+    /// do not use one.
+    pub fn model(self, model: &Model) -> Model {
+        if self.needs_log_var() {
+            model.clone()
+        } else {
+            model.without_log_var()
+        }
+    }
+
     /// The method a model and MC setting amount to.
     pub fn of(net: &NetConfig, mc: &McConfig) -> Method {
         match (net.log_var, mc.placement) {
@@ -195,6 +205,7 @@ pub fn tune_method(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<MethodTune> {
     spec.method.check(&model.info().net)?;
+    let model = &spec.method.model(model);
     let (ps, samples) = if spec.method.samples_masks() {
         (spec.ps.clone(), spec.samples)
     } else {
@@ -312,7 +323,7 @@ pub fn assess(
     test: &[usize],
     seed: u64,
 ) -> Result<Assessment> {
-    let m = model.with_adf(tuned.adf(model))?;
+    let m = tuned.method.model(model).with_adf(tuned.adf(model))?;
     let (ev, vv) = errors(ds, val, &predict_idx(&m, tuned.mc, ds, val, seed)?);
     let preds = predict_idx(&m, tuned.mc, ds, test, seed.wrapping_add(1))?;
     let (et, vt) = errors(ds, test, &preds);
@@ -547,6 +558,15 @@ mod tests {
         assert_eq!(a.yaw.ause, a.yaw_recalibrated.ause);
         let want = a.var_scale[0].sqrt() * a.x.mean_sigma;
         assert!((a.x_recalibrated.mean_sigma - want).abs() < 1e-9 * want);
+        // adf-mc-head on the same model ignores the log-variance head: smaller variances.
+        let head = MethodTuneSpec {
+            method: Method::AdfMcHead,
+            ps: vec![0.0],
+            samples: 1,
+            ..spec.clone()
+        };
+        let th = tune_method(&model, &ds, &val, &head, |_, _| {})?;
+        assert!(th.best.row.mean_sigma_x_mm < t.best.row.mean_sigma_x_mm);
         // An MSE-only model cannot run the hetero methods.
         let fwm = Model::load(fw.path())?;
         assert!(tune_method(&fwm, &ds, &val, &spec, |_, _| {}).is_err());

@@ -376,6 +376,24 @@ impl Model {
         })
     }
 
+    /// The same model without its log-variance head (if it has one): predictions carry only
+    /// the ADF and MC variances, as a model trained with the MSE alone would. Lets the
+    /// MSE-era methods (`adf-mc-head`, ...) run on a heteroscedastic model.
+    pub fn without_log_var(&self) -> Model {
+        let mut net = self.inner.net.clone();
+        net.logvar = None;
+        let mut info = self.inner.info.clone();
+        info.net.log_var = false;
+        Model {
+            inner: Arc::new(Inner {
+                dir: self.inner.dir.clone(),
+                info,
+                net,
+                tuned: self.inner.tuned.clone(),
+            }),
+        }
+    }
+
     /// An untrained model with seeded initial weights and labels in [−1, 1] (for benchmarks
     /// and tests of the plumbing; its predictions are meaningless).
     pub fn untrained(net: &NetConfig, adf: AdfConfig, seed: u64) -> Result<Model> {

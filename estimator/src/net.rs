@@ -261,16 +261,20 @@ impl ResNet {
         train: bool,
         dropout: Option<&mut DropoutCtx>,
     ) -> Result<Tensor> {
-        Ok(self.forward_heads(x, train, dropout)?.0)
+        Ok(self.forward_heads(x, train, dropout, false)?.0)
     }
 
     /// [`ResNet::forward_t`] with the heteroscedastic head's output too: the means `[B, 2]`
     /// and, when `config.log_var`, the unclamped log-variances `[B, 2]` (both normalised).
+    /// With `detach_var`, the log-variance layer reads the hidden layer through a
+    /// stop-gradient: its loss trains only `fc2_logvar`, and the trunk and `fc1` learn from
+    /// the mean's loss alone.
     pub fn forward_heads(
         &self,
         x: &Tensor,
         train: bool,
         mut dropout: Option<&mut DropoutCtx>,
+        detach_var: bool,
     ) -> Result<(Tensor, Option<Tensor>)> {
         let every = self.config.train_dropout == DropoutPlacement::EveryBlock;
         let framework = train && self.config.train_dropout == DropoutPlacement::Framework;
@@ -307,6 +311,7 @@ impl ResNet {
             }
         }
         let lv = match &self.fc2_logvar {
+            Some(l) if detach_var => Some(l.forward(&h.detach())?),
             Some(l) => Some(l.forward(&h)?),
             None => None,
         };

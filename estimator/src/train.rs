@@ -67,6 +67,10 @@ pub struct TrainConfig {
     /// [`crate::hetero`]): 0 = plain Gaussian NLL, 1 = the mean gets the MSE's gradient.
     /// Default 0.5. Unused without the head (the loss is then the MSE).
     pub beta_nll: f64,
+    /// Train the log-variance layer on a stop-gradient of the hidden layer, so the trunk and
+    /// the mean head learn from the mean's loss alone (with β = 1 exactly as with the MSE, up
+    /// to Adam's scale invariance). Default true.
+    pub log_var_detached: bool,
 }
 
 impl Default for TrainConfig {
@@ -86,6 +90,7 @@ impl Default for TrainConfig {
             val_fraction: 0.1,
             test_fraction: 0.1,
             beta_nll: 0.5,
+            log_var_detached: true,
         }
     }
 }
@@ -333,7 +338,7 @@ pub(crate) fn evaluate_val(
             .iter()
             .map(|&i| ds.samples[i].pixels.as_slice())
             .collect();
-        let (y, lv) = net.forward_heads(&images_to_tensor(&px)?, false, None)?;
+        let (y, lv) = net.forward_heads(&images_to_tensor(&px)?, false, None, false)?;
         let y = y.to_vec2::<f32>()?;
         let lv = lv.map(|t| t.to_vec2::<f32>()).transpose()?;
         for (b, (r, &i)) in y.iter().zip(chunk).enumerate() {
@@ -362,9 +367,10 @@ fn batch_loss(
     x: &Tensor,
     y: &Tensor,
     ctx: &mut DropoutCtx,
-    beta: f64,
+    config: &TrainConfig,
 ) -> Result<Tensor> {
-    match net.forward_heads(x, true, Some(ctx))? {
+    let beta = config.beta_nll;
+    match net.forward_heads(x, true, Some(ctx), config.log_var_detached)? {
         (pred, Some(lv)) => crate::hetero::beta_nll_loss(&pred, &lv, y, beta),
         (pred, None) => Ok((pred - y)?.sqr()?.mean_all()?),
     }
@@ -479,7 +485,7 @@ pub fn train(
                 rng: &mut rng,
                 p: config.net.p_tr,
             };
-            let loss = batch_loss(&net, &x, &y, &mut ctx, config.beta_nll)?;
+            let loss = batch_loss(&net, &x, &y, &mut ctx, config)?;
             let lv = loss.to_scalar::<f32>()? as f64;
             if !lv.is_finite() {
                 return Err(EstimatorError::Numerical(format!(
