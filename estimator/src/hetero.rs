@@ -3,8 +3,8 @@
 //! data's own ambiguity (unlabelled shear, press depth, the ends of the pose ranges).
 //!
 //! Training ([`beta_nll_loss`], Seitzer et al. 2022): per output,
-//! `sg(σ²)^β · (½ ln σ² + (y − μ)² / (2σ²))`, sg = stop-gradient, mean over the batch and
-//! both outputs. β = 0 is the plain Gaussian NLL, whose gradient for the mean is divided by
+//! `sg(σ²)^β · (½ ln σ² + (y − μ)² / (2σ²))`, sg = stop-gradient, summed over the two
+//! outputs and averaged over the batch. β = 0 is the plain Gaussian NLL, whose gradient for the mean is divided by
 //! σ², so hard samples are ignored and the mean fit degrades; β = 1 gives the mean the MSE's
 //! gradient; β = ½ (the default) is between.
 //!
@@ -27,17 +27,20 @@ use std::collections::HashMap;
 use std::path::Path;
 
 /// β-NLL loss over normalised means `mean`, unclamped log-variances `log_var` and targets
-/// `y` (all `[B, 2]`); a scalar tensor.
+/// `y` (all `[B, 2]`), summed over the two outputs and averaged over the batch; a scalar.
 pub fn beta_nll_loss(mean: &Tensor, log_var: &Tensor, y: &Tensor, beta: f64) -> Result<Tensor> {
     let s = log_var.clamp(LOG_VAR_RANGE.0 as f32, LOG_VAR_RANGE.1 as f32)?;
     let inv_var = s.neg()?.exp()?;
     let sq = (mean - y)?.sqr()?;
     let nll = ((&s * 0.5)? + (sq.mul(&inv_var)? * 0.5)?)?;
-    if beta == 0.0 {
-        return Ok(nll.mean_all()?);
-    }
-    let w = (s.detach() * beta)?.exp()?;
-    Ok(nll.mul(&w)?.mean_all()?)
+    // Summed over the two outputs, averaged over the batch: with β = 1 the mean's gradient
+    // is then exactly the MSE's (`mean_all` of the squared errors over both outputs).
+    let per_output = if beta == 0.0 {
+        nll
+    } else {
+        nll.mul(&(s.detach() * beta)?.exp()?)?
+    };
+    Ok((per_output.mean_all()? * 2.0)?)
 }
 
 /// σ² = exp(clamp(s)) for a log-variance s (normalised units).
@@ -216,7 +219,7 @@ mod tests {
         for j in 0..2 {
             let v = s_eff[j].exp();
             let e2 = (mu[j] as f64 - y[j] as f64).powi(2);
-            want += v.powf(beta) * (0.5 * s_eff[j] + e2 / (2.0 * v)) / 2.0;
+            want += v.powf(beta) * (0.5 * s_eff[j] + e2 / (2.0 * v));
         }
         let got = loss.to_scalar::<f32>()? as f64;
         assert!((got - want).abs() < 1e-5, "{got} vs {want}");
@@ -227,11 +230,11 @@ mod tests {
             let v = s_eff[j].exp();
             let w = v.powf(beta);
             let e = mu[j] as f64 - y[j] as f64;
-            // ∂/∂μ: w·e/σ² over the 2 elements; ∂/∂s: w·(½ − e²/(2σ²)) / 2 — the weight's
-            // own dependence on s is stopped. Zero beyond the clamp.
-            assert!((gm[0][j] as f64 - w * e / v / 2.0).abs() < 1e-5);
+            // ∂/∂μ: w·e/σ²; ∂/∂s: w·(½ − e²/(2σ²)) — the weight's own dependence on s is
+            // stopped. Zero beyond the clamp.
+            assert!((gm[0][j] as f64 - w * e / v).abs() < 1e-5);
             let want_s = if j == 0 {
-                w * (0.5 - e * e / (2.0 * v)) / 2.0
+                w * (0.5 - e * e / (2.0 * v))
             } else {
                 0.0
             };
@@ -241,6 +244,52 @@ mod tests {
                 gs[0][j]
             );
         }
+        Ok(())
+    }
+
+    /// With β = 1 and the detached head, the trunk and the mean head get exactly the MSE's
+    /// gradients (the mean stays as accurate as with the MSE).
+    #[test]
+    fn beta_one_detached_gives_the_mse_gradients() -> R {
+        let cfg = tiny_hetero();
+        let (varmap, net) = init_network(&cfg, 8)?;
+        let imgs = [image(11), image(12), image(13)];
+        let px: Vec<&[u8]> = imgs.iter().map(|v| v.as_slice()).collect();
+        let x = images_to_tensor(&px)?;
+        let y = Tensor::from_vec(
+            vec![0.1f32, -0.3, 0.5, 0.2, -0.7, 0.0],
+            (3, 2),
+            &Device::Cpu,
+        )?;
+        let (m, lv) = net.forward_heads(&x, false, None, true)?;
+        let g_nll = beta_nll_loss(&m, &lv.ok_or("no head")?, &y, 1.0)?.backward()?;
+        let (m, _) = net.forward_heads(&x, false, None, true)?;
+        let g_mse = (m - &y)?.sqr()?.mean_all()?.backward()?;
+        let data = varmap.data().lock().map_err(|_| "lock")?;
+        for name in [
+            "fc2.weight",
+            "fc1.weight",
+            "stem.conv.weight",
+            "stage2.block1.conv1.weight",
+        ] {
+            let v = data[name].as_tensor();
+            let a = g_nll
+                .get(v)
+                .ok_or("no grad")?
+                .flatten_all()?
+                .to_vec1::<f32>()?;
+            let b = g_mse
+                .get(v)
+                .ok_or("no grad")?
+                .flatten_all()?
+                .to_vec1::<f32>()?;
+            let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-12);
+            for (p, q) in a.iter().zip(&b) {
+                assert!((p - q).abs() <= 1e-4 * scale, "{name}: {p} vs {q}");
+            }
+        }
+        // The log-variance layer learns; nothing else sees its loss.
+        assert!(g_nll.get(data["fc2_logvar.weight"].as_tensor()).is_some());
         Ok(())
     }
 
