@@ -68,7 +68,7 @@ fn main() -> R {
         };
         let tuned = estimator::tune_method(&model, &ds, &val, &spec, |_, _| {})?;
         let tune_s = t0.elapsed().as_secs_f64();
-        let a = estimator::assess(&model, &tuned, &ds, &val, &test, 1)?;
+        let a = estimator::assess(&model, &tuned.tuned(), &ds, &val, &test, 1)?;
         // Latency at batch 1 over 30 test images.
         let mt = m.model(&model).with_adf(tuned.adf(&model))?;
         let mut pred = mt.uncertain(tuned.mc, 2);

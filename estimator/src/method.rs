@@ -177,11 +177,15 @@ pub struct MethodTune {
 }
 
 impl MethodTune {
-    /// The `mc.json` contents of the raw method.
+    /// The `mc.json` contents: the method, its MC settings and σ0², the recalibration.
     pub fn tuned(&self) -> TunedMc {
         TunedMc {
             mc: self.mc,
             nll: self.best.row.nll,
+            method: Some(self.method),
+            input_var: Some(self.best.input_var),
+            var_scale: Some(self.var_scale),
+            nll_recalibrated: Some(self.nll_recalibrated),
         }
     }
 
@@ -312,34 +316,43 @@ fn predict_idx(
     model.uncertain(mc, seed).predict_pixels(&px)
 }
 
-/// Assess a tuned method: predict the validation split `val` (for the constant-σ baseline
-/// and the constant R) and the held-out split `test`, and compute every measure of
-/// [`crate::quality`] per parameter, raw and recalibrated.
+/// Assess a tuned method (`mc.json` contents, e.g. [`MethodTune::tuned`]): predict the
+/// validation split `val` (for the constant-σ baseline and the constant R) and the held-out
+/// split `test`, and compute every measure of [`crate::quality`] per parameter, raw and
+/// recalibrated.
 pub fn assess(
     model: &Model,
-    tuned: &MethodTune,
+    tuned: &TunedMc,
     ds: &Dataset,
     val: &[usize],
     test: &[usize],
     seed: u64,
 ) -> Result<Assessment> {
-    let m = tuned.method.model(model).with_adf(tuned.adf(model))?;
+    let method = tuned
+        .method
+        .unwrap_or_else(|| Method::of(&model.info().net, &tuned.mc));
+    method.check(&model.info().net)?;
+    let adf = AdfConfig {
+        input_var: tuned.input_var.unwrap_or(model.info().adf.input_var),
+        ..model.info().adf
+    };
+    let m = method.model(model).with_adf(adf)?;
     let (ev, vv) = errors(ds, val, &predict_idx(&m, tuned.mc, ds, val, seed)?);
     let preds = predict_idx(&m, tuned.mc, ds, test, seed.wrapping_add(1))?;
     let (et, vt) = errors(ds, test, &preds);
-    let k = tuned.var_scale;
+    let k = tuned.var_scale.unwrap_or([1.0, 1.0]);
     let q = |j: usize, scale: f64| -> Result<ParamQuality> {
         let sig: Vec<f64> = vt[j].iter().map(|v| (scale * v).sqrt()).collect();
         ParamQuality::compute(&et[j], &sig, fit_constant_var(&ev[j])?)
     };
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     Ok(Assessment {
-        method: tuned.method,
+        method,
         mc: tuned.mc,
-        input_var: tuned.best.input_var,
+        input_var: adf.input_var,
         var_scale: k,
-        val_nll: tuned.best.row.nll,
-        val_nll_recalibrated: tuned.nll_recalibrated,
+        val_nll: tuned.nll,
+        val_nll_recalibrated: tuned.nll_recalibrated.unwrap_or(tuned.nll),
         val_mean_var: [mean(&vv[0]), mean(&vv[1])],
         x: q(0, 1.0)?,
         yaw: q(1, 1.0)?,
@@ -547,7 +560,7 @@ mod tests {
         assert!(t.var_scale.iter().all(|s| s.is_finite() && *s > 0.0));
         assert!(t.nll_recalibrated <= t.best.row.nll + 1e-9);
         let test = ds.indices_of(&model.split()?.test)?;
-        let a = assess(&model, &t, &ds, &val, &test, 3)?;
+        let a = assess(&model, &t.tuned(), &ds, &val, &test, 3)?;
         assert_eq!(
             (a.method, a.predictions.len(), a.x.n),
             (Method::Hetero, test.len(), test.len())
@@ -567,6 +580,30 @@ mod tests {
         };
         let th = tune_method(&model, &ds, &val, &head, |_, _| {})?;
         assert!(th.best.row.mean_sigma_x_mm < t.best.row.mean_sigma_x_mm);
+        // mc.json records the method; loading applies it (and old files still load).
+        crate::tune::write_tuned(he.path(), &t.tuned())?;
+        let back = Model::load(he.path())?;
+        assert_eq!(back.method(), Method::Hetero);
+        // (JSON keeps the scales to within the last bit.)
+        let k = back.var_scale();
+        assert!((0..2).all(|j| (k[j] - t.var_scale[j]).abs() < 1e-12 * t.var_scale[j]));
+        assert!(back.info().net.log_var);
+        crate::tune::write_tuned(he.path(), &th.tuned())?;
+        let back = Model::load(he.path())?;
+        assert_eq!(back.method(), Method::AdfMcHead);
+        assert!(
+            !back.info().net.log_var,
+            "adf-mc-head drops the log-variance head"
+        );
+        std::fs::write(
+            he.path().join("mc.json"),
+            r#"{"mc": {"samples": 13, "p": 0.2, "placement": "head_only"}, "nll": 1.0}"#,
+        )?;
+        let old = Model::load(he.path())?;
+        assert_eq!(
+            (old.method(), old.var_scale()),
+            (Method::HeteroMc, [1.0, 1.0])
+        );
         // An MSE-only model cannot run the hetero methods.
         let fwm = Model::load(fw.path())?;
         assert!(tune_method(&fwm, &ds, &val, &spec, |_, _| {}).is_err());

@@ -38,13 +38,42 @@ pub struct ModelInfo {
     pub val_loss: f64,
 }
 
-/// Contents of `mc.json`, written by `tune`.
+/// Contents of `mc.json`, written by `tune`. The fields after `nll` were added with the
+/// uncertainty methods; folders tuned before them read as `adf-mc-*` with the model's σ0² and
+/// no recalibration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TunedMc {
     pub mc: McConfig,
     /// Validation Gaussian NLL per sample (nats, x in mm and yaw in degrees) at `mc`.
     pub nll: f64,
+    /// The uncertainty method tuned (see [`crate::Method`]).
+    #[serde(default)]
+    pub method: Option<crate::Method>,
+    /// The tuned ADF input variance σ0² (replaces model.json's when loading).
+    #[serde(default)]
+    pub input_var: Option<f64>,
+    /// Post-hoc recalibration: variance scales (x, yaw) fitted on validation by NLL. Applied
+    /// only where asked for ([`UncertainPredictor::with_var_scale`]).
+    #[serde(default)]
+    pub var_scale: Option<[f64; 2]>,
+    /// Validation NLL after recalibration.
+    #[serde(default)]
+    pub nll_recalibrated: Option<f64>,
+}
+
+impl TunedMc {
+    /// MC settings and their validation NLL only (an `adf-mc-*` tuning).
+    pub fn new(mc: McConfig, nll: f64) -> Self {
+        TunedMc {
+            mc,
+            nll,
+            method: None,
+            input_var: None,
+            var_scale: None,
+            nll_recalibrated: None,
+        }
+    }
 }
 
 /// One pose estimate: edge-relative x (mm) and yaw (degrees) with variances (mm², deg²).
@@ -155,14 +184,28 @@ impl Model {
         wp: &Path,
     ) -> Result<Model> {
         check_checkpoint(&info.net, map, wp)?;
-        let net = FusedNet::new(&info.net, info.adf, map, wp)?;
+        let mut info = info;
+        let mut net = FusedNet::new(&info.net, info.adf, map, wp)?;
         let mp = dir.join("mc.json");
         let tuned = if mp.exists() {
             let t: TunedMc = read_json(&mp)?;
-            t.mc.validate().map_err(|e| EstimatorError::Config {
+            let bad = |e: EstimatorError| EstimatorError::Config {
                 path: mp.clone(),
                 message: e.to_string(),
-            })?;
+            };
+            t.mc.validate().map_err(bad)?;
+            if let Some(m) = t.method {
+                m.check(&info.net).map_err(bad)?;
+                if !m.needs_log_var() {
+                    // The recorded method does not use the log-variance head.
+                    net.logvar = None;
+                    info.net.log_var = false;
+                }
+            }
+            if let Some(iv) = t.input_var {
+                info.adf.input_var = iv;
+                net.set_adf(info.adf).map_err(bad)?;
+            }
             Some(t)
         } else {
             None
@@ -194,6 +237,21 @@ impl Model {
     /// Whether `mc.json` exists.
     pub fn is_tuned(&self) -> bool {
         self.inner.tuned.is_some()
+    }
+    /// The contents of `mc.json`, if tuned.
+    pub fn tuned(&self) -> Option<&TunedMc> {
+        self.inner.tuned.as_ref()
+    }
+    /// The uncertainty method: the one recorded in `mc.json`, else what the network and the
+    /// tuned MC settings amount to.
+    pub fn method(&self) -> crate::Method {
+        self.tuned()
+            .and_then(|t| t.method)
+            .unwrap_or_else(|| crate::Method::of(&self.inner.info.net, &self.tuned_mc()))
+    }
+    /// The recalibration scales from `mc.json` ([1, 1] when there are none).
+    pub fn var_scale(&self) -> [f64; 2] {
+        self.tuned().and_then(|t| t.var_scale).unwrap_or([1.0, 1.0])
     }
 
     /// The split recorded at training time.

@@ -117,10 +117,10 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("warning: the best p_MC is the largest one swept ({pmax}); widen --p");
     }
     plot(&rows, best.p, &args.model.join("tune.png"))?;
-    let tuned = TunedMc {
-        mc: McConfig::new(args.samples, best.p, args.placement)?,
-        nll: best.nll,
-    };
+    let tuned = TunedMc::new(
+        McConfig::new(args.samples, best.p, args.placement)?,
+        best.nll,
+    );
     write_tuned(&args.model, &tuned)?;
     println!(
         "best p_MC = {:.3} ({} samples, {}): NLL {:.3}, MAE x {:.3} mm, yaw {:.2}° on {} validation images; wrote {}",
