@@ -10,7 +10,9 @@
 //!
 //! The loop reads the wall clock only to record each step's latency; no decision uses it.
 
-use crate::{EstimateError, Measurement, PiConfig, PiController, PoseEstimator, PoseFilter};
+use crate::{
+    ConfigError, EstimateError, Measurement, PiConfig, PiController, PoseEstimator, PoseFilter,
+};
 use crate::{Robot, RobotError};
 use serde::{Deserialize, Serialize};
 use shapes::{Contour, EdgePose, Point2, Pose2};
@@ -89,6 +91,11 @@ pub struct ServoConfig {
     pub lost_distance_mm: f64,
     /// Contact is lost after this many steps in a row without an estimate. Default 5.
     pub lost_after_missing: usize,
+    /// Open loop: instead of applying the controller's correction, move along the true
+    /// contour in steps of `pi.step_mm`, holding the start edge pose (`start_x_mm`,
+    /// `start_yaw_deg`) at every step; estimates and filter outputs are still recorded. For
+    /// studying the estimator's error along a slide. Default false.
+    pub open_loop: bool,
 }
 
 impl Default for ServoConfig {
@@ -104,52 +111,61 @@ impl Default for ServoConfig {
             max_steps: 0,
             lost_distance_mm: 10.0,
             lost_after_missing: 5,
+            open_loop: false,
         }
     }
 }
 
 impl ServoConfig {
-    /// Check every value; `Err` is one line naming the field.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Check every value; the error is one line naming the field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
         self.pi.validate()?;
         if self.pi.step_mm <= 0.0 {
-            return Err(format!("pi.step_mm must be > 0, got {}", self.pi.step_mm));
+            return Err(ConfigError::NotPositive {
+                field: "pi.step_mm",
+                value: self.pi.step_mm,
+            });
         }
-        for (name, v) in [
+        for (field, value) in [
             ("kalman.q_x_mm2", self.kalman.q_x_mm2),
             ("kalman.q_yaw_deg2", self.kalman.q_yaw_deg2),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} must be finite and >= 0, got {v}"));
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ConfigError::NotFiniteNonNegative { field, value });
             }
         }
         if let Some(r) = self.kalman.constant_r {
-            for (name, v) in [
+            for (field, value) in [
                 ("kalman.constant_r.x_mm2", r.x_mm2),
                 ("kalman.constant_r.yaw_deg2", r.yaw_deg2),
             ] {
-                if !(v.is_finite() && v > 0.0) {
-                    return Err(format!("{name} must be finite and > 0, got {v}"));
+                if !value.is_finite() {
+                    return Err(ConfigError::NotFinite { field, value });
+                }
+                if value <= 0.0 {
+                    return Err(ConfigError::NotPositive { field, value });
                 }
             }
         }
-        for (name, v) in [
+        for (field, value) in [
             ("start_s_mm", self.start_s_mm),
             ("start_x_mm", self.start_x_mm),
             ("start_yaw_deg", self.start_yaw_deg),
         ] {
-            if !v.is_finite() {
-                return Err(format!("{name} must be finite, got {v}"));
+            if !value.is_finite() {
+                return Err(ConfigError::NotFinite { field, value });
             }
         }
         if !(self.lost_distance_mm.is_finite() && self.lost_distance_mm > 0.0) {
-            return Err(format!(
-                "lost_distance_mm must be > 0, got {}",
-                self.lost_distance_mm
-            ));
+            return Err(ConfigError::NotPositive {
+                field: "lost_distance_mm",
+                value: self.lost_distance_mm,
+            });
         }
         if self.lost_after_missing == 0 {
-            return Err("lost_after_missing must be >= 1".into());
+            return Err(ConfigError::Zero {
+                field: "lost_after_missing",
+            });
         }
         Ok(())
     }
@@ -215,7 +231,7 @@ pub enum ServoError {
     #[error("{0}")]
     Estimate(EstimateError),
     #[error("servo config: {0}")]
-    Config(String),
+    Config(#[source] ConfigError),
 }
 
 impl From<RobotError> for ServoError {
@@ -380,8 +396,21 @@ pub fn run_servo_with<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
         let used = if config.use_filter { filtered } else { raw };
         missing = if used.is_some() { 0 } else { missing + 1 };
         let motion = pi.next_motion(used.map(|m| EdgePose::new(m.x_mm, m.yaw_deg)));
-        let next = current.compose(&motion);
-        if let (true, Some(f), Some(m)) = (config.compensate_motion, filter.as_mut(), used) {
+        let next = if config.open_loop {
+            let s = config.start_s_mm + (step + 1) as f64 * config.pi.step_mm;
+            Pose2::from_edge(
+                &contour.point_at(s.rem_euclid(perimeter_mm)),
+                EdgePose::new(config.start_x_mm, config.start_yaw_deg),
+            )
+        } else {
+            current.compose(&motion)
+        };
+        if let (true, false, Some(f), Some(m)) = (
+            config.compensate_motion,
+            config.open_loop,
+            filter.as_mut(),
+            used,
+        ) {
             // First-order change of the edge pose caused by `motion` (flat edge): the
             // sensor-frame translation projected on the normal, and the rotation.
             let (s, c) = m.yaw_deg.to_radians().sin_cos();

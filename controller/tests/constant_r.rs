@@ -178,7 +178,7 @@ fn a_bad_constant_r_is_a_config_error() {
             },
             ..ServoConfig::default()
         };
-        let e = cfg.validate().unwrap_err();
+        let e = cfg.validate().unwrap_err().to_string();
         assert!(e.contains("kalman.constant_r.yaw_deg2"), "{e}");
         let contour = Disk::default();
         let slot = RefCell::new(None);

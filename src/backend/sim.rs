@@ -88,6 +88,7 @@ impl SimRobot {
         self.truth.clone()
     }
 
+    /// The simulated sensor (its pins, its current pose).
     pub fn sensor(&self) -> &TactileSensor {
         &self.sensor
     }
@@ -129,8 +130,10 @@ impl Robot for SimRobot {
             .options
             .image_noise
             .then(|| image_seed(self.options.seed, self.images));
+        let index = self.images;
         self.images += 1;
-        Ok(self.sensor.render(seed))
+        // Never augmented: servo images carry only the sensor's own noise.
+        Ok(self.sensor.render_frame(seed, index, None))
     }
 
     fn true_edge_pose(&self) -> Option<EdgePose> {

@@ -1,0 +1,115 @@
+//! `tactile-bench`: the command-line front end. Thin by design: each command in
+//! [`commands`] parses its arguments and makes one call into the libraries; any error
+//! becomes one line on stderr and exit code 2.
+
+mod commands;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Debug, Parser)]
+#[command(name = "tactile-bench", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Contour-following metrics of a trajectory CSV against a shape.
+    Metrics(commands::metrics::Args),
+    /// Write every built-in shape's outline as CSV and PNG.
+    Shapes(commands::shapes::Args),
+    /// Generate a synthetic tactile dataset (images + targets.csv + meta.json).
+    Generate(commands::generate::Args),
+    /// Render one tactile image at an edge-relative pose.
+    Render(commands::render::Args),
+    /// Render a grid of tactile images over x and yaw.
+    Montage(commands::montage::Args),
+    /// Train the pose-estimation network on a dataset folder.
+    Train(commands::train::Args),
+    /// Predict pose mean ± σ for tactile images.
+    Predict(commands::predict::Args),
+    /// Sweep the MC-dropout rate by Gaussian NLL on the validation split.
+    Tune(commands::tune::Args),
+    /// Offline evaluation on the test split, with Kalman filtering (paper Fig. 4).
+    Evaluate(commands::evaluate::Args),
+    /// Closed-loop tactile servoing around one shape.
+    Servo(commands::servo::Args),
+    /// Batch experiments: the cartesian product of a config's lists.
+    Experiment(commands::experiment::Args),
+    /// Regenerate the paper's results into results/.
+    Reproduce(commands::reproduce::Args),
+    /// Speed benchmarks that print a table.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// An ABB RAPID-server emulator on TCP, driving the simulator.
+    AbbEmulator(commands::abb_emulator::Args),
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Data-generation throughput (settle + render + PNG write) at 1 and 2 threads.
+    Sim(commands::bench_sim::Args),
+    /// Estimator latency (deterministic vs ADF + MC dropout) and training throughput.
+    Estimator(commands::bench_estimator::Args),
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Metrics(a) => commands::metrics::run(a),
+        Command::Shapes(a) => commands::shapes::run(a),
+        Command::Generate(a) => commands::generate::run(a),
+        Command::Render(a) => commands::render::run(a),
+        Command::Montage(a) => commands::montage::run(a),
+        Command::Train(a) => commands::train::run(a),
+        Command::Predict(a) => commands::predict::run(a),
+        Command::Tune(a) => commands::tune::run(a),
+        Command::Evaluate(a) => commands::evaluate::run(a),
+        Command::Servo(a) => commands::servo::run(a),
+        Command::Experiment(a) => commands::experiment::run(a),
+        Command::Reproduce(a) => commands::reproduce::run(a),
+        Command::Bench(BenchCommand::Sim(a)) => commands::bench_sim::run(a),
+        Command::Bench(BenchCommand::Estimator(a)) => commands::bench_estimator::run(a),
+        Command::AbbEmulator(a) => commands::abb_emulator::run(a),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    // Before any tensor exists: one candle worker per op (matmuls still use rayon), and a
+    // fixed rayon size so candle does not re-read /proc/cpuinfo on every matmul.
+    tactile_bench::train::quiet_candle_threads();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", one_line(&e));
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// The error and its sources on one line, `a: b: c`. A source that the message before it
+/// already quotes (library errors name their cause, so that `to_string()` alone says
+/// everything) is not repeated: one whose text, or one of whose lines (TOML errors draw the
+/// offending line), is already in the message. Only the first line of a cause is kept
+/// (candle appends backtraces).
+fn one_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let full = cause.to_string();
+        let quoted = full
+            .lines()
+            .map(str::trim)
+            .any(|l| l.len() >= 8 && line.contains(l));
+        let text = full.lines().next().unwrap_or("");
+        if quoted || line.contains(text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(text);
+    }
+    line
+}
