@@ -8,11 +8,16 @@
 //! offline.json: `mae_x_mm`, `mae_yaw_deg` (raw), `*_filtered`, `nll` (mean Gaussian NLL
 //! per sample, x in mm + yaw in degrees, nats), `coverage_1sigma` / `coverage_2sigma`
 //! (fraction of the 2·N errors within 1σ / 2σ, both parameters pooled; expected 0.683 /
-//! 0.954), plus per-parameter coverage and the MC settings used.
+//! 0.954), plus per-parameter coverage and the MC settings used; the uncertainty quality per
+//! parameter (`estimator::quality`): `spearman_*`, `ause_*`, `nll_*` beside
+//! `nll_constant_sigma_*` (one σ fitted on the validation errors), `sigma_decile_ratio_*`,
+//! `mae_by_sigma_decile_*`, `reliability_*`, and the post-hoc recalibrated `*_recalibrated_*`
+//! (one variance scale per parameter, fitted on validation) reported apart from the raw
+//! method. Plots: sparsification.png, reliability.png.
 
 use crate::error::{Result, StageError};
 use controller::KalmanFilter1d;
-use estimator::{Dataset, DropoutPlacement, McConfig, Model, PosePrediction};
+use estimator::{Dataset, DropoutPlacement, McConfig, Model, PosePrediction, TunedMc};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -106,6 +111,81 @@ pub struct Offline {
     pub q_x_mm2: f64,
     /// Kalman process variance of yaw, deg² per step.
     pub q_yaw_deg2: f64,
+    /// Uncertainty method (`estimator::Method`; empty in files written before it).
+    #[serde(default)]
+    pub method: String,
+    /// Spearman ρ(|error|, σ) of x.
+    #[serde(default)]
+    pub spearman_x: f64,
+    /// AUSE of x (area between the sparsification and oracle curves, normalised by the MAE).
+    #[serde(default)]
+    pub ause_x: f64,
+    /// Mean Gaussian NLL of x with the predicted σ, nats.
+    #[serde(default)]
+    pub nll_x: f64,
+    /// Mean Gaussian NLL of x with one constant σ fitted on the validation errors, nats.
+    #[serde(default)]
+    pub nll_constant_sigma_x: f64,
+    /// MAE of the 10 % highest-σ x predictions over that of the 10 % lowest.
+    #[serde(default)]
+    pub sigma_decile_ratio_x: f64,
+    /// MAE of x (mm) in each σ decile, lowest σ first.
+    #[serde(default)]
+    pub mae_by_sigma_decile_x: Vec<f64>,
+    /// Reliability diagram of x: (nominal, observed) coverage of μ ± z·σ.
+    #[serde(default)]
+    pub reliability_x: Vec<(f64, f64)>,
+    /// Post-hoc recalibration: the variance scale of x fitted on validation (1 = none).
+    #[serde(default)]
+    pub var_scale_x: f64,
+    /// NLL of x after recalibration, nats.
+    #[serde(default)]
+    pub nll_recalibrated_x: f64,
+    /// Fraction of x errors within 1σ after recalibration.
+    #[serde(default)]
+    pub coverage_1sigma_recalibrated_x: f64,
+    /// Fraction of x errors within 2σ after recalibration.
+    #[serde(default)]
+    pub coverage_2sigma_recalibrated_x: f64,
+    /// Spearman ρ(|error|, σ) of yaw.
+    #[serde(default)]
+    pub spearman_yaw: f64,
+    /// AUSE of yaw (area between the sparsification and oracle curves, normalised by the MAE).
+    #[serde(default)]
+    pub ause_yaw: f64,
+    /// Mean Gaussian NLL of yaw with the predicted σ, nats.
+    #[serde(default)]
+    pub nll_yaw: f64,
+    /// Mean Gaussian NLL of yaw with one constant σ fitted on the validation errors, nats.
+    #[serde(default)]
+    pub nll_constant_sigma_yaw: f64,
+    /// MAE of the 10 % highest-σ yaw predictions over that of the 10 % lowest.
+    #[serde(default)]
+    pub sigma_decile_ratio_yaw: f64,
+    /// MAE of yaw (deg) in each σ decile, lowest σ first.
+    #[serde(default)]
+    pub mae_by_sigma_decile_yaw: Vec<f64>,
+    /// Reliability diagram of yaw: (nominal, observed) coverage of μ ± z·σ.
+    #[serde(default)]
+    pub reliability_yaw: Vec<(f64, f64)>,
+    /// Post-hoc recalibration: the variance scale of yaw fitted on validation (1 = none).
+    #[serde(default)]
+    pub var_scale_yaw: f64,
+    /// NLL of yaw after recalibration, nats.
+    #[serde(default)]
+    pub nll_recalibrated_yaw: f64,
+    /// Fraction of yaw errors within 1σ after recalibration.
+    #[serde(default)]
+    pub coverage_1sigma_recalibrated_yaw: f64,
+    /// Fraction of yaw errors within 2σ after recalibration.
+    #[serde(default)]
+    pub coverage_2sigma_recalibrated_yaw: f64,
+    /// Mean predicted variance of x on validation, mm² (the R of `kalman-constant-r`).
+    #[serde(default)]
+    pub val_mean_var_x_mm2: f64,
+    /// Mean predicted variance of yaw on validation, deg².
+    #[serde(default)]
+    pub val_mean_var_yaw_deg2: f64,
 }
 
 /// One parameter's test predictions ordered by ground truth, and their filtered values.
@@ -159,7 +239,7 @@ impl std::fmt::Display for Offline {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "test n={}: MAE x {:.3} → {:.3} mm filtered, yaw {:.2} → {:.2}° filtered; NLL {:.3}; coverage 1σ {:.3}, 2σ {:.3}",
+            "test n={}: MAE x {:.3} → {:.3} mm filtered, yaw {:.2} → {:.2}° filtered; NLL {:.3}; coverage 1σ {:.3}, 2σ {:.3}; {}: ρ x {:.2} yaw {:.2}, NLL x {:.3} (constant σ {:.3}) yaw {:.3} ({:.3}), top/bottom σ-decile MAE x {:.2} yaw {:.2}",
             self.n_test,
             self.mae_x_mm,
             self.mae_x_mm_filtered,
@@ -168,6 +248,15 @@ impl std::fmt::Display for Offline {
             self.nll,
             self.coverage_1sigma,
             self.coverage_2sigma,
+            self.method,
+            self.spearman_x,
+            self.spearman_yaw,
+            self.nll_x,
+            self.nll_constant_sigma_x,
+            self.nll_yaw,
+            self.nll_constant_sigma_yaw,
+            self.sigma_decile_ratio_x,
+            self.sigma_decile_ratio_yaw,
         )
     }
 }
@@ -194,12 +283,18 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
         );
     }
     let ds = Dataset::load(&args.data)?;
-    let idx = ds.indices_of(&model.split()?.test)?;
-    let px: Vec<&[u8]> = idx
-        .iter()
-        .map(|&i| ds.samples[i].pixels.as_slice())
-        .collect();
-    let preds: Vec<PosePrediction> = model.uncertain(mc, args.mc.seed).predict_pixels(&px)?;
+    let split = model.split()?;
+    let idx = ds.indices_of(&split.test)?;
+    let val = ds.indices_of(&split.val)?;
+    // The tuned method with the overrides; the validation split gives the constant-σ
+    // baseline and the mean variance.
+    let mut tuned = model
+        .tuned()
+        .cloned()
+        .unwrap_or_else(|| TunedMc::new(mc, f64::NAN));
+    tuned.mc = mc;
+    let a = estimator::assess(&model, &tuned, &ds, &val, &idx, args.mc.seed)?;
+    let preds: &[PosePrediction] = &a.predictions;
     let tx: Vec<f64> = idx.iter().map(|&i| ds.samples[i].x_mm).collect();
     let ty: Vec<f64> = idx.iter().map(|&i| ds.samples[i].yaw_deg).collect();
     let ox = order_and_filter(
@@ -238,6 +333,31 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
         placement: mc.placement.to_string(),
         q_x_mm2: args.q_x,
         q_yaw_deg2: args.q_yaw,
+        method: a.method.to_string(),
+        spearman_x: a.x.spearman,
+        spearman_yaw: a.yaw.spearman,
+        ause_x: a.x.ause,
+        ause_yaw: a.yaw.ause,
+        nll_x: a.x.nll,
+        nll_yaw: a.yaw.nll,
+        nll_constant_sigma_x: a.x.nll_constant_sigma,
+        nll_constant_sigma_yaw: a.yaw.nll_constant_sigma,
+        sigma_decile_ratio_x: a.x.decile_ratio,
+        sigma_decile_ratio_yaw: a.yaw.decile_ratio,
+        mae_by_sigma_decile_x: a.x.mae_by_decile.clone(),
+        mae_by_sigma_decile_yaw: a.yaw.mae_by_decile.clone(),
+        reliability_x: a.x.reliability.clone(),
+        reliability_yaw: a.yaw.reliability.clone(),
+        var_scale_x: a.var_scale[0],
+        var_scale_yaw: a.var_scale[1],
+        nll_recalibrated_x: a.x_recalibrated.nll,
+        nll_recalibrated_yaw: a.yaw_recalibrated.nll,
+        coverage_1sigma_recalibrated_x: a.x_recalibrated.coverage_1sigma,
+        coverage_2sigma_recalibrated_x: a.x_recalibrated.coverage_2sigma,
+        coverage_1sigma_recalibrated_yaw: a.yaw_recalibrated.coverage_1sigma,
+        coverage_2sigma_recalibrated_yaw: a.yaw_recalibrated.coverage_2sigma,
+        val_mean_var_x_mm2: a.val_mean_var[0],
+        val_mean_var_yaw_deg2: a.val_mean_var[1],
     };
     std::fs::create_dir_all(&args.out)?;
     crate::io::write_atomic(
@@ -263,5 +383,7 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     crate::plot::plot_ordered(&ox, "x (mm)", &args.out.join("offline_x.png"))?;
     crate::plot::plot_ordered(&oy, "yaw (deg)", &args.out.join("offline_yaw.png"))?;
     crate::plot::plot_sigma(&ox, &oy, &args.out.join("sigma_vs_label.png"))?;
+    crate::plot::plot_sparsification(&a.x, &a.yaw, &args.out.join("sparsification.png"))?;
+    crate::plot::plot_reliability(&a.x, &a.yaw, &args.out.join("reliability.png"))?;
     Ok(off)
 }

@@ -48,6 +48,15 @@ pub struct TrainOptions {
     /// Continue from MODEL_DIR/last.safetensors if present.
     #[arg(long)]
     pub resume: bool,
+    /// Train for this uncertainty method (see `estimator::Method`): `hetero` / `hetero-mc`
+    /// add the log-variance head (β-NLL), `adf-mc-framework` the framework's Dropout2d in
+    /// the trunk, `adf-mc-head` head dropout with the MSE. Recorded in model.json (net).
+    #[arg(long)]
+    pub method: Option<estimator::Method>,
+    /// β of the β-NLL loss of the log-variance head (0 = plain NLL, 1 = the MSE's mean
+    /// gradient).
+    #[arg(long)]
+    pub beta_nll: Option<f64>,
 }
 
 /// Build the configuration from defaults, file and flags.
@@ -94,6 +103,12 @@ fn config_from(args: &TrainOptions) -> Result<TrainConfig> {
     }
     if let Some(v) = args.seed {
         c.seed = v;
+    }
+    if let Some(m) = args.method {
+        c.net = m.net(&c.net);
+    }
+    if let Some(v) = args.beta_nll {
+        c.beta_nll = v;
     }
     c.validate()?;
     Ok(c)

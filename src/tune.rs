@@ -1,12 +1,14 @@
-//! The `tune` stage: sweep the MC-dropout rate p_MC on the validation split by Gaussian
-//! NLL (paper Fig. 6), write MODEL_DIR/tune.csv and tune.png, store the best p in mc.json.
+//! The `tune` stage: sweep the MC-dropout rate p_MC (and, with `--input-var`, the ADF input
+//! variance σ0² jointly) on the validation split by Gaussian NLL (paper Fig. 6), write
+//! MODEL_DIR/tune.csv and tune.png, store the method, the best setting and the post-hoc
+//! recalibration scales in mc.json.
 //!
 //! The NLL is the true Gaussian NLL per sample (x in mm plus yaw in degrees, nats); the
 //! reference implementation passes the variance as the standard deviation, which we do not.
 
 use crate::error::{Result, StageError};
-use estimator::tune::{best_row, write_tuned};
-use estimator::{Dataset, DropoutPlacement, McConfig, Model, TuneRow, TuneSpec, TunedMc};
+use estimator::tune::write_tuned;
+use estimator::{Dataset, DropoutPlacement, McConfig, Method, MethodTuneSpec, Model, TuneRow};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -36,6 +38,15 @@ pub struct TuneOptions {
     /// Use at most this many validation images (0 = all).
     #[arg(long, default_value_t = 0)]
     pub max_images: usize,
+    /// Uncertainty method (adf-mc-head, adf-mc-framework, hetero, hetero-mc,
+    /// adf-mc-every-block). Default: what the model and --placement amount to. Its own
+    /// placement replaces --placement; `hetero` sweeps nothing (one pass, p = 0).
+    #[arg(long)]
+    pub method: Option<Method>,
+    /// ADF input variances σ0² to sweep jointly with p, (pixel/255)², comma list
+    /// (the paper's framework treats σ0² as a hyperparameter). Default: the model's.
+    #[arg(long)]
+    pub input_var: Option<String>,
 }
 
 /// Parse `a:b:s` (inclusive) or `p1,p2,...`.
@@ -90,17 +101,30 @@ pub struct TuneReport {
     pub images: usize,
     /// The `mc.json` written into the model folder.
     pub mc_json: PathBuf,
+    /// The method tuned.
+    pub method: Method,
+    /// The chosen ADF input variance σ0².
+    pub input_var: f64,
+    /// Recalibration scales (x, yaw) fitted on validation.
+    pub var_scale: [f64; 2],
+    /// Validation NLL after recalibration.
+    pub nll_recalibrated: f64,
 }
 
 impl std::fmt::Display for TuneReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "best p_MC = {:.3} ({} samples, {}): NLL {:.3}, MAE x {:.3} mm, yaw {:.2}° on {} validation images; wrote {}",
+            "{}: best p_MC = {:.3}, σ0² = {:e} ({} samples, {}): NLL {:.3} (recalibrated {:.3}, variance scales x {:.3} yaw {:.3}), MAE x {:.3} mm, yaw {:.2}° on {} validation images; wrote {}",
+            self.method,
             self.best.p,
+            self.input_var,
             self.samples,
             self.placement,
             self.best.nll,
+            self.nll_recalibrated,
+            self.var_scale[0],
+            self.var_scale[1],
             self.best.mae_x_mm,
             self.best.mae_yaw_deg,
             self.images,
@@ -109,36 +133,55 @@ impl std::fmt::Display for TuneReport {
     }
 }
 
-/// Sweep p_MC as `args` say, write `tune.csv`, `tune.png` and `mc.json` into the model folder.
+/// Sweep σ0² × p_MC as `args` say (`estimator::tune_method`), write `tune.csv`, `tune.png`
+/// and `mc.json` (the method, its settings and the recalibration scales) into the model
+/// folder.
 pub fn tune(args: &TuneOptions) -> Result<TuneReport> {
     crate::train::quiet_candle_threads();
     let ps = parse_p_list(&args.p)?;
     McConfig::new(args.samples, ps[0], args.placement)?;
     let model = Model::load(&args.model)?;
+    let input_vars = match &args.input_var {
+        Some(s) => parse_p_free_list(s)?,
+        None => vec![],
+    };
+    let method = args.method.unwrap_or_else(|| {
+        Method::of(
+            &model.info().net,
+            &McConfig {
+                samples: args.samples,
+                p: 0.5,
+                placement: args.placement,
+            },
+        )
+    });
     let ds = Dataset::load(&args.data)?;
     let split = model.split()?;
     let mut idx = ds.indices_of(&split.val)?;
     if args.max_images > 0 {
         idx.truncate(args.max_images);
     }
-    let bar = ProgressBar::new(ps.len() as u64);
+    let points = ps.len() * input_vars.len().max(1);
+    let bar = ProgressBar::new(points as u64);
     bar.set_style(ProgressStyle::with_template(
-        "tune p_MC [{bar:30}] {pos}/{len}  eta {eta}",
+        "tune σ0² × p_MC [{bar:30}] {pos}/{len}  eta {eta}",
     )?);
-    let spec = TuneSpec {
+    let spec = MethodTuneSpec {
+        method,
         ps,
         samples: args.samples,
-        placement: args.placement,
+        input_vars,
         seed: args.seed,
     };
-    let rows = estimator::tune(&model, &ds, &idx, &spec, |k, _| bar.set_position(k as u64))?;
+    let t = estimator::tune_method(&model, &ds, &idx, &spec, |k, _| bar.set_position(k as u64))?;
     bar.finish_and_clear();
     let mut csv = String::from(
-        "p,nll,nll_x,nll_yaw,mae_x_mm,mae_yaw_deg,mean_sigma_x_mm,mean_sigma_yaw_deg\n",
+        "p,nll,nll_x,nll_yaw,mae_x_mm,mae_yaw_deg,mean_sigma_x_mm,mean_sigma_yaw_deg,input_var\n",
     );
-    for r in &rows {
+    for j in &t.rows {
+        let r = &j.row;
         csv.push_str(&format!(
-            "{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}\n",
+            "{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:e}\n",
             r.p,
             r.nll,
             r.nll_x,
@@ -146,26 +189,54 @@ pub fn tune(args: &TuneOptions) -> Result<TuneReport> {
             r.mae_x_mm,
             r.mae_yaw_deg,
             r.mean_sigma_x_mm,
-            r.mean_sigma_yaw_deg
+            r.mean_sigma_yaw_deg,
+            j.input_var
         ));
     }
     crate::io::write_atomic(&args.model.join("tune.csv"), csv.as_bytes())?;
-    let best = best_row(&rows).ok_or(StageError::NoFiniteNll)?;
+    let best = t.best.row;
+    let rows: Vec<TuneRow> = t
+        .rows
+        .iter()
+        .filter(|r| r.input_var == t.best.input_var)
+        .map(|r| r.row)
+        .collect();
     let pmax = rows.iter().map(|r| r.p).fold(f64::NEG_INFINITY, f64::max);
     if rows.len() > 1 && best.p >= pmax {
         eprintln!("warning: the best p_MC is the largest one swept ({pmax}); widen --p");
     }
     crate::plot::plot_tuning(&rows, best.p, &args.model.join("tune.png"))?;
-    let tuned = TunedMc::new(
-        McConfig::new(args.samples, best.p, args.placement)?,
-        best.nll,
-    );
-    write_tuned(&args.model, &tuned)?;
+    write_tuned(&args.model, &t.tuned())?;
     Ok(TuneReport {
         best,
-        samples: args.samples,
-        placement: args.placement,
+        samples: t.mc.samples,
+        placement: t.mc.placement,
         images: idx.len(),
         mc_json: args.model.join("mc.json"),
+        method,
+        input_var: t.best.input_var,
+        var_scale: t.var_scale,
+        nll_recalibrated: t.nll_recalibrated,
     })
+}
+
+/// A comma list of non-negative numbers (σ0² values).
+fn parse_p_free_list(s: &str) -> Result<Vec<f64>> {
+    let v = s
+        .split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<f64>()
+                .map_err(|source| StageError::NotANumber {
+                    text: t.to_string(),
+                    source,
+                })
+        })
+        .collect::<Result<Vec<f64>>>()?;
+    if v.is_empty() || v.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
+        return Err(StageError::Flag(format!(
+            "--input-var '{s}': need a comma list of values ≥ 0"
+        )));
+    }
+    Ok(v)
 }

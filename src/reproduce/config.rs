@@ -37,6 +37,34 @@ pub struct ReproduceConfig {
     pub evaluate: StageArgs,
     /// The closed-loop stage.
     pub servo: ServoStage,
+    /// The uncertainty methods side by side (absent: only the tuned one is evaluated).
+    #[serde(default)]
+    pub methods: Option<MethodsStage>,
+}
+
+/// The methods stage: each method tuned on validation and assessed on the test split
+/// (`estimator::assess`), the one with the lowest validation NLL becoming the model's.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MethodsStage {
+    /// Methods run on the trained model (`adf-mc-head`, `hetero`, `hetero-mc`, ...).
+    pub compare: Vec<estimator::Method>,
+    /// p_MC values swept for the sampling methods.
+    pub p: Vec<f64>,
+    /// ADF input variances σ0² swept jointly with p (empty: the model's).
+    #[serde(default)]
+    pub input_vars: Vec<f64>,
+    /// Epochs of a second model trained with the framework's dropout placement for
+    /// `adf-mc-framework` (0: not trained). Same data, split and seed.
+    #[serde(default)]
+    pub framework_epochs: usize,
+    /// Validation images used to tune and baseline the framework model (0 = all; its every
+    /// MC sample runs the whole network, ≈ 10–40 ms an image on 2 cores).
+    #[serde(default)]
+    pub framework_max_images: usize,
+    /// p_MC values swept for the framework model (empty: `p`).
+    #[serde(default)]
+    pub framework_p: Vec<f64>,
 }
 
 /// The dataset stage.
@@ -86,6 +114,10 @@ pub struct ServoVariant {
     pub name: String,
     /// `kalman` or `none`.
     pub filter: String,
+    /// `kalman-constant-r`: fix the filter's R at the validation mean of the method's
+    /// variance (from `evaluate`), instead of the per-step R_k. Default false.
+    #[serde(default)]
+    pub constant_r: bool,
     /// Keys of the job config's `[servo]` table, e.g. `{ compensate_motion = true }`.
     #[serde(default)]
     pub servo: toml::Table,

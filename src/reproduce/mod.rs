@@ -9,8 +9,11 @@
 //! each fidelity check it makes (the list is in `docs/fidelity.md`).
 
 mod config;
+mod methods;
 mod report;
 mod run;
 
-pub use config::{GenerateStage, ReproduceConfig, ServoStage, ServoVariant, StageArgs};
+pub use config::{
+    GenerateStage, MethodsStage, ReproduceConfig, ServoStage, ServoVariant, StageArgs,
+};
 pub use run::{reproduce, ReproduceOptions};

@@ -1,5 +1,5 @@
-//! Running the stages in order: generate → train → tune → evaluate → servo (every shape ×
-//! filter and variant, two at a time) → report.
+//! Running the stages in order: generate → train (→ train framework) → tune (→ methods) →
+//! evaluate → servo (every shape × filter and variant, two at a time) → report.
 
 use super::config::{ReproduceConfig, PAPER_CONFIG, QUICK_CONFIG};
 use super::report::{self, Summary};
@@ -90,8 +90,10 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
     let data = work.join("data");
     let model = work.join("model");
 
+    let framework_epochs = cfg.methods.as_ref().map_or(0, |m| m.framework_epochs);
+    let model_fw = work.join("model-framework");
     let mut stages = Stages {
-        total: 6,
+        total: 6 + usize::from(cfg.methods.is_some()) + usize::from(framework_epochs > 0),
         done: 0,
         started: Instant::now(),
         timings: Vec::new(),
@@ -140,6 +142,30 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         Ok(())
     })?;
 
+    // 2b. The paper's framework placement on its own model (fewer epochs: budget).
+    if framework_epochs > 0 {
+        stages.run("train framework", || {
+            if args.resume && model_fw.join("model.safetensors").exists() {
+                eprintln!("      keeping the model in {}", model_fw.display());
+                return Ok(());
+            }
+            if model_fw.exists() {
+                std::fs::remove_dir_all(&model_fw)
+                    .with_context(|| format!("clearing {}", model_fw.display()))?;
+            }
+            let opts = crate::train::TrainOptions {
+                data: data.clone(),
+                out: model_fw.clone(),
+                seed: Some(cfg.seed),
+                epochs: Some(framework_epochs),
+                method: Some(estimator::Method::AdfMcFramework),
+                ..stage.train.clone()
+            };
+            println!("{}", crate::train::train(&opts)?);
+            Ok(())
+        })?;
+    }
+
     // 3. Tuning p_MC by NLL on the validation split.
     stages.run("tune", || {
         let opts = crate::tune::TuneOptions {
@@ -151,9 +177,21 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         report::copy_tune_outputs(&model, &out.join("tune"))
     })?;
 
+    // 3b. The uncertainty methods side by side; the best by validation NLL becomes mc.json.
+    let mut methods_md = String::new();
+    if let Some(m) = &cfg.methods {
+        stages.run("methods", || {
+            let fw = (framework_epochs > 0).then_some(model_fw.as_path());
+            let (_, md) =
+                super::methods::compare(m, &model, fw, &data, &out.join("methods"), cfg.seed)?;
+            methods_md = md;
+            Ok(())
+        })?;
+    }
+
     // 4. Offline evaluation with the Kalman filter (paper Fig. 4).
     let offline_dir = out.join("offline");
-    stages.run("evaluate", || {
+    let offline = stages.run("evaluate", || {
         let opts = crate::evaluate::EvaluateOptions {
             model: model.clone(),
             data: data.clone(),
@@ -165,7 +203,7 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
             "{offline}; wrote {}",
             offline_dir.join("offline.json").display()
         );
-        Ok(())
+        Ok(offline)
     })?;
 
     // 5. Closed-loop servoing: every shape × filter, two runs at a time. Labels are the
@@ -199,6 +237,18 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
                 _ => toml::Table::new(),
             };
             servo.extend(v.servo.clone());
+            if v.constant_r {
+                // kalman-constant-r: R fixed at the validation mean of the method's variance.
+                let mut kalman = match servo.remove("kalman") {
+                    Some(toml::Value::Table(t)) => t,
+                    _ => toml::Table::new(),
+                };
+                let mut r = toml::Table::new();
+                r.insert("x_mm2".into(), offline.val_mean_var_x_mm2.into());
+                r.insert("yaw_deg2".into(), offline.val_mean_var_yaw_deg2.into());
+                kalman.insert("constant_r".into(), toml::Value::Table(r));
+                servo.insert("kalman".into(), toml::Value::Table(kalman));
+            }
             job.insert("servo".into(), toml::Value::Table(servo));
             let path = work.join(format!("servo-{}.toml", report::run_name(sh, &v.name)));
             write_atomic(&path, toml::to_string_pretty(&job)?.as_bytes())?;
@@ -263,10 +313,12 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         write_atomic(&out.join("summary.json"), &json)?;
         let cfg_toml = toml::to_string_pretty(&cfg)?;
         write_atomic(&out.join("reproduce-config.toml"), cfg_toml.as_bytes())?;
-        write_atomic(
-            &out.join("README.md"),
-            report::markdown(&summary).as_bytes(),
-        )?;
+        let mut md = report::markdown(&summary);
+        if !methods_md.is_empty() {
+            md.push('\n');
+            md.push_str(&methods_md);
+        }
+        write_atomic(&out.join("README.md"), md.as_bytes())?;
         Ok(())
     })?;
     eprintln!(
