@@ -40,6 +40,10 @@ pub struct ReproduceConfig {
     /// The uncertainty methods side by side (absent: only the tuned one is evaluated).
     #[serde(default)]
     pub methods: Option<MethodsStage>,
+    /// An open-loop slide with the trained model (no correction applied), to measure how the
+    /// estimator's error persists from one step to the next along a slide.
+    #[serde(default)]
+    pub open_loop: Option<OpenLoopStage>,
 }
 
 /// The methods stage: each method tuned on validation and assessed on the test split
@@ -65,6 +69,19 @@ pub struct MethodsStage {
     /// p_MC values swept for the framework model (empty: `p`).
     #[serde(default)]
     pub framework_p: Vec<f64>,
+}
+
+/// The open-loop slide: one lap of `shape` holding the edge pose (`x_mm`, `yaw_deg`), no
+/// filter, written to `servo/<shape>-open-loop/`.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct OpenLoopStage {
+    /// Shape to slide along.
+    pub shape: String,
+    /// The held distance from the edge along the outward normal, mm.
+    pub x_mm: f64,
+    /// The held heading relative to the edge normal, degrees.
+    pub yaw_deg: f64,
 }
 
 /// The dataset stage.
@@ -140,7 +157,15 @@ impl ReproduceConfig {
                 bail!("{origin}: servo: unknown filter '{f}' (kalman|none)");
             }
         }
+        if let Some(o) = &cfg.open_loop {
+            if !(o.x_mm.is_finite() && o.yaw_deg.is_finite()) {
+                bail!("{origin}: open_loop: x_mm and yaw_deg must be finite");
+            }
+        }
         for v in &cfg.servo.variants {
+            if v.name == "open-loop" {
+                bail!("{origin}: servo.variants: the name 'open-loop' is the open-loop slide's");
+            }
             if v.name.is_empty() || cfg.servo.filters.contains(&v.name) {
                 bail!(
                     "{origin}: servo.variants: name '{}' must be non-empty and differ from the filters",
@@ -228,7 +253,7 @@ mod tests {
         assert_eq!(p.generate.samples, 10_000);
         assert!(q.generate.samples < p.generate.samples);
         let stages = q.stage_options()?;
-        assert_eq!(stages.train.epochs, Some(4));
+        assert_eq!(stages.train.epochs, Some(5));
         assert_eq!(stages.tune.samples, 13);
         Ok(())
     }
