@@ -4,16 +4,14 @@
 //! ([`ModelInfo`]), `split.json` ([`crate::Split`]), `train_log.csv`, and after tuning
 //! `mc.json` ([`TunedMc`]).
 
-use crate::adf::combine_mc;
 use crate::config::{AdfConfig, DropoutPlacement, LabelRanges, McConfig, NetConfig};
 use crate::data::{check_gray, Split};
 use crate::error::{EstimatorError, Result};
 use crate::fused::{images_to_tensor, FusedNet};
 use crate::net::init_network;
-use crate::net::KeepRule;
 use candle_core::{Device, Tensor};
 use image::GrayImage;
-use rand::{RngCore, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -40,13 +38,42 @@ pub struct ModelInfo {
     pub val_loss: f64,
 }
 
-/// Contents of `mc.json`, written by `tune`.
+/// Contents of `mc.json`, written by `tune`. The fields after `nll` were added with the
+/// uncertainty methods; folders tuned before them read as `adf-mc-*` with the model's σ0² and
+/// no recalibration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TunedMc {
     pub mc: McConfig,
     /// Validation Gaussian NLL per sample (nats, x in mm and yaw in degrees) at `mc`.
     pub nll: f64,
+    /// The uncertainty method tuned (see [`crate::Method`]).
+    #[serde(default)]
+    pub method: Option<crate::Method>,
+    /// The tuned ADF input variance σ0² (replaces model.json's when loading).
+    #[serde(default)]
+    pub input_var: Option<f64>,
+    /// Post-hoc recalibration: variance scales (x, yaw) fitted on validation by NLL. Applied
+    /// only where asked for ([`UncertainPredictor::with_var_scale`]).
+    #[serde(default)]
+    pub var_scale: Option<[f64; 2]>,
+    /// Validation NLL after recalibration.
+    #[serde(default)]
+    pub nll_recalibrated: Option<f64>,
+}
+
+impl TunedMc {
+    /// MC settings and their validation NLL only (an `adf-mc-*` tuning).
+    pub fn new(mc: McConfig, nll: f64) -> Self {
+        TunedMc {
+            mc,
+            nll,
+            method: None,
+            input_var: None,
+            var_scale: None,
+            nll_recalibrated: None,
+        }
+    }
 }
 
 /// One pose estimate: edge-relative x (mm) and yaw (degrees) with variances (mm², deg²).
@@ -157,14 +184,28 @@ impl Model {
         wp: &Path,
     ) -> Result<Model> {
         check_checkpoint(&info.net, map, wp)?;
-        let net = FusedNet::new(&info.net, info.adf, map, wp)?;
+        let mut info = info;
+        let mut net = FusedNet::new(&info.net, info.adf, map, wp)?;
         let mp = dir.join("mc.json");
         let tuned = if mp.exists() {
             let t: TunedMc = read_json(&mp)?;
-            t.mc.validate().map_err(|e| EstimatorError::Config {
+            let bad = |e: EstimatorError| EstimatorError::Config {
                 path: mp.clone(),
                 message: e.to_string(),
-            })?;
+            };
+            t.mc.validate().map_err(bad)?;
+            if let Some(m) = t.method {
+                m.check(&info.net).map_err(bad)?;
+                if !m.needs_log_var() {
+                    // The recorded method does not use the log-variance head.
+                    net.logvar = None;
+                    info.net.log_var = false;
+                }
+            }
+            if let Some(iv) = t.input_var {
+                info.adf.input_var = iv;
+                net.set_adf(info.adf).map_err(bad)?;
+            }
             Some(t)
         } else {
             None
@@ -196,6 +237,21 @@ impl Model {
     /// Whether `mc.json` exists.
     pub fn is_tuned(&self) -> bool {
         self.inner.tuned.is_some()
+    }
+    /// The contents of `mc.json`, if tuned.
+    pub fn tuned(&self) -> Option<&TunedMc> {
+        self.inner.tuned.as_ref()
+    }
+    /// The uncertainty method: the one recorded in `mc.json`, else what the network and the
+    /// tuned MC settings amount to.
+    pub fn method(&self) -> crate::Method {
+        self.tuned()
+            .and_then(|t| t.method)
+            .unwrap_or_else(|| crate::Method::of(&self.inner.info.net, &self.tuned_mc()))
+    }
+    /// The recalibration scales from `mc.json` ([1, 1] when there are none).
+    pub fn var_scale(&self) -> [f64; 2] {
+        self.tuned().and_then(|t| t.var_scale).unwrap_or([1.0, 1.0])
     }
 
     /// The split recorded at training time.
@@ -255,6 +311,7 @@ impl Model {
             model: self.clone(),
             mc,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            var_scale: [1.0, 1.0],
         }
     }
 }
@@ -277,6 +334,7 @@ pub struct UncertainPredictor {
     model: Model,
     mc: McConfig,
     rng: ChaCha8Rng,
+    var_scale: [f64; 2],
 }
 
 impl UncertainPredictor {
@@ -333,39 +391,67 @@ impl UncertainPredictor {
                 let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
                 for b in 0..pixels.len() {
                     let r = b * hidden..(b + 1) * hidden;
-                    let terms = net.head_terms(&hm[r.clone()], &hv[r]);
-                    out.push(terms.mc(&mut self.rng, p, n));
+                    out.push(net.mc_head(&hm[r.clone()], &hv[r], &mut self.rng, p, n));
                 }
             }
-            DropoutPlacement::EveryBlock => {
-                let rule = KeepRule::new(p);
-                let mut bits = vec![0u16; hidden];
+            DropoutPlacement::EveryBlock | DropoutPlacement::Framework => {
                 for px in pixels {
-                    let x = images_to_tensor(&[px])?.repeat((n, 1, 1, 1))?;
-                    let g = net.adf_hidden(&x, Some((&mut self.rng, p)))?;
-                    let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
-                    let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
-                    let mut means = Vec::with_capacity(n);
-                    let mut vars = Vec::with_capacity(n);
-                    for s in 0..n {
-                        let r = s * hidden..(s + 1) * hidden;
-                        let (sm, sv) = net.head_terms(&hm[r.clone()], &hv[r]).sample_seeded(
-                            self.rng.next_u64(),
-                            rule,
-                            &mut bits,
-                        );
-                        means.push(sm);
-                        vars.push(sv);
-                    }
-                    out.push(combine_mc(&means, &vars));
+                    let x = images_to_tensor(&[px])?;
+                    let fw = self.mc.placement == DropoutPlacement::Framework;
+                    out.push(net.mc_trunk(&x, fw, &mut self.rng, p, n)?);
                 }
             }
         }
-        Ok(out)
+        let k = self.var_scale;
+        Ok(out
+            .into_iter()
+            .map(|(m, v)| (m, [v[0] * k[0], v[1] * k[1]]))
+            .collect())
+    }
+
+    /// Multiply the predicted variances by `scale` (x, yaw): post-hoc recalibration, e.g.
+    /// with [`TunedMc::var_scale`]. Default [1, 1] (the raw method).
+    pub fn with_var_scale(mut self, scale: [f64; 2]) -> Self {
+        self.var_scale = scale;
+        self
     }
 }
 
 impl Model {
+    /// The same weights with other ADF constants (e.g. a tuned input variance σ0²).
+    pub fn with_adf(&self, adf: AdfConfig) -> Result<Model> {
+        let mut net = self.inner.net.clone();
+        net.set_adf(adf)?;
+        let mut info = self.inner.info.clone();
+        info.adf = adf;
+        Ok(Model {
+            inner: Arc::new(Inner {
+                dir: self.inner.dir.clone(),
+                info,
+                net,
+                tuned: self.inner.tuned.clone(),
+            }),
+        })
+    }
+
+    /// The same model without its log-variance head (if it has one): predictions carry only
+    /// the ADF and MC variances, as a model trained with the MSE alone would. Lets the
+    /// MSE-era methods (`adf-mc-head`, ...) run on a heteroscedastic model.
+    pub fn without_log_var(&self) -> Model {
+        let mut net = self.inner.net.clone();
+        net.logvar = None;
+        let mut info = self.inner.info.clone();
+        info.net.log_var = false;
+        Model {
+            inner: Arc::new(Inner {
+                dir: self.inner.dir.clone(),
+                info,
+                net,
+                tuned: self.inner.tuned.clone(),
+            }),
+        }
+    }
+
     /// An untrained model with seeded initial weights and labels in [−1, 1] (for benchmarks
     /// and tests of the plumbing; its predictions are meaningless).
     pub fn untrained(net: &NetConfig, adf: AdfConfig, seed: u64) -> Result<Model> {

@@ -70,6 +70,7 @@ pub(crate) fn tiny_net() -> NetConfig {
         hidden: 16,
         p_tr: 0.1,
         train_dropout: DropoutPlacement::HeadOnly,
+        log_var: false,
     }
 }
 
@@ -126,6 +127,7 @@ pub(crate) fn tiny_train_config(epochs: usize) -> TrainConfig {
             hidden: 32,
             p_tr: 0.1,
             train_dropout: DropoutPlacement::HeadOnly,
+            log_var: false,
         },
         epochs,
         batch_size: 8,
