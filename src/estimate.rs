@@ -24,11 +24,20 @@ impl NetEstimator {
         Self { predictor }
     }
 
-    /// A predictor on `model` with `mc` (or the model's tuned MC config when `None`),
-    /// dropout masks seeded by `seed`.
+    /// A predictor on `model` with `mc`, dropout masks seeded by `seed`. With `mc = None` it
+    /// runs the model's tuned settings and reports the *recalibrated* variance (the
+    /// per-parameter scales fitted on validation, `var_scale` in `mc.json`; [1, 1] for a
+    /// model without them): the measurement variance a Kalman filter needs. An explicit `mc`
+    /// is used as given, unscaled.
     pub fn from_model(model: &Model, mc: Option<McConfig>, seed: u64) -> Self {
-        let mc = mc.unwrap_or_else(|| model.tuned_mc());
-        Self::new(model.uncertain(mc, seed))
+        match mc {
+            Some(mc) => Self::new(model.uncertain(mc, seed)),
+            None => Self::new(
+                model
+                    .uncertain(model.tuned_mc(), seed)
+                    .with_var_scale(model.var_scale()),
+            ),
+        }
     }
 
     /// The predictor behind the estimator.

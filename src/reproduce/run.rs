@@ -244,8 +244,15 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
                     _ => toml::Table::new(),
                 };
                 let mut r = toml::Table::new();
-                r.insert("x_mm2".into(), offline.val_mean_var_x_mm2.into());
-                r.insert("yaw_deg2".into(), offline.val_mean_var_yaw_deg2.into());
+                // The same (recalibrated) scale as the per-step R the servo runs with.
+                r.insert(
+                    "x_mm2".into(),
+                    (offline.val_mean_var_x_mm2 * offline.var_scale_x).into(),
+                );
+                r.insert(
+                    "yaw_deg2".into(),
+                    (offline.val_mean_var_yaw_deg2 * offline.var_scale_yaw).into(),
+                );
                 kalman.insert("constant_r".into(), toml::Value::Table(r));
                 servo.insert("kalman".into(), toml::Value::Table(kalman));
             }
