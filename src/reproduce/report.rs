@@ -136,6 +136,27 @@ pub struct ServoRun {
 /// The run label (folder suffix) of the open-loop slide.
 pub(crate) const OPEN_LOOP_LABEL: &str = "open-loop";
 
+/// The named columns of a CSV file as numbers, one array per row (`None` where a cell is
+/// empty or not a number); a missing column is an error naming it.
+fn csv_columns<const N: usize>(path: &Path, names: [&str; N]) -> Result<Vec<[Option<f64>; N]>> {
+    let mut rdr =
+        csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+    let headers = rdr.headers()?.clone();
+    let mut idx = [0usize; N];
+    for (k, name) in names.iter().enumerate() {
+        idx[k] = headers
+            .iter()
+            .position(|h| h == *name)
+            .with_context(|| format!("{}: no column '{name}'", path.display()))?;
+    }
+    rdr.records()
+        .map(|rec| {
+            let rec = rec.with_context(|| format!("reading {}", path.display()))?;
+            Ok(idx.map(|c| rec.get(c).and_then(|v| v.trim().parse::<f64>().ok())))
+        })
+        .collect()
+}
+
 /// The open-loop slide's error statistics, from its `trajectory.csv`.
 #[derive(Debug, Clone, Serialize)]
 pub struct OpenLoopSlide {
@@ -176,26 +197,10 @@ impl OpenLoopSlide {
     /// truth are skipped).
     fn read(stage: &super::config::OpenLoopStage, dir: &Path) -> Result<Self> {
         let path = dir.join("trajectory.csv");
-        let mut rdr =
-            csv::Reader::from_path(&path).with_context(|| format!("reading {}", path.display()))?;
-        let headers = rdr.headers()?.clone();
-        let col = |name: &str| {
-            headers
-                .iter()
-                .position(|h| h == name)
-                .with_context(|| format!("{}: no column {name}", path.display()))
-        };
-        let (rx, tx, ry, ty) = (
-            col("raw_x_mm")?,
-            col("true_x_mm")?,
-            col("raw_yaw_deg")?,
-            col("true_yaw_deg")?,
-        );
         let (mut ex, mut ey) = (Vec::new(), Vec::new());
-        for row in rdr.records() {
-            let row = row.with_context(|| format!("reading {}", path.display()))?;
-            let num = |i: usize| row.get(i).and_then(|s| s.parse::<f64>().ok());
-            if let (Some(a), Some(b), Some(c), Some(d)) = (num(rx), num(tx), num(ry), num(ty)) {
+        let cols = ["raw_x_mm", "true_x_mm", "raw_yaw_deg", "true_yaw_deg"];
+        for row in csv_columns(&path, cols)? {
+            if let [Some(a), Some(b), Some(c), Some(d)] = row {
                 ex.push(a - b);
                 ey.push(shapes::wrap_deg(c - d));
             }
@@ -324,31 +329,17 @@ pub struct SigmaProfile {
 impl SigmaProfile {
     /// From `evaluate`'s `predictions.csv` (label and σ columns).
     pub(crate) fn from_predictions(path: &Path) -> Result<Self> {
-        let mut rdr =
-            csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
-        let headers = rdr.headers()?.clone();
-        let col = |name: &str| {
-            headers
-                .iter()
-                .position(|h| h == name)
-                .with_context(|| format!("{}: no column '{name}'", path.display()))
-        };
-        let (cx, cy, sx, sy) = (
-            col("x_mm")?,
-            col("yaw_deg")?,
-            col("sigma_x_mm")?,
-            col("sigma_yaw_deg")?,
-        );
-        let mut rows: Vec<[f64; 4]> = Vec::new();
-        for (i, rec) in rdr.records().enumerate() {
-            let rec = rec?;
-            let get = |c: usize| -> Result<f64> {
-                rec.get(c)
-                    .and_then(|v| v.trim().parse::<f64>().ok())
-                    .with_context(|| format!("{}: line {}: bad number", path.display(), i + 2))
-            };
-            rows.push([get(cx)?, get(cy)?, get(sx)?, get(sy)?]);
-        }
+        let cols = ["x_mm", "yaw_deg", "sigma_x_mm", "sigma_yaw_deg"];
+        let rows: Vec<[f64; 4]> = csv_columns(path, cols)?
+            .into_iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let [Some(a), Some(b), Some(c), Some(d)] = r else {
+                    anyhow::bail!("{}: line {}: bad number", path.display(), i + 2)
+                };
+                Ok([a, b, c, d])
+            })
+            .collect::<Result<_>>()?;
         let band = |label: usize, sigma: usize, centre: bool| -> f64 {
             let lo = rows.iter().map(|r| r[label]).fold(f64::INFINITY, f64::min);
             let hi = rows
