@@ -184,16 +184,11 @@ mod tests {
 
     type R = std::result::Result<(), Box<dyn std::error::Error>>;
 
+    /// The shared tiny test network with the log-variance head.
     pub(crate) fn tiny_hetero() -> NetConfig {
         NetConfig {
-            width: 2,
-            stem_kernel: 5,
-            stem_stride: 4,
-            stem_pool: true,
-            hidden: 16,
-            p_tr: 0.1,
-            train_dropout: DropoutPlacement::HeadOnly,
             log_var: true,
+            ..crate::test_util::tiny_net()
         }
     }
 
