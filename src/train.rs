@@ -42,6 +42,10 @@ pub struct TrainOptions {
     /// Seed of split, weights, shuffles and dropout.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Seed of the train/validation/test split alone (default: `--seed`). Members of a deep
+    /// ensemble share one `--split-seed` and differ in `--seed`.
+    #[arg(long)]
+    pub split_seed: Option<u64>,
     /// TOML training config (fields of estimator::TrainConfig).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -103,6 +107,9 @@ fn config_from(args: &TrainOptions) -> Result<TrainConfig> {
     }
     if let Some(v) = args.seed {
         c.seed = v;
+    }
+    if let Some(v) = args.split_seed {
+        c.split_seed = Some(v);
     }
     if let Some(m) = args.method {
         c.net = m.net(&c.net);

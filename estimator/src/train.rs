@@ -59,6 +59,10 @@ pub struct TrainConfig {
     pub eps: f64,
     /// Seed of the split, initial weights, shuffles and dropout masks. Default 0.
     pub seed: u64,
+    /// Seed of the train/validation/test split alone, when it should differ from `seed`: the
+    /// members of a deep ensemble share one split (so one test split is held out from all of
+    /// them) and differ in `seed`. Default none (the split follows `seed`).
+    pub split_seed: Option<u64>,
     /// Fraction of samples for validation (model selection, tuning). Default 0.1.
     pub val_fraction: f64,
     /// Fraction of samples for the test split (offline evaluation). Default 0.1.
@@ -87,6 +91,7 @@ impl Default for TrainConfig {
             beta2: 0.999,
             eps: 1e-8,
             seed: 0,
+            split_seed: None,
             val_fraction: 0.1,
             test_fraction: 0.1,
             beta_nll: 0.5,
@@ -96,6 +101,11 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// The seed the train/validation/test split is drawn from: `split_seed`, else `seed`.
+    pub fn effective_split_seed(&self) -> u64 {
+        self.split_seed.unwrap_or(self.seed)
+    }
+
     /// Check every field.
     pub fn validate(&self) -> Result<()> {
         self.net.validate()?;
@@ -412,7 +422,12 @@ pub fn train(
     let split = if state.is_some() {
         read_json::<Split>(&split_path)?
     } else {
-        let s = Split::new(ds, config.seed, config.val_fraction, config.test_fraction)?;
+        let s = Split::new(
+            ds,
+            config.effective_split_seed(),
+            config.val_fraction,
+            config.test_fraction,
+        )?;
         write_atomic(&split_path, &json(&s)?)?;
         s
     };
@@ -641,7 +656,12 @@ mod tests {
         let out = tempfile::tempdir()?;
         let cfg = tiny_train_config(4);
         // Validation loss of the untrained network, same split and labels as train() uses.
-        let split = Split::new(&ds, cfg.seed, cfg.val_fraction, cfg.test_fraction)?;
+        let split = Split::new(
+            &ds,
+            cfg.effective_split_seed(),
+            cfg.val_fraction,
+            cfg.test_fraction,
+        )?;
         let tr = ds.indices_of(&split.train)?;
         let va = ds.indices_of(&split.val)?;
         let labels = LabelRanges::from_labels(
@@ -698,6 +718,32 @@ mod tests {
         let wa = std::fs::read(a.path().join("last.safetensors"))?;
         let wb = std::fs::read(b.path().join("last.safetensors"))?;
         assert!(wa == wb, "resumed run differs from the uninterrupted one");
+        Ok(())
+    }
+
+    /// Ensemble members: one `split_seed`, different `seed`s → the same split (one test
+    /// split held out from every member), different weights.
+    #[test]
+    fn split_seed_fixes_the_split_across_weight_seeds() -> R {
+        let (_d, ds) = synth(40, 13)?;
+        let (a, b) = (tempfile::tempdir()?, tempfile::tempdir()?);
+        let mut cfg = tiny_train_config(1);
+        cfg.split_seed = Some(7);
+        cfg.seed = 1;
+        train(&ds, &cfg, a.path(), false, |_| {})?;
+        cfg.seed = 2;
+        train(&ds, &cfg, b.path(), false, |_| {})?;
+        let read = |d: &std::path::Path, f: &str| std::fs::read(d.join(f));
+        assert_eq!(read(a.path(), "split.json")?, read(b.path(), "split.json")?);
+        assert_ne!(
+            read(a.path(), "model.safetensors")?,
+            read(b.path(), "model.safetensors")?
+        );
+        // Without it the split follows the weight seed.
+        cfg.split_seed = None;
+        let c = tempfile::tempdir()?;
+        train(&ds, &cfg, c.path(), false, |_| {})?;
+        assert_ne!(read(a.path(), "split.json")?, read(c.path(), "split.json")?);
         Ok(())
     }
 
