@@ -187,6 +187,12 @@ pub fn train(args: &TrainOptions) -> Result<TrainReport> {
         bar.set_message(format!("loss {:.4}  {:.0} img/s", p.loss, p.images_per_s));
     })?;
     bar.finish_and_clear();
+    if let Some((before, after)) = report.log_var_refit {
+        eprintln!(
+            "variance refit on eval-mode training residuals ({} epochs): validation NLL {before:.4} → {after:.4} per label (normalised)",
+            config.log_var_refit_epochs
+        );
+    }
     for r in &report.log {
         eprintln!(
             "epoch {:3}: train {:.5}  val {:.5}  val MAE {:.3} mm {:.2}°  {:.1} s ({:.0} img/s)",

@@ -276,6 +276,30 @@ impl ResNet {
         mut dropout: Option<&mut DropoutCtx>,
         detach_var: bool,
     ) -> Result<(Tensor, Option<Tensor>)> {
+        let framework = train && self.config.train_dropout == DropoutPlacement::Framework;
+        let mut h = self.hidden(x, train, dropout.as_deref_mut())?;
+        if train && !framework {
+            if let Some(d) = dropout {
+                h = d.apply(&h)?;
+            }
+        }
+        let lv = match &self.fc2_logvar {
+            Some(l) if detach_var => Some(l.forward(&h.detach())?),
+            Some(l) => Some(l.forward(&h)?),
+            None => None,
+        };
+        Ok((self.fc2.forward(&h)?, lv))
+    }
+
+    /// The head's hidden layer `[B, hidden]` (after `fc1` and its ReLU, before the head's
+    /// dropout): what `fc2` and `fc2_logvar` read. Trunk dropout as in
+    /// [`ResNet::forward_heads`].
+    pub(crate) fn hidden(
+        &self,
+        x: &Tensor,
+        train: bool,
+        mut dropout: Option<&mut DropoutCtx>,
+    ) -> Result<Tensor> {
         let every = self.config.train_dropout == DropoutPlacement::EveryBlock;
         let framework = train && self.config.train_dropout == DropoutPlacement::Framework;
         let mut h = self.stem.forward_t(x, train)?.relu()?;
@@ -304,18 +328,7 @@ impl ResNet {
             }
         }
         let h = h.flatten_from(2)?.mean(2)?;
-        let mut h = self.fc1.forward(&h)?.relu()?;
-        if train && !framework {
-            if let Some(d) = dropout {
-                h = d.apply(&h)?;
-            }
-        }
-        let lv = match &self.fc2_logvar {
-            Some(l) if detach_var => Some(l.forward(&h.detach())?),
-            Some(l) => Some(l.forward(&h)?),
-            None => None,
-        };
-        Ok((self.fc2.forward(&h)?, lv))
+        Ok(self.fc1.forward(&h)?.relu()?)
     }
 }
 

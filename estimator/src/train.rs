@@ -14,6 +14,7 @@
 //! pure function of (data, config, seed, thread count); resuming after epoch k continues
 //! exactly as the uninterrupted run would.
 
+use crate::config::LOG_VAR_RANGE;
 use crate::config::{AdfConfig, LabelRanges, NetConfig};
 use crate::data::{Dataset, Split};
 use crate::error::{EstimatorError, Result};
@@ -21,7 +22,7 @@ use crate::fused::images_to_tensor;
 use crate::model::{read_json, ModelInfo, MODEL_FORMAT};
 use crate::net::{init_network, is_trainable, DropoutCtx, ResNet};
 use candle_core::{backprop::GradStore, Device, Tensor, Var};
-use candle_nn::VarMap;
+use candle_nn::{Module, VarMap};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -75,6 +76,16 @@ pub struct TrainConfig {
     /// the mean head learn from the mean's loss alone (with β = 1 exactly as with the MSE, up
     /// to Adam's scale invariance). Default true.
     pub log_var_detached: bool,
+    /// Learning-rate multiplier of the log-variance layer's bias (`fc2_logvar.bias`). Adam
+    /// moves a parameter by at most about `lr` per step, so at the base rate the bias can
+    /// travel only ≈ 1 in log-variance over a 5-epoch run and stays near its initial value;
+    /// 10× lets it reach the data's variance level. (The weights keep the base rate: their
+    /// 8192 inputs would turn a faster rate into a diverging output.) Default 10. Unused
+    /// without the head.
+    pub log_var_lr_scale: f64,
+    /// Epochs of the variance refit that follows training with the log-variance head (0 =
+    /// none; see [`refit_log_var`]). Default 20.
+    pub log_var_refit_epochs: usize,
 }
 
 impl Default for TrainConfig {
@@ -96,6 +107,8 @@ impl Default for TrainConfig {
             test_fraction: 0.1,
             beta_nll: 0.5,
             log_var_detached: true,
+            log_var_lr_scale: 10.0,
+            log_var_refit_epochs: 20,
         }
     }
 }
@@ -138,6 +151,13 @@ impl TrainConfig {
             if !(0.0..1.0).contains(&b) {
                 return Err(EstimatorError::invalid(n, b, "must be in [0, 1)"));
             }
+        }
+        if !(self.log_var_lr_scale > 0.0 && self.log_var_lr_scale.is_finite()) {
+            return Err(EstimatorError::invalid(
+                "log_var_lr_scale",
+                self.log_var_lr_scale,
+                "must be a finite number > 0",
+            ));
         }
         if !(0.0..=1.0).contains(&self.beta_nll) {
             return Err(EstimatorError::invalid(
@@ -216,6 +236,9 @@ pub struct TrainReport {
     pub best_val_loss: f64,
     /// Epochs skipped because `resume` found them done.
     pub resumed_from: usize,
+    /// The variance refit's validation NLL per label (normalised units) before and after,
+    /// when it ran.
+    pub log_var_refit: Option<(f64, f64)>,
 }
 
 /// Adam with coupled L2 decay (see module docs).
@@ -247,9 +270,14 @@ impl Adam {
         self.t += 1;
         let bc1 = 1.0 - c.beta1.powi(self.t as i32);
         let bc2 = 1.0 - c.beta2.powi(self.t as i32);
-        for (i, (_, var)) in self.vars.iter().enumerate() {
+        for (i, (name, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
+            };
+            let lr = if name == "fc2_logvar.bias" {
+                lr * c.log_var_lr_scale
+            } else {
+                lr
             };
             // Detached: the gradients carry backprop history (they were computed from
             // tracked tensors), and a moment that kept it would chain every step's graph.
@@ -446,15 +474,7 @@ pub fn train(
     let mut start = 0;
     if let Some(s) = &state {
         let map = candle_core::safetensors::load(&last_w, &Device::Cpu)?;
-        let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
-        for (name, var) in data.iter() {
-            let t = map.get(name).ok_or_else(|| EstimatorError::Checkpoint {
-                path: last_w.clone(),
-                message: format!("tensor '{name}' is missing"),
-            })?;
-            var.set(t)?;
-        }
-        drop(data);
+        load_weights(&varmap, &map, &last_w)?;
         for (i, (name, _)) in adam.vars.iter().enumerate() {
             let get = |k: String| {
                 map.get(&k)
@@ -567,12 +587,134 @@ pub fn train(
         };
         write_atomic(&last_j, &json(&st)?)?;
     }
+    // The refit runs once, after the last epoch of a run that trained (a resume that found
+    // every epoch done leaves the model as it is).
+    let log_var_refit =
+        if config.net.log_var && config.log_var_refit_epochs > 0 && resumed_from < config.epochs {
+            Some(refit_log_var(
+                ds, &train_idx, &val_idx, &labels, config, out,
+            )?)
+        } else {
+            None
+        };
     Ok(TrainReport {
         log,
         best_epoch: best.0,
         best_val_loss: best.1,
         resumed_from,
+        log_var_refit,
     })
+}
+
+/// Refit the log-variance layer of the saved (best) model on the training split's
+/// **eval-mode** residuals, with the trunk and the mean head frozen; rewrites
+/// `model.safetensors` and returns the validation NLL per label before and after.
+///
+/// Why: during training the layer learns the residuals of the *training-mode* forward pass,
+/// which carry the head's dropout and batch-norm's batch statistics — a roughly uniform
+/// noise that is larger than the eval-mode error and drowns the inputs' own difficulty
+/// (measured: σ_x almost constant across press depths whose x error differs 1.7×). The
+/// refit sees the network as it predicts: features and means in eval mode, cached once,
+/// then Adam on the plain Gaussian NLL (the mean is fixed, so β plays no part) for
+/// `log_var_refit_epochs` passes, minibatch 64, the base learning rate with the cosine
+/// schedule. Training residuals are smaller than held-out ones; the validation-fitted
+/// recalibration scale ([`crate::quality::recalibration_scale`]) corrects the level.
+pub fn refit_log_var(
+    ds: &Dataset,
+    train_idx: &[usize],
+    val_idx: &[usize],
+    labels: &LabelRanges,
+    config: &TrainConfig,
+    out: &Path,
+) -> Result<(f64, f64)> {
+    let path = out.join("model.safetensors");
+    let (varmap, net) = init_network(&config.net, config.seed)?;
+    let mut saved = candle_core::safetensors::load(&path, &Device::Cpu)?;
+    load_weights(&varmap, &saved, &path)?;
+    let (_, _, _, before) = evaluate_val(&net, ds, val_idx, labels)?;
+    let Some(layer) = &net.fc2_logvar else {
+        return Err(EstimatorError::Numerical(
+            "refit_log_var needs the log-variance head".into(),
+        ));
+    };
+    // Eval-mode hidden features and squared residuals of the training split, cached.
+    let (mut hs, mut e2s) = (Vec::new(), Vec::new());
+    for chunk in train_idx.chunks(64) {
+        let px: Vec<&[u8]> = chunk
+            .iter()
+            .map(|&i| ds.samples[i].pixels.as_slice())
+            .collect();
+        // Detached: the cache must not keep each batch's graph (the trunk's activations).
+        let h = net.hidden(&images_to_tensor(&px)?, false, None)?.detach();
+        let mu = net.fc2.forward(&h)?.detach();
+        e2s.push((mu - targets(ds, chunk, labels)?)?.sqr()?);
+        hs.push(h);
+    }
+    let h_all = Tensor::cat(&hs, 0)?;
+    let e2_all = Tensor::cat(&e2s, 0)?;
+    drop((hs, e2s));
+    let fit = VarMap::new();
+    {
+        let mut data = fit.data().lock().map_err(|_| crate::net::poisoned())?;
+        data.insert(
+            "fc2_logvar.weight".into(),
+            Var::from_tensor(&layer.weight().copy()?)?,
+        );
+        let b = layer.bias().ok_or_else(|| {
+            EstimatorError::Numerical("the log-variance layer has no bias".into())
+        })?;
+        data.insert("fc2_logvar.bias".into(), Var::from_tensor(&b.copy()?)?);
+    }
+    let mut adam = Adam::new(&fit)?;
+    let (w, b) = (adam.vars[1].1.clone(), adam.vars[0].1.clone());
+    let n = train_idx.len();
+    let bs = 64;
+    let steps = config.log_var_refit_epochs * n.div_ceil(bs);
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    rng.set_stream(1 << 32);
+    let (lo, hi) = (LOG_VAR_RANGE.0 as f32, LOG_VAR_RANGE.1 as f32);
+    for _ in 0..config.log_var_refit_epochs {
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.shuffle(&mut rng);
+        for chunk in order.chunks(bs) {
+            let ix = Tensor::from_slice(chunk, chunk.len(), &Device::Cpu)?;
+            let h = h_all.index_select(&ix, 0)?;
+            let e2 = e2_all.index_select(&ix, 0)?;
+            let s = h
+                .matmul(&w.as_tensor().t()?)?
+                .broadcast_add(b.as_tensor())?
+                .clamp(lo, hi)?;
+            let nll = ((&s + e2.mul(&s.neg()?.exp()?)?)? * 0.5)?;
+            let loss = (nll.mean_all()? * 2.0)?;
+            let grads = loss.backward()?;
+            let lr = config.lr_schedule.at(config.lr, adam.t, steps);
+            adam.step(&grads, config, lr)?;
+        }
+    }
+    saved.insert("fc2_logvar.weight".into(), w.as_tensor().copy()?);
+    saved.insert("fc2_logvar.bias".into(), b.as_tensor().copy()?);
+    save_tensors(&saved, &path)?;
+    load_weights(&varmap, &saved, &path)?;
+    let (_, _, _, after) = evaluate_val(&net, ds, val_idx, labels)?;
+    match (before, after) {
+        (Some(a), Some(b)) => Ok((a, b)),
+        _ => Err(EstimatorError::Numerical(
+            "the refit model has no log-variance head".into(),
+        )),
+    }
+}
+
+/// Set every tensor of `varmap` from `map` (a checkpoint read from `path`).
+fn load_weights(varmap: &VarMap, map: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
+    let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
+    for (name, var) in data.iter() {
+        let t = map.get(name).ok_or_else(|| EstimatorError::Checkpoint {
+            path: path.to_path_buf(),
+            message: format!("tensor '{name}' is missing"),
+        })?;
+        var.set(t)?;
+    }
+    Ok(())
 }
 
 fn log_csv(log: &[EpochLog]) -> String {
@@ -718,6 +860,66 @@ mod tests {
         let wa = std::fs::read(a.path().join("last.safetensors"))?;
         let wb = std::fs::read(b.path().join("last.safetensors"))?;
         assert!(wa == wb, "resumed run differs from the uninterrupted one");
+        Ok(())
+    }
+
+    /// The refit's closed-form check: at a stationary point of the Gaussian NLL in the
+    /// log-variance layer's bias, the training split's eval-mode residuals satisfy
+    /// mean(e² / σ²) = 1 for each label.
+    #[test]
+    fn the_variance_refit_reaches_the_nll_stationary_point() -> R {
+        use candle_nn::Module;
+        let (_d, ds) = synth(60, 14)?;
+        let out = tempfile::tempdir()?;
+        let mut cfg = tiny_train_config(2);
+        cfg.net.log_var = true;
+        cfg.log_var_refit_epochs = 300;
+        let rep = train(&ds, &cfg, out.path(), false, |_| {})?;
+        let (before, after) = rep.log_var_refit.expect("the refit ran");
+        assert!(before.is_finite() && after.is_finite());
+        let split = Split::new(
+            &ds,
+            cfg.effective_split_seed(),
+            cfg.val_fraction,
+            cfg.test_fraction,
+        )?;
+        let tr = ds.indices_of(&split.train)?;
+        let labels = LabelRanges::from_labels(
+            tr.iter()
+                .map(|&i| (ds.samples[i].x_mm, ds.samples[i].yaw_deg)),
+        );
+        let (varmap, net) = init_network(&cfg.net, cfg.seed)?;
+        let path = out.path().join("model.safetensors");
+        let map = candle_core::safetensors::load(&path, &candle_core::Device::Cpu)?;
+        super::load_weights(&varmap, &map, &path)?;
+        let px: Vec<&[u8]> = tr
+            .iter()
+            .map(|&i| ds.samples[i].pixels.as_slice())
+            .collect();
+        let h = net.hidden(&crate::fused::images_to_tensor(&px)?, false, None)?;
+        let mu = net.fc2.forward(&h)?.to_vec2::<f32>()?;
+        let s = net
+            .fc2_logvar
+            .as_ref()
+            .unwrap()
+            .forward(&h)?
+            .to_vec2::<f32>()?;
+        for k in 0..2 {
+            let mut ratio = 0.0;
+            for (j, &i) in tr.iter().enumerate() {
+                let t = if k == 0 {
+                    labels.x_mm.normalise(ds.samples[i].x_mm)
+                } else {
+                    labels.yaw_deg.normalise(ds.samples[i].yaw_deg)
+                };
+                let e2 = (mu[j][k] as f64 - t).powi(2);
+                ratio += e2 / crate::hetero::variance_of(s[j][k] as f64) / tr.len() as f64;
+            }
+            assert!(
+                (0.8..1.25).contains(&ratio),
+                "label {k}: mean e²/σ² = {ratio} after the refit"
+            );
+        }
         Ok(())
     }
 
