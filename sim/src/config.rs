@@ -432,8 +432,10 @@ pub struct DatasetConfig {
     /// Shear perturbation of yaw, degrees (unlabelled). Default [−5, 5].
     pub shear_yaw_range_deg: [f64; 2],
     /// Press depth of each sample, mm (unlabelled: recorded in `targets.csv`, not a training
-    /// target), as a lab rig's tap depth varies around the nominal 3 mm. Each end must lie
-    /// in (0, dome radius). Default [1.5, 4.5].
+    /// target), as a lab rig's tap depth varies around the nominal 3 mm with the object's
+    /// height and registration. The light taps (below ≈ 1.5 mm only 7–20 markers move) are
+    /// the genuinely ambiguous images, where a network should be unsure. Each end must lie
+    /// in (0, dome radius). Default [0.5, 4.5].
     pub depth_range_mm: [f64; 2],
     /// Render dataset images with the per-frame camera noise of `[sensor.noise]` (the
     /// per-sensor variation is always there). Default true.
@@ -450,7 +452,7 @@ impl Default for DatasetConfig {
             shear_x_range_mm: [-5.0, 5.0],
             shear_y_range_mm: [-5.0, 5.0],
             shear_yaw_range_deg: [-5.0, 5.0],
-            depth_range_mm: [1.5, 4.5],
+            depth_range_mm: [0.5, 4.5],
             noise: true,
             augment: AugmentConfig::default(),
         }
