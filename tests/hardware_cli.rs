@@ -188,3 +188,36 @@ fn servo_through_the_emulator_saves_the_trajectory_when_the_arm_drops_out(
     assert!(status.ok_or("the emulator did not exit")?.success());
     Ok(())
 }
+
+/// The emulator process bounds every move: a contact move to x = 3e38 mm (which the
+/// simulator would slide through for ever) and one 900 mm long are refused at once with a
+/// nack, and the same connection still works afterwards.
+#[test]
+fn emulator_refuses_unbounded_moves_without_hanging() -> Result<(), Box<dyn std::error::Error>> {
+    use hardware::protocol::ArmPose;
+    use hardware::{AbbClient, AbbError, Timeouts};
+    let (mut child, addr) = spawn_emulator(&["--shape", "disk", "--no-noise"])?;
+    let run = || -> Result<(), Box<dyn std::error::Error>> {
+        let t = Timeouts {
+            motion: Duration::from_secs(20),
+            ..Timeouts::default()
+        };
+        let mut c = AbbClient::connect(&addr, t)?;
+        let down = [0.0, 1.0, 0.0, 0.0];
+        let far = ArmPose::new([3e38, 0.0, 0.0], down);
+        assert!(matches!(c.move_linear(&far), Err(AbbError::Nack { .. })));
+        let disk = Disk::default();
+        let p = disk.point_at(0.0).point;
+        c.move_linear(&ArmPose::new([p.x, p.y, 0.0], down))?;
+        let long = ArmPose::new([p.x + 900.0, p.y, 0.0], down);
+        assert!(matches!(c.move_linear(&long), Err(AbbError::Nack { .. })));
+        assert_eq!(c.get_pose()?.x_mm, p.x as f32 as f64);
+        c.close()?;
+        Ok(())
+    };
+    let res = run();
+    let status = wait_bounded(&mut child)?;
+    res?;
+    assert!(status.ok_or("the emulator did not exit")?.success());
+    Ok(())
+}

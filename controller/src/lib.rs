@@ -22,6 +22,6 @@ pub use limiter::{Limiter, LimiterConfig};
 pub use pi::{PiConfig, PiController};
 pub use robot::{EstimateError, Measurement, PoseEstimator, Robot, RobotError};
 pub use servo::{
-    run_servo, run_servo_with, ConstantR, KalmanConfig, ServoConfig, ServoError, ServoOutcome,
-    ServoRecord, ServoStatus,
+    run_servo, run_servo_until, run_servo_with, ConstantR, KalmanConfig, ServoConfig, ServoError,
+    ServoOutcome, ServoRecord, ServoStatus,
 };

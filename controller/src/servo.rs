@@ -202,6 +202,8 @@ pub enum ServoStatus {
     StepCap,
     /// The robot or the estimator failed; see [`ServoOutcome::error`].
     Failed,
+    /// The caller stopped the run (a signal, in the `servo` command) after a finished step.
+    Interrupted,
 }
 
 impl ServoStatus {
@@ -213,6 +215,7 @@ impl ServoStatus {
             ServoStatus::LostNoEstimate => "lost_no_estimate",
             ServoStatus::StepCap => "step_cap",
             ServoStatus::Failed => "failed",
+            ServoStatus::Interrupted => "interrupted",
         }
     }
 }
@@ -352,6 +355,23 @@ pub fn run_servo_with<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
     config: &ServoConfig,
     on_step: &mut dyn FnMut(&ServoRecord),
 ) -> ServoOutcome {
+    run_servo_until(robot, estimator, contour, config, &mut |r| {
+        on_step(r);
+        true
+    })
+}
+
+/// [`run_servo_with`] where `on_step` also says whether to go on: `false` ends the run
+/// after that step with [`ServoStatus::Interrupted`] (the step's record is kept and the
+/// robot is not moved again). A run that ends on its own after a step keeps its own
+/// status.
+pub fn run_servo_until<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
+    robot: &mut R,
+    estimator: &mut E,
+    contour: &dyn Contour,
+    config: &ServoConfig,
+    on_step: &mut dyn FnMut(&ServoRecord) -> bool,
+) -> ServoOutcome {
     let perimeter_mm = contour.perimeter();
     let mut out = ServoOutcome {
         records: Vec::new(),
@@ -425,10 +445,11 @@ pub fn run_servo_with<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
             progress_mm,
             step_ms: 0.0,
         });
+        let mut go_on = true;
         let mut finish = |out: &mut ServoOutcome| {
             if let Some(r) = out.records.last_mut() {
                 r.step_ms = t0.elapsed().as_secs_f64() * 1e3;
-                on_step(r);
+                go_on = on_step(r);
             }
         };
         // The lap is done when the next commanded position would reach one perimeter: the
@@ -457,6 +478,12 @@ pub fn run_servo_with<R: Robot + ?Sized, E: PoseEstimator + ?Sized>(
             return out;
         }
         current = next;
+        // A stop takes effect here, after the whole step (image, estimate, control, move)
+        // and its record.
+        if !go_on {
+            out.status = ServoStatus::Interrupted;
+            return out;
+        }
     }
     out.status = ServoStatus::StepCap;
     out

@@ -389,3 +389,28 @@ fn open_loop_slides_at_the_fixed_edge_pose_and_ignores_the_estimates(
     }
     Ok(())
 }
+
+#[test]
+fn a_stop_after_a_step_ends_the_run_interrupted_with_that_step_kept() {
+    let contour = disk();
+    let truth: Truth = Rc::default();
+    let mut robot = KinematicRobot::new(contour.clone(), truth.clone());
+    let mut est = Oracle::new(truth, 0.0, 0.0, 1);
+    let mut seen = 0usize;
+    let out = controller::run_servo_until(
+        &mut robot,
+        &mut est,
+        contour.as_ref(),
+        &ServoConfig::default(),
+        &mut |r| {
+            seen += 1;
+            r.step < 6
+        },
+    );
+    assert_eq!(out.status, ServoStatus::Interrupted);
+    assert!(out.error.is_none());
+    // Steps 0..=6 recorded; the start move plus one move per step, none after the stop.
+    assert_eq!(out.records.len(), 7);
+    assert_eq!(seen, 7);
+    assert_eq!(robot.moves, 1 + 7);
+}

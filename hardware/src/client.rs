@@ -122,6 +122,12 @@ pub struct AbbClient {
     broken: Option<String>,
 }
 
+impl Drop for AbbClient {
+    fn drop(&mut self) {
+        let _ = self.goodbye();
+    }
+}
+
 /// How a bounded read ended.
 enum ReadEnd {
     Full,
@@ -278,7 +284,18 @@ impl AbbClient {
 
     /// Say goodbye (the server sends no reply) and shut the socket.
     pub fn close(mut self) -> Result<(), AbbError> {
-        let res = self.transact(&Request::Close).map(drop);
+        self.goodbye()
+    }
+
+    /// Send `close` once, unless the stream is out of step (then the server would read it
+    /// as part of another message), and shut the socket. Dropping the client calls this, so
+    /// every run ends with `close` whichever way it ends.
+    fn goodbye(&mut self) -> Result<(), AbbError> {
+        let res = match &self.broken {
+            Some(_) => Ok(()),
+            None => self.transact(&Request::Close).map(drop),
+        };
+        self.broken = Some("the connection was closed".into());
         let _ = self.stream.shutdown(Shutdown::Both);
         res
     }

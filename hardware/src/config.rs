@@ -13,7 +13,7 @@ use std::time::Duration;
 use thiserror::Error;
 
 /// The whole file.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HardwareConfig {
     pub connection: ConnectionConfig,
@@ -23,9 +23,59 @@ pub struct HardwareConfig {
     pub preprocess: PreprocessConfig,
     /// The arm's own safety limits (workspace box in the work frame, mm; largest step, mm;
     /// largest rotation, deg), enforced by `controller::Limiter` before any motion is sent.
-    /// Default: none here (the servo command adds a box around the shape); a real arm's
-    /// config should always set them.
-    pub limits: Option<LimiterConfig>,
+    /// Default [`DEFAULT_LIMITS`] (a ±100 mm box, 5 mm steps, 30° turns): a run outside it
+    /// needs a config file with its own `[limits]` table (all six keys). When the work object
+    /// is set (not the identity), the box must also lie inside the RAPID server's world
+    /// zones ([`check_world_zones`]).
+    #[serde(default = "default_limits")]
+    pub limits: LimiterConfig,
+}
+
+/// The built-in `[limits]`: a ±100 mm box around the work frame's origin, at most 5 mm and
+/// 30° per command (the servo loop steps ~0.5 mm along the edge plus its correction).
+/// `configs/hardware-abb.toml` shows these values.
+pub const DEFAULT_LIMITS: LimiterConfig = LimiterConfig {
+    x_min_mm: -100.0,
+    x_max_mm: 100.0,
+    y_min_mm: -100.0,
+    y_max_mm: 100.0,
+    max_step_mm: 5.0,
+    max_rotation_deg: 30.0,
+};
+
+fn default_limits() -> LimiterConfig {
+    DEFAULT_LIMITS
+}
+
+impl Default for HardwareConfig {
+    fn default() -> Self {
+        Self {
+            connection: ConnectionConfig::default(),
+            arm: ArmConfig::default(),
+            frame: FrameConfig::default(),
+            sensor: SensorConfig::default(),
+            preprocess: PreprocessConfig::default(),
+            limits: DEFAULT_LIMITS,
+        }
+    }
+}
+
+/// The world zones the lab's RAPID server (cri `abb_server.mod`) defines, in the world
+/// (robot base) frame, mm: the TCP must stay within x ±600, y ±500, z 30…500 and outside a
+/// ±115 mm cube at the origin and a 200 mm-radius cylinder around the base's z axis. A move
+/// into a zone stops the RAPID program and no reply ever comes (the client's
+/// `motion_timeout_ms`).
+pub mod world_zones {
+    /// Allowed TCP x range, mm.
+    pub const X_MM: (f64, f64) = (-600.0, 600.0);
+    /// Allowed TCP y range, mm.
+    pub const Y_MM: (f64, f64) = (-500.0, 500.0);
+    /// Allowed TCP z range, mm.
+    pub const Z_MM: (f64, f64) = (30.0, 500.0);
+    /// Half side of the forbidden cube at the origin, mm.
+    pub const CUBE_HALF_MM: f64 = 115.0;
+    /// Radius of the forbidden cylinder around the base's z axis, mm.
+    pub const CYLINDER_RADIUS_MM: f64 = 200.0;
 }
 
 /// The highest TCP speed the config accepts (mm/s): tactile servoing runs at ~20 mm/s, so
@@ -321,12 +371,12 @@ impl HardwareConfig {
                 ),
             ));
         }
-        if let Some(l) = &self.limits {
-            l.validate().map_err(|source| ConfigError::Limits {
+        self.limits
+            .validate()
+            .map_err(|source| ConfigError::Limits {
                 path: path.to_path_buf(),
                 source,
             })?;
-        }
         if a.zone.iter().any(|v| *v < 0.0) {
             return Err(bad("arm.zone", format!("must be ≥ 0, got {:?}", a.zone)));
         }
@@ -349,8 +399,114 @@ impl HardwareConfig {
                 path: path.to_path_buf(),
                 source,
             })?;
+        if self.work_object_is_set() {
+            check_world_zones(self).map_err(|detail| bad("limits", detail))?;
+        }
         Ok(())
     }
+
+    /// Whether `[arm]` places the work frame somewhere (not the identity default): only then
+    /// is it known where the `[limits]` box lies in the world.
+    pub fn work_object_is_set(&self) -> bool {
+        let d = ArmConfig::default();
+        self.arm.work_object_position_mm != d.work_object_position_mm
+            || self.arm.work_object_quaternion != d.work_object_quaternion
+    }
+}
+
+/// Check that the `[limits]` box, between contact height and the approach height above it,
+/// maps (through the work object) inside the RAPID server's [`world_zones`]. The box's eight
+/// corners must lie in the allowed x/y/z ranges (enough: both are boxes, the mapped one
+/// convex), and its footprint on the base's xy plane must keep clear of the forbidden
+/// cylinder, which contains the forbidden cube's footprint (115·√2 < 200), so clearing the
+/// cylinder clears the cube too. The error names the first violation.
+pub fn check_world_zones(cfg: &HardwareConfig) -> Result<(), String> {
+    use world_zones::*;
+    let l = &cfg.limits;
+    let z0 = cfg.frame.contact_z_mm;
+    let z1 = z0 + cfg.arm.approach_lift_mm.max(cfg.arm.tap_lift_mm);
+    let wobj = cfg.arm.work_object();
+    let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        wobj.qw, wobj.qx, wobj.qy, wobj.qz,
+    ));
+    let t = nalgebra::Vector3::new(wobj.x_mm, wobj.y_mm, wobj.z_mm);
+    let mut corners = Vec::with_capacity(8);
+    for x in [l.x_min_mm, l.x_max_mm] {
+        for y in [l.y_min_mm, l.y_max_mm] {
+            for z in [z0, z1] {
+                corners.push(q * nalgebra::Vector3::new(x, y, z) + t);
+            }
+        }
+    }
+    for c in &corners {
+        let inside = |v: f64, (lo, hi): (f64, f64)| v >= lo && v <= hi;
+        if !(inside(c.x, X_MM) && inside(c.y, Y_MM) && inside(c.z, Z_MM)) {
+            return Err(format!(
+                "the workspace box reaches ({:.1}, {:.1}, {:.1}) mm in the world frame, outside \
+                 the RAPID server's world zone x [{}, {}] y [{}, {}] z [{}, {}] mm",
+                c.x, c.y, c.z, X_MM.0, X_MM.1, Y_MM.0, Y_MM.1, Z_MM.0, Z_MM.1
+            ));
+        }
+    }
+    let footprint: Vec<(f64, f64)> = corners.iter().map(|c| (c.x, c.y)).collect();
+    let d = distance_to_hull(&footprint);
+    if d < CYLINDER_RADIUS_MM {
+        return Err(format!(
+            "the workspace box comes within {d:.1} mm of the robot's base axis in the world \
+             frame; the RAPID server forbids a {CYLINDER_RADIUS_MM} mm-radius cylinder around \
+             it (and a ±{CUBE_HALF_MM} mm cube at the origin)"
+        ));
+    }
+    Ok(())
+}
+
+/// Distance from the origin to the convex hull of `pts` (0 when the origin is inside).
+fn distance_to_hull(pts: &[(f64, f64)]) -> f64 {
+    let mut p: Vec<(f64, f64)> = pts.to_vec();
+    p.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    p.dedup();
+    let cross = |o: (f64, f64), a: (f64, f64), b: (f64, f64)| {
+        (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
+    };
+    // Andrew's monotone chain: the hull counter-clockwise.
+    let mut hull: Vec<(f64, f64)> = Vec::new();
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &(f64, f64)>> = if pass == 0 {
+            Box::new(p.iter())
+        } else {
+            Box::new(p.iter().rev())
+        };
+        for &pt in iter {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], pt) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(pt);
+        }
+        hull.pop();
+    }
+    let seg = |a: (f64, f64), b: (f64, f64)| {
+        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+        let len2 = dx * dx + dy * dy;
+        let t = if len2 > 0.0 {
+            (-(a.0 * dx + a.1 * dy) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (a.0 + t * dx).hypot(a.1 + t * dy)
+    };
+    let n = hull.len();
+    if n == 0 {
+        return f64::INFINITY;
+    }
+    if n >= 3 && (0..n).all(|i| cross(hull[i], hull[(i + 1) % n], (0.0, 0.0)) >= 0.0) {
+        return 0.0;
+    }
+    (0..n)
+        .map(|i| seg(hull[i], hull[(i + 1) % n]))
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// A quaternion must be finite and of norm 1 within 1e-3 (it is normalised before use).
@@ -411,6 +567,71 @@ mod tests {
 }
 
 #[cfg(test)]
+mod world_zone_tests {
+    use super::*;
+
+    fn with_work_object(pos: [f64; 3], q: [f64; 4]) -> Result<HardwareConfig, ConfigError> {
+        let text =
+            format!("[arm]\nwork_object_position_mm = {pos:?}\nwork_object_quaternion = {q:?}\n");
+        HardwareConfig::from_toml(&text, Path::new("h.toml"))
+    }
+
+    const ID: [f64; 4] = [1.0, 0.0, 0.0, 0.0];
+
+    #[test]
+    fn a_box_outside_the_rapid_servers_world_zones_is_refused() {
+        // The identity work object: where the box lies is unknown, so it is not checked.
+        assert!(with_work_object([0.0; 3], ID).is_ok());
+        // In front of the base, on a table 50 mm up: inside every zone.
+        assert!(with_work_object([400.0, 0.0, 50.0], ID).is_ok());
+        // Turned 90° about z and placed on the y side: x ±100 becomes y 300…500.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        assert!(with_work_object([0.0, 400.0, 50.0], [h, 0.0, 0.0, h]).is_ok());
+        let field = |r: Result<HardwareConfig, ConfigError>| match r {
+            Err(ConfigError::Invalid { field, detail, .. }) => (field, detail),
+            other => panic!("{other:?}"),
+        };
+        // x reaches 650 mm.
+        let (f, d) = field(with_work_object([550.0, 0.0, 50.0], ID));
+        assert_eq!(f, "limits");
+        assert!(d.contains("world zone") && d.contains("650.0"), "{d}");
+        // Too low: the table 10 mm up is below z 30.
+        let (_, d) = field(with_work_object([400.0, 0.0, 10.0], ID));
+        assert!(d.contains("world zone"), "{d}");
+        // Over the base: inside the forbidden cylinder (and cube).
+        let (_, d) = field(with_work_object([150.0, 0.0, 100.0], ID));
+        assert!(d.contains("base axis"), "{d}");
+        // The same box farther out passes; a larger explicit box there does not.
+        let text = "[arm]\nwork_object_position_mm = [400.0, 0.0, 50.0]\n[limits]\n\
+                    x_min_mm = -250\nx_max_mm = 100\ny_min_mm = -100\ny_max_mm = 100\n\
+                    max_step_mm = 5\nmax_rotation_deg = 30\n";
+        let (_, d) = field(HardwareConfig::from_toml(text, Path::new("h.toml")));
+        assert!(d.contains("base axis"), "{d}");
+    }
+
+    #[test]
+    fn the_hull_distance_is_zero_inside_and_the_edge_distance_outside() {
+        let square = |x0: f64| vec![(x0, -1.0), (x0 + 2.0, -1.0), (x0 + 2.0, 1.0), (x0, 1.0)];
+        assert_eq!(distance_to_hull(&square(-1.0)), 0.0);
+        assert!((distance_to_hull(&square(3.0)) - 3.0).abs() < 1e-12);
+        // A corner nearest: (3, 4) → 5.
+        let pts = vec![(3.0, 4.0), (5.0, 4.0), (5.0, 6.0), (3.0, 6.0), (4.0, 5.0)];
+        assert!((distance_to_hull(&pts) - 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_default_limits_are_the_documented_ones() {
+        // configs/hardware-abb.toml's [limits] are the built-in values.
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/hardware-abb.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let table: toml::Table = toml::from_str(&text).unwrap();
+        let limits: LimiterConfig = table["limits"].clone().try_into().unwrap();
+        assert_eq!(limits, DEFAULT_LIMITS);
+        assert_eq!(HardwareConfig::default().limits, DEFAULT_LIMITS);
+    }
+}
+
+#[cfg(test)]
 mod file_tests {
     use super::*;
 
@@ -421,6 +642,6 @@ mod file_tests {
         assert_eq!(c.sensor.source, SensorSource::Camera);
         assert_eq!(c.preprocess.threshold.map(|t| t.block), Some(61));
         assert_eq!(c.arm.motion, MotionMode::Slide);
-        assert!(c.limits.is_some());
+        assert_eq!(c.limits, DEFAULT_LIMITS);
     }
 }

@@ -7,7 +7,11 @@
 //! - `move_linear`: at contact height (`contact_z_mm`, ±1e-3 mm) the pose (work frame)
 //!   becomes a planar pose through the same [`FrameConfig`] the client uses and the robot is
 //!   moved there (the simulator: the first move places and presses, later ones slide); a
-//!   contact pose that is not level is nacked. Above contact height any orientation is
+//!   contact pose that is not level fails. So does a contact pose farther than
+//!   [`EmulatorConfig::reach_mm`] from the work frame's origin, or farther than
+//!   [`EmulatorConfig::max_contact_move_mm`] from the last contact pose (the simulator does
+//!   not model lifting, so it would slide all the way, taking time in proportion): every move
+//!   is bounded in length and so in time. Above contact height any orientation is
 //!   accepted and tracked, but the simulated sensor is not touched: the emulator does not
 //!   model lifting, so "tap" motion slides in the simulator. Below it: nack.
 //! - `get_pose`: the last commanded pose, exactly as received (so the f32 round trip of the
@@ -22,8 +26,18 @@
 //!   (NaN, NaN while the robot does not know it).
 //! - unknown codes: nack, as the RAPID server's `DEFAULT` branch.
 //!
+//! A failed move is nacked, unless [`EmulatorConfig::silent_failures`] is set: then, as the
+//! real RAPID server (whose program stops on an unreachable target, a singularity or a
+//! world-zone hit), nothing is ever replied on that connection again, and the client's
+//! `motion_timeout_ms` ends the run.
+//!
 //! Like the RAPID server it serves one client at a time and waits for the next after a
-//! `close` or a dropped connection. [`Fault`] makes it misbehave on purpose, for tests.
+//! `close`, a dropped connection, or [`EmulatorConfig::idle_timeout`] without a byte from
+//! the client (so an idle or hung client cannot block the next for longer than that).
+//! [`Emulator::serve`] keeps the robot's state from one client to the next;
+//! [`serve_fresh`] (what `tactile-bench abb-emulator` runs) builds a new robot and arm
+//! state for every connection, so the same client run gives the same result every time.
+//! [`Fault`] makes it misbehave on purpose, for tests.
 
 use super::frames::{unit_quaternion, FrameConfig};
 use super::protocol::{encode_nack, encode_reply, ArmPose, ProtocolError, Reply, Request};
@@ -37,6 +51,9 @@ use std::time::Duration;
 pub const HOME_LIFT_MM: f64 = 50.0;
 /// Tolerance on "at contact height" (mm): well above the f32 rounding of the wire.
 pub const CONTACT_TOLERANCE_MM: f64 = 1e-3;
+/// What the emulator's info line always contains: the client checks for it before it sends
+/// an emulator-only request (codes 100, 101), which a real RAPID server would stop on.
+pub const INFO_MARKER: &str = "abb-emulator";
 
 /// A deliberate misbehaviour, for fault tests.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,22 +73,44 @@ pub enum FaultKind {
     ShortReply,
     /// Do the move, then wait this long before the ack.
     Stall(Duration),
+    /// Do not move and never reply again on this connection: the real RAPID server's
+    /// behaviour when a move fails (its program stops).
+    Silent,
 }
 
 /// How the emulator reads poses and what it says about itself.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EmulatorConfig {
     pub frame: FrameConfig,
+    /// The `get_info` text; should contain [`INFO_MARKER`], or clients take the emulator
+    /// for a real server.
     pub info: String,
     pub fault: Option<Fault>,
+    /// A failed move gets no reply, ever, on that connection (as the real server), instead
+    /// of a nack. Default false.
+    pub silent_failures: bool,
+    /// A client that sends nothing for this long is disconnected (`None`: never). Default
+    /// 10 s.
+    pub idle_timeout: Option<Duration>,
+    /// Largest distance of a contact pose from the work frame's origin, mm. Default 1000.
+    pub reach_mm: f64,
+    /// Largest distance of a contact move from the last contact pose, mm. Default 50.
+    pub max_contact_move_mm: f64,
 }
+
+/// [`EmulatorConfig::idle_timeout`]'s default.
+pub const DEFAULT_IDLE_TIMEOUT: Duration = Duration::from_secs(10);
 
 impl Default for EmulatorConfig {
     fn default() -> Self {
         Self {
             frame: FrameConfig::default(),
-            info: format!("tactile-bench abb-emulator {}", env!("CARGO_PKG_VERSION")),
+            info: format!("tactile-bench {INFO_MARKER} {}", env!("CARGO_PKG_VERSION")),
             fault: None,
+            silent_failures: false,
+            idle_timeout: Some(DEFAULT_IDLE_TIMEOUT),
+            reach_mm: 1000.0,
+            max_contact_move_mm: 50.0,
         }
     }
 }
@@ -85,6 +124,15 @@ pub struct ArmState {
     pub speed: (f64, f64),
     pub moves: usize,
     pub requests: usize,
+    /// `close` requests received.
+    pub closes: usize,
+    /// Clients disconnected for idling.
+    pub idle_disconnects: usize,
+    /// The last planar pose a contact move reached.
+    pub last_contact: Option<Pose2>,
+    /// The connection has gone silent (a failed move with `silent_failures`, or a
+    /// [`FaultKind::Silent`]): nothing more is replied until the client hangs up.
+    pub silent: bool,
 }
 
 /// The emulator: a robot to drive and the arm's state.
@@ -102,6 +150,31 @@ enum Action {
     ReplyThenClose(Vec<u8>),
     Silent,
     CloseConnection,
+    /// No reply now or ever on this connection.
+    Stop,
+}
+
+/// Serve clients one after another on `listener`, each on a fresh robot from `make` and a
+/// fresh arm state (nothing carries over from one connection to the next); stop after
+/// `max_clients` (None: forever). Returns the last client's emulator. A robot that cannot
+/// be built ends the server with that error.
+pub fn serve_fresh<R: Robot, E: std::fmt::Display>(
+    listener: &TcpListener,
+    max_clients: Option<usize>,
+    config: &EmulatorConfig,
+    mut make: impl FnMut() -> Result<R, E>,
+) -> std::io::Result<Option<Emulator<R>>> {
+    let mut served = 0;
+    let mut last = None;
+    while max_clients.is_none_or(|m| served < m) {
+        let (stream, _) = listener.accept()?;
+        served += 1;
+        let robot = make().map_err(|e| std::io::Error::other(e.to_string()))?;
+        let mut emu = Emulator::new(robot, config.clone());
+        let _ = emu.serve_client(stream);
+        last = Some(emu);
+    }
+    Ok(last)
 }
 
 impl<R: Robot> Emulator<R> {
@@ -124,6 +197,10 @@ impl<R: Robot> Emulator<R> {
                 speed: (0.0, 0.0),
                 moves: 0,
                 requests: 0,
+                closes: 0,
+                idle_disconnects: 0,
+                last_contact: None,
+                silent: false,
             },
         }
     }
@@ -141,7 +218,9 @@ impl<R: Robot> Emulator<R> {
     }
 
     /// Serve clients one after another on `listener`; stop after `max_clients` (None:
-    /// forever). I/O errors end the current client, not the server.
+    /// forever). I/O errors end the current client, not the server. The robot (and the
+    /// move count) carry over from one client to the next; [`serve_fresh`] starts each
+    /// client afresh.
     pub fn serve(
         &mut self,
         listener: &TcpListener,
@@ -159,18 +238,40 @@ impl<R: Robot> Emulator<R> {
     /// One client's conversation, until it closes, sends `close`, or a fault ends it.
     pub fn serve_client(&mut self, mut stream: TcpStream) -> Result<(), ProtocolError> {
         stream.set_nodelay(true)?;
+        stream.set_read_timeout(self.config.idle_timeout)?;
+        self.state.silent = false;
         loop {
             let req = match Request::read_from(&mut stream) {
                 Ok(Some(r)) => r,
                 Ok(None) => return Ok(()),
                 Err(ProtocolError::UnknownCode(_)) => {
                     self.state.requests += 1;
-                    stream.write_all(&encode_nack())?;
+                    if !self.state.silent {
+                        stream.write_all(&encode_nack())?;
+                    }
                     continue;
+                }
+                Err(ProtocolError::Io(e))
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    // Idle (or stuck mid-message) for too long: free the server.
+                    self.state.idle_disconnects += 1;
+                    let _ = stream.shutdown(Shutdown::Both);
+                    return Ok(());
                 }
                 Err(e) => return Err(e),
             };
             self.state.requests += 1;
+            if req == Request::Close {
+                self.state.closes += 1;
+            }
+            if self.state.silent {
+                // The program has stopped: read on (to notice the hang-up), answer nothing.
+                continue;
+            }
             match self.handle(&req) {
                 Action::Reply(bytes) => stream.write_all(&bytes)?,
                 Action::ReplyThenClose(bytes) => {
@@ -179,6 +280,7 @@ impl<R: Robot> Emulator<R> {
                     return Ok(());
                 }
                 Action::Silent => {}
+                Action::Stop => self.state.silent = true,
                 Action::CloseConnection => {
                     let _ = stream.shutdown(Shutdown::Both);
                     return Ok(());
@@ -256,26 +358,41 @@ impl<R: Robot> Emulator<R> {
             .fault
             .filter(|f| f.on_move == self.state.moves)
             .map(|f| f.kind);
+        let failed = if self.config.silent_failures {
+            Action::Stop
+        } else {
+            Action::Reply(encode_nack())
+        };
         match fault {
             Some(FaultKind::Drop) => return Action::CloseConnection,
             Some(FaultKind::Nack) => return Action::Reply(encode_nack()),
+            Some(FaultKind::Silent) => return Action::Stop,
             _ => {}
         }
         if checked(p).is_none() {
-            return Action::Reply(encode_nack());
+            return failed;
         }
         let contact = self.config.frame.contact_z_mm;
         if p.z_mm < contact - CONTACT_TOLERANCE_MM {
             // Below the contact plane: the arm would push into the table.
-            return Action::Reply(encode_nack());
+            return failed;
         }
         if p.z_mm <= contact + CONTACT_TOLERANCE_MM {
             let Ok(planar) = self.config.frame.to_planar(p) else {
-                return Action::Reply(encode_nack());
+                return failed;
             };
-            if self.robot.move_to(planar).is_err() {
-                return Action::Reply(encode_nack());
+            if planar.position().coords.norm() > self.config.reach_mm {
+                return failed;
             }
+            if let Some(last) = self.state.last_contact {
+                if (planar.position() - last.position()).norm() > self.config.max_contact_move_mm {
+                    return failed;
+                }
+            }
+            if self.robot.move_to(planar).is_err() {
+                return failed;
+            }
+            self.state.last_contact = Some(planar);
         }
         self.state.pose = *p;
         match fault {

@@ -109,6 +109,16 @@ impl AbbRobot {
 
     fn setup(&mut self) -> Result<(), HardwareError> {
         self.info = self.client.get_info()?;
+        // Emulator-only requests (100, 101) must never reach a real RAPID server (it would
+        // stop on them): with images from the emulator, its info line must say it is one,
+        // checked before any other command is sent.
+        if matches!(self.images, ImageSource::Emulator)
+            && !self.info.contains(super::emulator::INFO_MARKER)
+        {
+            return Err(HardwareError::NotEmulator {
+                peer: self.client.peer().to_string(),
+            });
+        }
         let arm = self.config.arm;
         self.client.set_tcp(&arm.tcp())?;
         self.client.set_work_object(&arm.work_object())?;

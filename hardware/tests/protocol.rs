@@ -368,7 +368,8 @@ fn non_finite_parameters_are_refused_before_a_byte_is_sent() {
         })
     ));
     drop(c);
-    assert!(h.join().unwrap().is_empty());
+    // Only the goodbye that dropping the client sends.
+    assert_eq!(h.join().unwrap(), Request::Close.encode());
 }
 
 #[test]

@@ -32,7 +32,8 @@ fn config() -> HardwareConfig {
         ..HardwareConfig::default()
     };
     c.arm.tcp_position_mm = [0.0, 0.0, 100.0];
-    c.arm.work_object_position_mm = [400.0, -2.5, 10.0];
+    // Clear of the RAPID server's world zones: the ±100 mm box at z 48–68 mm, x 300–500 mm.
+    c.arm.work_object_position_mm = [400.0, -2.5, 50.0];
     c.arm.linear_speed_mm_s = 10.0;
     c.arm.angular_speed_deg_s = 2.0;
     c.frame.contact_z_mm = -2.0;
@@ -101,11 +102,11 @@ fn hex(s: &str) -> Vec<u8> {
 }
 
 /// Set-up, as bytes: get_info; set_tcp (0,0,100 | 1,0,0,0); set_work_object
-/// (400, −2.5, 10 | 1,0,0,0); set_speed (10, 2); set_zone (fine, 0, 0, 0).
+/// (400, −2.5, 50 | 1,0,0,0); set_speed (10, 2); set_zone (fine, 0, 0, 0).
 fn setup_bytes() -> Vec<u8> {
     hex("0000
          0004 00000000 00000000 42C80000 3F800000 00000000 00000000 00000000
-         0005 43C80000 C0200000 41200000 3F800000 00000000 00000000 00000000
+         0005 43C80000 C0200000 42480000 3F800000 00000000 00000000 00000000
          0006 41200000 40000000
          0007 0001 00000000 00000000 00000000")
 }
@@ -250,6 +251,7 @@ fn emulator_bridges_moves_images_and_truth_through_the_client(
     let emu = h.join().unwrap();
     assert_eq!(emu.state().speed, (10.0, 2.0));
     assert_eq!(emu.state().work_object.x_mm, 400.0);
+    assert_eq!(emu.state().closes, 1);
     let inner = emu.robot().pose;
     assert!((inner.x_mm - target.x_mm).abs() < 1e-4);
     assert!(disk.signed_distance(inner.position()) < 0.0);
@@ -275,6 +277,7 @@ fn emulator_faults_become_connection_errors() {
             FaultKind::Stall(Duration::from_millis(600)),
             "no complete reply within",
         ),
+        (FaultKind::Silent, "no complete reply within"),
     ] {
         match fault_on_second_move(kind) {
             RobotError::Connection(msg) => assert!(msg.contains(needle), "{kind:?}: {msg}"),
@@ -284,20 +287,25 @@ fn emulator_faults_become_connection_errors() {
 }
 
 #[test]
-fn a_real_rapid_server_that_nacks_emulator_codes_is_reported_clearly() {
-    // A server that answers codes 100/101 with a nack, as the RAPID server's DEFAULT branch.
+fn a_real_rapid_server_never_receives_emulator_codes() {
+    // A server that answers like the RAPID server (its DEFAULT branch nacks 100/101) and
+    // records every request. With the emulator as image source the client must see from
+    // the info line that this is no emulator and stop before any other command.
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = listener.local_addr().unwrap().to_string();
-    thread::spawn(move || {
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let seen2 = seen.clone();
+    let server = thread::spawn(move || {
         let (s, _) = listener.accept().unwrap();
         let mut w = s.try_clone().unwrap();
         let mut r = s;
-        loop {
-            let reply = match Request::read_from(&mut r) {
-                Ok(Some(Request::GetInfo)) => encode_reply(&Reply::Info("IRB 120".into())),
-                Ok(Some(Request::EmuEdgePose | Request::EmuReadImage)) => vec![0, 0],
-                Ok(Some(_)) => encode_reply(&Reply::Ack),
-                _ => break,
+        while let Ok(Some(req)) = Request::read_from(&mut r) {
+            seen2.lock().unwrap().push(req.clone());
+            let reply = match req {
+                Request::GetInfo => encode_reply(&Reply::Info("IRB 120".into())),
+                Request::EmuEdgePose | Request::EmuReadImage => vec![0, 0],
+                Request::Close => break,
+                _ => encode_reply(&Reply::Ack),
             };
             use std::io::Write;
             if w.write_all(&reply).is_err() {
@@ -309,6 +317,138 @@ fn a_real_rapid_server_that_nacks_emulator_codes_is_reported_clearly() {
     assert!(matches!(e, HardwareError::NotEmulator { .. }), "{e}");
     let e = e.to_string();
     assert!(e.contains("[sensor] source") && !e.contains('\n'), "{e}");
+    server.join().unwrap();
+    let seen = seen.lock().unwrap().clone();
+    assert_eq!(seen, vec![Request::GetInfo, Request::Close], "{seen:?}");
+}
+
+#[test]
+fn dropping_the_robot_sends_close() -> Result<(), Box<dyn std::error::Error>> {
+    let (addr, h) = spawn_emulator(None);
+    {
+        let mut robot = AbbRobot::connect(&addr, config())?;
+        robot.move_to(Pose2::new(1.0, 0.0, 0.0))?;
+        // Dropped here, as at the end of a servo run, without an explicit close().
+    }
+    let emu = h.join().unwrap();
+    assert_eq!(emu.state().closes, 1);
+    Ok(())
+}
+
+/// Spawn an emulator on `cfg` that serves `clients` clients, each from a fresh robot.
+fn spawn_fresh_emulator(
+    cfg: EmulatorConfig,
+    clients: usize,
+) -> (String, thread::JoinHandle<Option<Emulator<Kinematic>>>) {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let h = thread::spawn(move || {
+        hardware::emulator::serve_fresh(&listener, Some(clients), &cfg, || {
+            Ok::<_, String>(Kinematic {
+                disk: Disk::default(),
+                pose: Pose2::new(0.0, 0.0, 0.0),
+                moves: 0,
+            })
+        })
+        .unwrap()
+    });
+    (addr, h)
+}
+
+fn emulator_config() -> EmulatorConfig {
+    EmulatorConfig {
+        frame: config().frame,
+        ..EmulatorConfig::default()
+    }
+}
+
+#[test]
+fn emulator_silence_on_a_failed_move_ends_in_the_motion_timeout() {
+    // As the real RAPID server: a move that fails (here: 80 mm in contact, beyond the
+    // emulator's 50 mm cap) gets no reply, ever; the client gives up after its motion
+    // timeout (200 ms here) and the error says so.
+    let cfg = EmulatorConfig {
+        silent_failures: true,
+        ..emulator_config()
+    };
+    let (addr, h) = spawn_fresh_emulator(cfg, 1);
+    let mut robot = AbbRobot::connect(&addr, config()).unwrap();
+    robot.move_to(Pose2::new(1.0, 0.0, 0.0)).unwrap();
+    match robot.move_to(Pose2::new(81.0, 0.0, 0.0)) {
+        Err(RobotError::Connection(msg)) => {
+            assert!(msg.contains("no complete reply within"), "{msg}")
+        }
+        other => panic!("{other:?}"),
+    }
+    // The stream is out of step now: later requests fail at once, without a byte sent.
+    assert!(matches!(robot.pose(), Err(RobotError::Connection(m)) if m.contains("reconnect")));
+    drop(robot);
+    let emu = h.join().unwrap().unwrap();
+    assert!(emu.state().silent);
+    assert_eq!(emu.state().closes, 0, "no close on an out-of-step stream");
+    assert_eq!(
+        emu.robot().moves,
+        1,
+        "the failed move did not reach the robot"
+    );
+}
+
+#[test]
+fn emulator_refuses_an_unbounded_move_at_once() {
+    use hardware::AbbClient;
+    // x = 3e38 mm at contact height: refused (nack) instead of simulated.
+    let (addr, h) = spawn_fresh_emulator(emulator_config(), 1);
+    let mut c = AbbClient::connect(&addr, fast_connection().timeouts()).unwrap();
+    let far = ArmPose::new([3e38, 0.0, -2.0], [0.0, 1.0, 0.0, 0.0]);
+    assert!(matches!(
+        c.move_linear(&far),
+        Err(hardware::AbbError::Nack { .. })
+    ));
+    c.close().unwrap();
+    let emu = h.join().unwrap().unwrap();
+    assert_eq!(emu.robot().moves, 0);
+}
+
+#[test]
+fn an_idle_client_cannot_block_the_next() {
+    use hardware::AbbClient;
+    let cfg = EmulatorConfig {
+        idle_timeout: Some(Duration::from_millis(100)),
+        ..emulator_config()
+    };
+    let (addr, h) = spawn_fresh_emulator(cfg, 2);
+    // The first client connects and says nothing, and stays connected.
+    let idle = std::net::TcpStream::connect(&addr).unwrap();
+    // The second is served once the first has idled out (its 5 s read timeout is far
+    // longer than the emulator's 100 ms idle timeout).
+    let t = hardware::client::Timeouts {
+        read: Duration::from_secs(5),
+        ..fast_connection().timeouts()
+    };
+    let mut c = AbbClient::connect(&addr, t).unwrap();
+    assert!(c.get_info().unwrap().contains("abb-emulator"));
+    c.close().unwrap();
+    drop(idle);
+    h.join().unwrap();
+}
+
+#[test]
+fn each_connection_starts_from_a_fresh_robot() -> Result<(), Box<dyn std::error::Error>> {
+    let (addr, h) = spawn_fresh_emulator(emulator_config(), 2);
+    for _ in 0..2 {
+        let mut robot = AbbRobot::connect(&addr, config())?;
+        robot.move_to(Pose2::new(1.0, 0.0, 0.0))?;
+        // Kinematic writes its move count into pixel (0, 0): one move on each connection.
+        assert_eq!(robot.read_image()?.get_pixel(0, 0).0[0], 1);
+        robot.close()?;
+    }
+    let emu = h.join().unwrap().ok_or("no client")?;
+    assert_eq!(
+        emu.state().moves,
+        2,
+        "the approach's two moves, this client only"
+    );
+    Ok(())
 }
 
 #[test]

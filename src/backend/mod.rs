@@ -74,6 +74,13 @@ pub enum BackendError {
         "backend 'abb' needs the 'hardware' feature: rebuild with `cargo build --features hardware`"
     )]
     HardwareNotBuilt,
+    /// No hardware config for an address off this machine: refused before connecting.
+    #[error(
+        "--robot {addr} is not a loopback address: a real arm needs --hardware-config (copy \
+         configs/hardware-abb.toml and set its values); without one only a local abb-emulator \
+         (127.0.0.1, ::1, localhost) is accepted"
+    )]
+    RealArmNeedsConfig { addr: String },
 }
 
 impl From<::sim::SimError> for BackendError {
@@ -101,16 +108,36 @@ pub fn open_robot(spec: &BackendSpec) -> Result<OpenedRobot, BackendError> {
     }
 }
 
+/// Whether `addr` (`host:port`) names this machine: a loopback IP or `localhost`.
+pub fn is_loopback_addr(addr: &str) -> bool {
+    use std::net::SocketAddr;
+    if let Ok(a) = addr.parse::<SocketAddr>() {
+        return a.ip().is_loopback();
+    }
+    let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h);
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
 /// Connect to the RAPID server (or the emulator) at `addr` with the hardware config at
-/// `config` (`None`: the built-in defaults, which suit the loopback emulator), send the
-/// set-up commands, and return the arm behind [`controller::Limiter`] when the config has
-/// `[limits]`.
+/// `config`, send the set-up commands, and return the arm behind [`controller::Limiter`]
+/// with the config's `[limits]` (built-in: [`hardware::config::DEFAULT_LIMITS`]).
+/// Without a config only a loopback address is accepted (the built-in defaults suit the
+/// emulator, not an arm), and that is checked before connecting.
 #[cfg(feature = "hardware")]
 fn open_abb(addr: &str, config: Option<&std::path::Path>) -> Result<OpenedRobot, BackendError> {
     use hardware::{AbbRobot, HardwareConfig};
     let cfg = match config {
         Some(p) => HardwareConfig::load(p)?,
-        None => HardwareConfig::default(),
+        None if is_loopback_addr(addr) => HardwareConfig::default(),
+        None => {
+            return Err(BackendError::RealArmNeedsConfig {
+                addr: addr.to_string(),
+            })
+        }
     };
     let limits = cfg.limits;
     let mut robot = AbbRobot::connect(addr, cfg).map_err(|source| BackendError::Hardware {
@@ -122,10 +149,7 @@ fn open_abb(addr: &str, config: Option<&std::path::Path>) -> Result<OpenedRobot,
     let cell = TruthCell::default();
     let sink = cell.clone();
     let truth = robot.publish_truth(move |t| sink.set(t)).then_some(cell);
-    let robot: Box<dyn Robot> = match limits {
-        Some(l) => Box::new(controller::Limiter::new(robot, l)),
-        None => Box::new(robot),
-    };
+    let robot: Box<dyn Robot> = Box::new(controller::Limiter::new(robot, limits));
     Ok(OpenedRobot { robot, truth })
 }
 
@@ -166,5 +190,34 @@ mod tests {
         };
         let e = open_robot(&spec).unwrap_err().to_string();
         assert!(!e.is_empty() && !e.contains('\n'), "{e}");
+    }
+
+    #[test]
+    fn loopback_addresses_are_recognised() {
+        for a in [
+            "127.0.0.1:5000",
+            "[::1]:5000",
+            "localhost:5000",
+            "LOCALHOST:1",
+        ] {
+            assert!(is_loopback_addr(a), "{a}");
+        }
+        for a in ["192.168.125.1:5000", "robot.lab:5000", "10.0.0.1:1"] {
+            assert!(!is_loopback_addr(a), "{a}");
+        }
+    }
+
+    #[cfg(feature = "hardware")]
+    #[test]
+    fn real_arm_without_a_config_is_refused_before_connecting() {
+        // 192.0.2.1 is TEST-NET-1 (never routed): the refusal must come before any
+        // connection attempt, so the error is the config one, not a connect timeout.
+        let spec = BackendSpec::Abb {
+            addr: "192.0.2.1:5000".into(),
+            config: None,
+        };
+        let e = open_robot(&spec).unwrap_err();
+        assert!(matches!(e, BackendError::RealArmNeedsConfig { .. }), "{e}");
+        assert!(e.to_string().contains("--hardware-config"), "{e}");
     }
 }

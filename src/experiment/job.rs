@@ -322,12 +322,6 @@ impl JobConfig {
                     "backend \"abb\" needs the robot address (`robot = \"host:port\"`)".into(),
                 ))
             }
-            BackendChoice::Abb if self.estimator == EstimatorChoice::Oracle => {
-                return Err(bad(
-                    "estimator",
-                    "the oracle needs the simulator's true pose; use backend \"sim\"".into(),
-                ))
-            }
             _ => {}
         }
         Ok(())

@@ -31,7 +31,7 @@ pub use plan::{
     plan_experiment, plan_experiment_file, run_experiment, Axis, ExperimentPlan, ExperimentReport,
     PlannedRun, RunOptions, Shard,
 };
-pub use run::{servo, RunMetrics, ServoOptions, ServoReport};
+pub use run::{servo, servo_until, RunMetrics, ServoOptions, ServoReport};
 pub use summary::{merge_summaries, SummaryRow};
 
 use crate::backend::BackendError;
@@ -116,7 +116,10 @@ pub enum ExperimentError {
     BadSummary { path: String, message: String },
     #[error(transparent)]
     Backend(#[from] BackendError),
-    #[error("estimator: the oracle needs a simulator backend")]
+    #[error(
+        "estimator: the oracle needs the true pose, which only the simulator and the \
+         abb-emulator know (a real arm's images come from a camera or a replay)"
+    )]
     OracleNeedsSim,
     #[error("estimator: {0}")]
     Oracle(#[source] controller::EstimateError),

@@ -297,7 +297,13 @@ pub fn run_experiment(
         todo.par_iter()
             .map(|r| {
                 let mut models = models.clone();
-                let result = run_servo_job(&r.job, &out.join(&r.name), &mut models, &mut |_| {});
+                let result = run_servo_job(
+                    &r.job,
+                    &out.join(&r.name),
+                    &mut models,
+                    &mut |_| {},
+                    &|| false,
+                );
                 let row = SummaryRow {
                     run: r.name.clone(),
                     index: r.index,

@@ -10,7 +10,7 @@ use crate::backend::{open_robot, BackendSpec, SimRobotOptions};
 use crate::estimate::{NetEstimator, OracleEstimator};
 use crate::plot::plot_trajectories_titled;
 use controller::{
-    run_servo_with, Limiter, LimiterConfig, PoseEstimator, ServoOutcome, ServoRecord, ServoStatus,
+    run_servo_until, Limiter, LimiterConfig, PoseEstimator, ServoOutcome, ServoRecord, ServoStatus,
 };
 use estimator::Model;
 use serde::{Deserialize, Serialize};
@@ -56,7 +56,7 @@ pub struct RunMetrics {
     pub mae_mm: Option<f64>,
     /// Radial MSE against the ideal circle, mm² (circles only).
     pub mse_mm2: Option<f64>,
-    /// Smoothness S100, %.
+    /// Smoothness S100, % (completed laps only: an open path encloses no meaningful area).
     pub s100_percent: Option<f64>,
     /// Mean |distance| of the trajectory to the contour, mm.
     pub mean_contour_distance_mm: Option<f64>,
@@ -64,7 +64,8 @@ pub struct RunMetrics {
     pub max_contour_distance_mm: Option<f64>,
     /// Fraction of the contour's arc length the trajectory passed near.
     pub coverage: Option<f64>,
-    /// `completed`, `lost_off_contour`, `lost_no_estimate`, `step_cap` or `failed`.
+    /// `completed`, `lost_off_contour`, `lost_no_estimate`, `step_cap`, `failed` or
+    /// `interrupted` (the `servo` command stopped by SIGINT/SIGTERM).
     pub status: ServoStatus,
     /// Servo steps taken.
     pub steps: usize,
@@ -119,11 +120,24 @@ impl RunMetrics {
                 (None, None)
             }
         };
-        let s100 = keep(metrics::s100_percent(contour, &traj), "s100");
+        // S100 compares the path's area with the contour's: it means something only for a
+        // path that went once around.
+        let closed = outcome.status == ServoStatus::Completed;
+        let s100 = if closed {
+            keep(metrics::s100_percent(contour, &traj), "s100")
+        } else {
+            None
+        };
         let cov = keep(
             metrics::coverage(contour, &traj, metrics::COVERAGE_RADIUS_MM),
             "coverage",
         );
+        if !closed {
+            notes.push(format!(
+                "s100: only for a completed lap (this run: {})",
+                outcome.status
+            ));
+        }
         let note = (!notes.is_empty()).then(|| notes.join("; "));
         let m = MetricValues {
             mae_mm,
@@ -190,13 +204,28 @@ const TRAJECTORY_HEADER: [&str; 17] = [
     "contour_distance_mm",
 ];
 
-/// `trajectory.csv` text of an outcome: one row per step, empty cells where a value is
-/// unknown (no truth on hardware, no estimate, filter off).
-fn trajectory_csv(outcome: &ServoOutcome, contour: &dyn Contour) -> Result<Vec<u8>, csv::Error> {
-    let opt = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
-    let mut w = crate::io::csv_writer();
-    w.write_record(TRAJECTORY_HEADER)?;
-    for r in &outcome.records {
+/// `trajectory.csv`, written as the run goes: the header first, then one row per finished
+/// step, flushed at once, so a run stopped in any way (an error, a signal, a kill) leaves
+/// every finished step on disk. Empty cells where a value is unknown (no truth on hardware,
+/// no estimate, filter off).
+pub(crate) struct TrajectoryWriter<W: std::io::Write> {
+    w: csv::Writer<W>,
+}
+
+impl<W: std::io::Write> TrajectoryWriter<W> {
+    /// Write the header to `out`.
+    pub fn new(out: W) -> Result<Self, csv::Error> {
+        let mut w = csv::WriterBuilder::new()
+            .terminator(csv::Terminator::Any(b'\n'))
+            .from_writer(out);
+        w.write_record(TRAJECTORY_HEADER)?;
+        w.flush()?;
+        Ok(Self { w })
+    }
+
+    /// Append (and flush) the row of one step.
+    pub fn row(&mut self, r: &ServoRecord, contour: &dyn Contour) -> Result<(), csv::Error> {
+        let opt = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
         let cells = [
             r.step.to_string(),
             format!("{:.6}", r.pose.x_mm),
@@ -216,20 +245,24 @@ fn trajectory_csv(outcome: &ServoOutcome, contour: &dyn Contour) -> Result<Vec<u
             format!("{:.3}", r.step_ms),
             format!("{:.6}", contour.signed_distance(r.pose.position())),
         ];
-        w.write_record(&cells)?;
+        self.w.write_record(&cells)?;
+        self.w.flush()?;
+        Ok(())
     }
-    crate::io::csv_bytes(w)
 }
 
-/// Run one job into `dir`: write `config.toml`, run the servo loop, write `trajectory.csv`
-/// and `trajectory.png`, then `metrics.json`. On a robot or estimator failure the
-/// trajectory so far is written, `metrics.json` is not, and the error is returned.
-/// `models` is used (and filled) for the network; `on_step` sees every step.
+/// Run one job into `dir`: write `config.toml`, run the servo loop streaming
+/// `trajectory.csv` (one flushed row per step), then write `trajectory.png` and
+/// `metrics.json`. On a robot or estimator failure the trajectory so far is on disk,
+/// `metrics.json` is not, and the error is returned. `models` is used (and filled) for the
+/// network; `on_step` sees every step; `stop` is asked after every step, and `true` ends the
+/// run with status `interrupted` (its metrics written as for any other ending).
 pub(crate) fn run_servo_job(
     job: &JobConfig,
     dir: &Path,
     models: &mut ModelCache,
     on_step: &mut dyn FnMut(&ServoRecord),
+    stop: &dyn Fn() -> bool,
 ) -> Result<RunMetrics, ExperimentError> {
     job.validate()?;
     let contour = load_job_shape(job)?;
@@ -294,17 +327,29 @@ pub(crate) fn run_servo_job(
         job.limiter.max_rotation_deg,
     );
     let mut robot = Limiter::new(opened.robot, limits);
-    let outcome = run_servo_with(
+    let traj_path = dir.join("trajectory.csv");
+    let file = std::fs::File::create(&traj_path).map_err(|e| io_err(&traj_path, e))?;
+    let mut writer = TrajectoryWriter::new(file).map_err(|e| super::csv_err(&traj_path, e))?;
+    let mut write_error = None;
+    let outcome = run_servo_until(
         &mut robot,
         estimator.as_mut(),
         contour.as_ref(),
         &job.servo_config(),
-        on_step,
+        &mut |r| {
+            on_step(r);
+            if let Err(e) = writer.row(r, contour.as_ref()) {
+                write_error = Some(e);
+                return false;
+            }
+            !stop()
+        },
     );
-    let traj_path = dir.join("trajectory.csv");
-    let traj_csv =
-        trajectory_csv(&outcome, contour.as_ref()).map_err(|e| super::csv_err(&traj_path, e))?;
-    write(&traj_path, &traj_csv)?;
+    // The robot is done with: dropping it ends the connection (an arm gets `close`).
+    drop(robot);
+    if let Some(e) = write_error {
+        return Err(super::csv_err(&traj_path, e));
+    }
     let traj = outcome.trajectory();
     let png = dir.join("trajectory.png");
     if traj.is_empty() && png.exists() {
@@ -365,7 +410,8 @@ pub struct ServoOptions {
     /// ABB server address, host:port (backend abb).
     #[arg(long, value_name = "ADDR")]
     pub robot: Option<String>,
-    /// Hardware config file for backend abb (default: built-in values).
+    /// Hardware config file for backend abb (default: the built-in values, accepted for a
+    /// loopback address only: a real arm needs one).
     #[arg(long, value_name = "FILE")]
     pub hardware_config: Option<PathBuf>,
     /// Open loop: slide along the true contour holding the start edge pose (`--x`, `--yaw`)
@@ -453,6 +499,28 @@ impl ServoOptions {
     }
 }
 
+/// `--out` may be absent or an empty folder, nothing else.
+fn refuse_non_empty(out: &Path) -> Result<(), ExperimentError> {
+    let bad = |message: String| ExperimentError::Invalid {
+        field: "--out".into(),
+        message,
+    };
+    match std::fs::read_dir(out) {
+        Ok(mut entries) => match entries.next() {
+            None => Ok(()),
+            Some(_) => Err(bad(format!(
+                "{} is not empty: a servo run does not overwrite another; use a new folder",
+                out.display()
+            ))),
+        },
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(_) if out.exists() && !out.is_dir() => {
+            Err(bad(format!("{} is a file, not a folder", out.display())))
+        }
+        Err(e) => Err(io_err(out, e)),
+    }
+}
+
 /// What one `servo` run gave, for its one-line summary.
 #[derive(Debug, Clone)]
 pub struct ServoReport {
@@ -486,8 +554,19 @@ impl std::fmt::Display for ServoReport {
 
 /// Run the job `options` describe into `options.out`, with a progress bar on stderr.
 pub fn servo(options: &ServoOptions) -> Result<ServoReport, ExperimentError> {
+    servo_until(options, &|| false)
+}
+
+/// [`servo`], asking `stop` after every step: `true` ends the run there with status
+/// `interrupted`, its trajectory and metrics written (the `servo` command's SIGINT/SIGTERM).
+/// `--out` must be absent or an empty folder: a run never overwrites another.
+pub fn servo_until(
+    options: &ServoOptions,
+    stop: &dyn Fn() -> bool,
+) -> Result<ServoReport, ExperimentError> {
     use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
     let job = options.job()?;
+    refuse_non_empty(&options.out)?;
     let contour = load_job_shape(&job)?;
     let expected = (contour.perimeter() / job.servo.pi.step_mm).ceil() as u64;
     let bar = ProgressBar::with_draw_target(Some(expected), ProgressDrawTarget::stderr());
@@ -500,7 +579,7 @@ pub fn servo(options: &ServoOptions) -> Result<ServoReport, ExperimentError> {
     );
     bar.set_message(format!("{} / {}", contour.name(), job.filter.as_str()));
     let mut models = ModelCache::default();
-    let result = run_servo_job(&job, &options.out, &mut models, &mut |_| bar.inc(1));
+    let result = run_servo_job(&job, &options.out, &mut models, &mut |_| bar.inc(1), stop);
     bar.finish_and_clear();
     Ok(ServoReport {
         out: options.out.clone(),
@@ -551,13 +630,57 @@ mod tests {
         // Too few points: every trajectory metric is missing, with a note.
         let m = RunMetrics::of(&outcome(&line[..1]), &disk);
         assert!(m.mae_mm.is_none() && m.coverage.is_none() && m.note.is_some());
+        // A completed straight path: S100 is tried and fails on the zero area.
+        let mut done = outcome(&line);
+        done.status = ServoStatus::Completed;
+        let m = RunMetrics::of(&done, &disk);
+        assert!(m.s100_percent.is_none());
+        assert!(m.note.as_deref().is_some_and(|n| n.contains("s100")));
+    }
+
+    #[test]
+    fn s100_is_reported_only_for_a_completed_lap() {
+        let disk = shapes::Disk::default();
+        let (c, r) = disk.circle().unwrap();
+        let ring: Vec<shapes::Pose2> = (0..200)
+            .map(|i| {
+                let a = i as f64 / 200.0 * std::f64::consts::TAU;
+                shapes::Pose2::new(c.x + r * a.cos(), c.y + r * a.sin(), 0.0)
+            })
+            .collect();
+        // The same points: a lap that was lost (here, interrupted) gets no S100 ...
+        let mut run = outcome(&ring);
+        run.status = ServoStatus::Interrupted;
+        let m = RunMetrics::of(&run, &disk);
+        assert!(m.s100_percent.is_none());
+        assert!(
+            m.note
+                .as_deref()
+                .is_some_and(|n| n.contains("only for a completed lap (this run: interrupted)")),
+            "{:?}",
+            m.note
+        );
+        assert!(m.mae_mm.is_some());
+        // ... a completed one does.
+        run.status = ServoStatus::Completed;
+        let m = RunMetrics::of(&run, &disk);
+        assert!(
+            m.s100_percent.is_some_and(|s| (s - 100.0).abs() < 1.0),
+            "{m:?}"
+        );
     }
 
     #[test]
     fn trajectory_csv_has_the_documented_columns_and_empty_unknowns() -> Result<(), csv::Error> {
         let disk = shapes::Disk::default();
         let pose = shapes::Pose2::new(50.0, 0.0, 0.0);
-        let text = String::from_utf8(trajectory_csv(&outcome(&[pose]), &disk)?).unwrap();
+        let mut bytes = Vec::new();
+        let mut w = TrajectoryWriter::new(&mut bytes)?;
+        for r in &outcome(&[pose]).records {
+            w.row(r, &disk)?;
+        }
+        drop(w);
+        let text = String::from_utf8(bytes).unwrap();
         let mut lines = text.lines();
         assert_eq!(lines.next(), Some(TRAJECTORY_HEADER.join(",").as_str()));
         assert_eq!(

@@ -1,6 +1,12 @@
 //! `tactile-bench abb-emulator`: a loopback ABB RAPID-server emulator driven by the
 //! simulator, so `tactile-bench servo --backend abb --robot ADDR` runs the whole servo loop
 //! through the real TCP client (protocol: `hardware/src/protocol.rs`).
+//!
+//! Every connection starts from a fresh simulated sensor and arm state (a second run of the
+//! same client gives the same result). A client idle for `--idle-timeout-ms` is
+//! disconnected; a contact move farther than 50 mm from the last one, or 1000 mm from the
+//! work frame's origin, fails (nack, or silence with `--silent-failures`, as the real RAPID
+//! server, whose program stops and never replies).
 
 use std::path::PathBuf;
 
@@ -31,9 +37,17 @@ pub struct Args {
     #[arg(long)]
     pub clients: Option<usize>,
     /// Misbehave on purpose (to test a client's error handling): on the `--fault-on-move`-th
-    /// move_linear, drop the connection, nack, send a short reply, or stall `--stall-ms`.
+    /// move_linear, drop the connection, nack, send a short reply, stall `--stall-ms`, or go
+    /// silent for good (`silent`: the real RAPID server's behaviour on a failed move).
     #[arg(long, value_enum)]
     pub fault: Option<FaultArg>,
+    /// Answer a failed move with silence for the rest of the connection, as the real RAPID
+    /// server does, instead of a nack.
+    #[arg(long)]
+    pub silent_failures: bool,
+    /// Disconnect a client that sends nothing for this long, ms (1 to 3 600 000; 0: never).
+    #[arg(long, default_value_t = 10_000)]
+    pub idle_timeout_ms: u64,
     /// Which move_linear (from 1) the fault hits.
     #[arg(long, default_value_t = 1)]
     pub fault_on_move: usize,
@@ -49,12 +63,13 @@ pub enum FaultArg {
     Nack,
     ShortReply,
     Stall,
+    Silent,
 }
 
 #[cfg(feature = "hardware")]
 pub fn run(args: Args) -> anyhow::Result<()> {
     use anyhow::Context;
-    use hardware::emulator::{Emulator, EmulatorConfig, Fault, FaultKind};
+    use hardware::emulator::{serve_fresh, EmulatorConfig, Fault, FaultKind};
     use hardware::HardwareConfig;
     use tactile_bench::backend::{SimRobot, SimRobotOptions};
 
@@ -73,7 +88,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seed: args.seed,
         ..SimRobotOptions::default()
     };
-    let robot = SimRobot::new(&sensor, object, options)?;
+    if args.idle_timeout_ms > 3_600_000 {
+        anyhow::bail!(
+            "--idle-timeout-ms must be at most 3600000 (0: never), got {}",
+            args.idle_timeout_ms
+        );
+    }
+    // Built once here so a bad sensor config fails before listening.
+    SimRobot::new(&sensor, std::sync::Arc::clone(&object), options)?;
     let listener = std::net::TcpListener::bind(&args.addr)
         .with_context(|| format!("cannot listen on {}", args.addr))?;
     let local = listener.local_addr()?;
@@ -97,24 +119,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             FaultArg::Nack => FaultKind::Nack,
             FaultArg::ShortReply => FaultKind::ShortReply,
             FaultArg::Stall => FaultKind::Stall(std::time::Duration::from_millis(args.stall_ms)),
+            FaultArg::Silent => FaultKind::Silent,
         },
     });
-    let mut emu = Emulator::new(
-        robot,
-        EmulatorConfig {
-            frame: hw.frame,
-            fault,
-            ..EmulatorConfig::default()
-        },
-    );
-    emu.serve(&listener, args.clients)
-        .with_context(|| format!("serving on {local}"))?;
-    let s = emu.state();
-    let _ = writeln!(
-        err,
-        "abb-emulator: done ({} requests, {} moves)",
-        s.requests, s.moves
-    );
+    let config = EmulatorConfig {
+        frame: hw.frame,
+        fault,
+        silent_failures: args.silent_failures,
+        idle_timeout: (args.idle_timeout_ms > 0)
+            .then(|| std::time::Duration::from_millis(args.idle_timeout_ms)),
+        ..EmulatorConfig::default()
+    };
+    let last = serve_fresh(&listener, args.clients, &config, || {
+        SimRobot::new(&sensor, std::sync::Arc::clone(&object), options)
+    })
+    .with_context(|| format!("serving on {local}"))?;
+    if let Some(emu) = last {
+        let s = emu.state();
+        let _ = writeln!(
+            err,
+            "abb-emulator: done (last client: {} requests, {} moves)",
+            s.requests, s.moves
+        );
+    }
     Ok(())
 }
 
