@@ -14,8 +14,8 @@ use std::sync::Arc;
 /// The `generate` stage's settings (the command's flags).
 #[derive(Debug, Clone, clap::Args)]
 pub struct GenerateOptions {
-    /// Number of samples (≥ 1).
-    #[arg(long)]
+    /// Number of samples, in [1, 10000000].
+    #[arg(long, value_parser = crate::args::int_in(1usize, 10_000_000))]
     pub samples: usize,
     /// Master seed; sample i is seeded from (seed, i).
     #[arg(long, default_value_t = 0)]
@@ -29,8 +29,8 @@ pub struct GenerateOptions {
     /// Simulator config (TOML; see configs/sim-default.toml). Defaults when omitted.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Worker threads (the output does not depend on it).
-    #[arg(long, default_value_t = 2)]
+    /// Worker threads (the output does not depend on it), in [1, 256].
+    #[arg(long, default_value_t = 2, value_parser = crate::args::int_in(1usize, 256))]
     pub threads: usize,
     /// Overwrite a non-empty output folder (removes its images/*.png, targets.csv, meta.json).
     #[arg(long, conflicts_with = "resume")]

@@ -16,6 +16,7 @@
 
 #![warn(missing_docs)]
 
+pub mod args;
 pub mod backend;
 pub mod error;
 pub mod estimate;

@@ -33,8 +33,8 @@ pub struct TrainOptions {
     /// Minibatch size.
     #[arg(long)]
     pub batch_size: Option<usize>,
-    /// Adam learning rate.
-    #[arg(long)]
+    /// Adam learning rate, in [1e-9, 1].
+    #[arg(long, value_parser = crate::args::finite_in(1e-9, 1.0))]
     pub lr: Option<f64>,
     /// The paper-faithful ResNet18 (width 64, 7×7/2 stem + pool); other flags still apply.
     #[arg(long)]

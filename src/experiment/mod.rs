@@ -28,8 +28,9 @@ pub use job::{
     SimSettings,
 };
 pub use plan::{
-    plan_experiment, plan_experiment_file, run_experiment, Axis, ExperimentPlan, ExperimentReport,
-    PlannedRun, RunOptions, Shard,
+    plan_experiment, plan_experiment_file, plan_experiment_file_limited, plan_experiment_limited,
+    run_experiment, Axis, ExperimentPlan, ExperimentReport, PlannedRun, RunOptions, Shard,
+    DEFAULT_MAX_RUNS,
 };
 pub use run::{servo, servo_until, RunMetrics, ServoOptions, ServoReport};
 pub use summary::{merge_summaries, SummaryRow};
@@ -134,6 +135,16 @@ pub enum ExperimentError {
     ConfigMismatch { dir: String },
     #[error("{dir}: already holds finished runs; pass --resume to continue, or use a new --out")]
     NotEmpty { dir: String },
+    #[error(
+        "{origin}: {runs} runs ({axes}) is more than {max}; pass --max-runs N to allow more \
+         (each run is a servo lap: seconds of CPU and its own folder)"
+    )]
+    TooManyRuns {
+        origin: String,
+        runs: String,
+        axes: String,
+        max: usize,
+    },
     #[error("bad --shard '{spec}': expected K/N with 1 <= K <= N")]
     Shard { spec: String },
     #[error(transparent)]

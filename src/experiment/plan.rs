@@ -21,7 +21,10 @@ pub struct Axis {
 pub struct PlannedRun {
     /// Position in the full cartesian product (0-based), the same in every shard.
     pub index: usize,
-    /// Folder name under the experiment's output folder.
+    /// Folder name under the experiment's output folder: the run's axis values
+    /// (`disk_none_s1_kp_x=0.4`), so adding a value to a list keeps every other run's folder;
+    /// `run` when nothing is swept. Two runs whose values print the same get their index
+    /// appended (`_0007`).
     pub name: String,
     /// (axis key, value as text) for every axis.
     pub axis_values: Vec<(String, String)>,
@@ -108,9 +111,23 @@ pub(super) fn short(key: &str, v: &toml::Value) -> String {
         .collect()
 }
 
+/// How many runs an experiment may have unless `--max-runs` allows more: 1000 runs are
+/// hours on two cores (a lap takes seconds) and a few hundred MB of output.
+pub const DEFAULT_MAX_RUNS: usize = 1000;
+
 /// Expand an experiment file (a job config whose values may be lists) into its runs.
 /// Every run's config is checked (unknown keys, values, shapes) before anything runs.
+/// At most [`DEFAULT_MAX_RUNS`] runs ([`plan_experiment_limited`] for another limit).
 pub fn plan_experiment(text: &str, origin: &str) -> Result<ExperimentPlan, ExperimentError> {
+    plan_experiment_limited(text, origin, DEFAULT_MAX_RUNS)
+}
+
+/// [`plan_experiment`] refusing a sweep of more than `max_runs` runs before expanding it.
+pub fn plan_experiment_limited(
+    text: &str,
+    origin: &str,
+    max_runs: usize,
+) -> Result<ExperimentPlan, ExperimentError> {
     let table: toml::Table = toml::from_str(text).map_err(|e| toml_error(origin, text, e))?;
     let mut axes = Vec::new();
     collect_axes("", &table, &mut axes)?;
@@ -121,8 +138,26 @@ pub fn plan_experiment(text: &str, origin: &str) -> Result<ExperimentPlan, Exper
         _ => 3,
     };
     axes.sort_by(|a, b| (rank(&a.key), &a.key).cmp(&(rank(&b.key), &b.key)));
-    let total: usize = axes.iter().map(|a| a.values.len()).product();
+    let total = axes
+        .iter()
+        .try_fold(1usize, |n, a| n.checked_mul(a.values.len()));
+    let total = match total {
+        Some(t) if t <= max_runs => t,
+        _ => {
+            let sizes: Vec<String> = axes
+                .iter()
+                .map(|a| format!("{} {}", a.values.len(), a.key))
+                .collect();
+            return Err(ExperimentError::TooManyRuns {
+                origin: origin.to_string(),
+                runs: total.map_or_else(|| "more than 2^64".into(), |t| t.to_string()),
+                axes: sizes.join(" × "),
+                max: max_runs,
+            });
+        }
+    };
     let mut runs = Vec::with_capacity(total);
+    let mut names = std::collections::BTreeSet::new();
     for index in 0..total {
         // Mixed-radix digits, first axis slowest.
         let mut rem = index;
@@ -133,7 +168,7 @@ pub fn plan_experiment(text: &str, origin: &str) -> Result<ExperimentPlan, Exper
         }
         let mut t = table.clone();
         let mut axis_values = Vec::new();
-        let mut name = format!("{index:04}");
+        let mut name = String::new();
         for (a, &p) in axes.iter().zip(&picks) {
             let v = a.values[p].clone();
             let label = match a.key.as_str() {
@@ -141,10 +176,19 @@ pub fn plan_experiment(text: &str, origin: &str) -> Result<ExperimentPlan, Exper
                 "seed" => format!("s{}", short(&a.key, &v)),
                 k => format!("{}={}", k.rsplit('.').next().unwrap_or(k), short(k, &v)),
             };
-            name.push('_');
+            if !name.is_empty() {
+                name.push('_');
+            }
             name.push_str(&label);
             axis_values.push((a.key.clone(), value_text(&v)));
             set_path(&mut t, &a.key, v);
+        }
+        if name.is_empty() {
+            name.push_str("run");
+        }
+        if !names.insert(name.clone()) {
+            name = format!("{name}_{index:04}");
+            names.insert(name.clone());
         }
         let job = job_from_table(t, origin)?;
         job.validate()?;
@@ -167,8 +211,16 @@ pub fn plan_experiment(text: &str, origin: &str) -> Result<ExperimentPlan, Exper
 
 /// [`plan_experiment`] on a file.
 pub fn plan_experiment_file(path: &Path) -> Result<ExperimentPlan, ExperimentError> {
+    plan_experiment_file_limited(path, DEFAULT_MAX_RUNS)
+}
+
+/// [`plan_experiment_limited`] on a file.
+pub fn plan_experiment_file_limited(
+    path: &Path,
+    max_runs: usize,
+) -> Result<ExperimentPlan, ExperimentError> {
     let text = std::fs::read_to_string(path).map_err(|e| io_err(path, e))?;
-    plan_experiment(&text, &path.display().to_string())
+    plan_experiment_limited(&text, &path.display().to_string(), max_runs)
 }
 
 /// `--shard K/N`: K in 1..=N.
@@ -361,7 +413,7 @@ mod tests {
         let keys: Vec<&str> = plan.axes.iter().map(|a| a.key.as_str()).collect();
         assert_eq!(keys, ["shape", "filter", "seed", "servo.pi.kp_x"]);
         let r = &plan.runs[0];
-        assert_eq!(r.name, "0000_disk_none_s1_kp_x=0.4");
+        assert_eq!(r.name, "disk_none_s1_kp_x=0.4");
         assert_eq!(r.job.shape, "disk");
         assert_eq!(r.job.filter, FilterChoice::None);
         assert_eq!(r.job.servo.pi.kp_x, 0.4);
@@ -374,6 +426,70 @@ mod tests {
         let names: std::collections::BTreeSet<_> = plan.runs.iter().map(|r| &r.name).collect();
         assert_eq!(names.len(), 24);
         Ok(())
+    }
+
+    #[test]
+    fn run_folders_keep_their_names_when_a_seed_is_added() -> Result<(), ExperimentError> {
+        let two = plan_experiment(
+            "shape = [\"disk\", \"clover\"]\nseed = [1, 2]\nestimator = \"oracle\"\n",
+            "t",
+        )?;
+        let three = plan_experiment(
+            "shape = [\"disk\", \"clover\"]\nseed = [1, 2, 3]\nestimator = \"oracle\"\n",
+            "t",
+        )?;
+        let names = |p: &ExperimentPlan| -> std::collections::BTreeSet<String> {
+            p.runs.iter().map(|r| r.name.clone()).collect()
+        };
+        assert!(names(&two).is_subset(&names(&three)), "{:?}", names(&three));
+        // The same folder holds the same job in both plans.
+        for r in &two.runs {
+            let other = three.runs.iter().find(|o| o.name == r.name).unwrap();
+            assert_eq!(other.job, r.job);
+        }
+        // Nothing swept: one run named `run`; values that print alike stay distinct.
+        let one = plan_experiment("shape = \"disk\"\nestimator = \"oracle\"\n", "t")?;
+        assert_eq!(one.runs[0].name, "run");
+        let dup = plan_experiment(
+            "shape = \"disk\"\nseed = [1, 1]\nestimator = \"oracle\"\n",
+            "t",
+        )?;
+        assert_eq!(dup.runs[0].name, "s1");
+        assert_eq!(dup.runs[1].name, "s1_0001");
+        Ok(())
+    }
+
+    #[test]
+    fn a_sweep_larger_than_the_limit_is_refused_before_expanding() {
+        // 100 × 100 × 100 seeds and gains: 10^6 runs.
+        let list = |n: usize| {
+            (0..n)
+                .map(|i| format!("{}", 0.1 + i as f64 * 0.001))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let seeds: Vec<String> = (0..100).map(|i| i.to_string()).collect();
+        let text = format!(
+            "shape = \"disk\"\nestimator = \"oracle\"\nseed = [{}]\n[servo.pi]\nkp_x = [{}]\nkp_yaw = [{}]\n",
+            seeds.join(", "),
+            list(100),
+            list(100)
+        );
+        let e = plan_experiment(&text, "big.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("big.toml") && e.contains("1000000 runs") && e.contains("--max-runs"),
+            "{e}"
+        );
+        assert!(!e.contains('\n'));
+        // With a limit that allows it, a smaller sweep of the same shape expands.
+        let small = "shape = \"disk\"\nestimator = \"oracle\"\nseed = [1, 2, 3]\n";
+        assert!(plan_experiment_limited(small, "s", 2).is_err());
+        assert_eq!(
+            plan_experiment_limited(small, "s", 3)
+                .map(|p| p.runs.len())
+                .ok(),
+            Some(3)
+        );
     }
 
     #[test]

@@ -419,12 +419,12 @@ pub struct ServoOptions {
     #[arg(long)]
     pub open_loop: bool,
     /// Start edge pose: distance from the edge along the outward normal, mm (default 0;
-    /// `servo.start_x_mm`). With `--open-loop`, held along the whole slide.
-    #[arg(long, value_name = "MM", allow_negative_numbers = true)]
+    /// `servo.start_x_mm`), in [-20, 20]. With `--open-loop`, held along the whole slide.
+    #[arg(long, value_name = "MM", allow_negative_numbers = true, value_parser = crate::args::finite_in(-20.0, 20.0))]
     pub x: Option<f64>,
     /// Start edge pose: heading relative to the edge normal, degrees (default 0;
-    /// `servo.start_yaw_deg`). With `--open-loop`, held along the whole slide.
-    #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+    /// `servo.start_yaw_deg`), in [-180, 180]. With `--open-loop`, held along the whole slide.
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true, value_parser = crate::args::finite_in(-180.0, 180.0))]
     pub yaw: Option<f64>,
     /// Output folder.
     #[arg(long)]

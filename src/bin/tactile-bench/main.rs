@@ -75,8 +75,55 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// Parse the command line. Every option that takes a value accepts a negative number as
+/// that value (so `--samples -1` reaches the flag's own check instead of being taken for a
+/// flag), and a parse error is one line (clap's first line: which flag, which value, why)
+/// with exit code 2; `--help` and `--version` print as usual.
+fn parse() -> Result<Cli, ExitCode> {
+    use clap::{CommandFactory, FromArgMatches};
+    fn allow_negatives(cmd: clap::Command) -> clap::Command {
+        let subs: Vec<String> = cmd
+            .get_subcommands()
+            .map(|s| s.get_name().to_string())
+            .collect();
+        let mut cmd = cmd.mut_args(|a| {
+            if a.get_action().takes_values() && !a.is_positional() {
+                a.allow_negative_numbers(true)
+            } else {
+                a
+            }
+        });
+        for s in subs {
+            cmd = cmd.mut_subcommand(s, allow_negatives);
+        }
+        cmd
+    }
+    let parsed = allow_negatives(Cli::command())
+        .try_get_matches()
+        .and_then(|m| Cli::from_arg_matches(&m));
+    parsed.map_err(|e| {
+        use clap::error::ErrorKind;
+        if matches!(
+            e.kind(),
+            ErrorKind::DisplayHelp
+                | ErrorKind::DisplayVersion
+                | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+        ) {
+            e.exit();
+        }
+        let text = e.render().to_string();
+        let first = text.lines().next().unwrap_or("error: bad arguments");
+        let first = first.strip_prefix("error: ").unwrap_or(first);
+        eprintln!("error: {first} (see --help)");
+        ExitCode::from(2)
+    })
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match parse() {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
     // Before any tensor exists: one candle worker per op (matmuls still use rayon), and a
     // fixed rayon size so candle does not re-read /proc/cpuinfo on every matmul.
     tactile_bench::train::quiet_candle_threads();

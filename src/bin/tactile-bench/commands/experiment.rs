@@ -1,21 +1,25 @@
 //! `tactile-bench experiment`: batch servo runs over the cartesian product of a config's
 //! lists.
 //!
-//! `experiment CONFIG.toml --out DIR [--resume] [--shard K/N] [--jobs N]`: CONFIG is a job
-//! config (the keys of `configs/quick.toml`) in which any value may be a list; every
-//! combination becomes a run folder `DIR/NNNN_<values>/` with `config.toml`,
+//! `experiment CONFIG.toml --out DIR [--resume] [--shard K/N] [--jobs N] [--max-runs N]`:
+//! CONFIG is a job config (the keys of `configs/quick.toml`) in which any value may be a
+//! list; every combination becomes a run folder named by its values
+//! (`DIR/disk_kalman_s1_kp_x=0.4/`; adding a value to a list keeps the other folders) with
+//! `config.toml`,
 //! `trajectory.csv`, `trajectory.png` and, written last, `metrics.json` (its presence means
 //! the run finished). `DIR/summary.csv` (one row per run) and `DIR/summary.png` sum it up.
 //! `--resume` skips finished runs (their config must match); `--shard K/N` (1 ≤ K ≤ N) runs
 //! only runs K−1, K−1+N, ... and writes `summary-shard-K-of-N.csv`, so a cluster array job
 //! can split a sweep; `experiment merge DIR... [--out OUT]` (or `--merge DIR...`) joins the
-//! shards' summaries into `OUT/summary.csv` (default: the first DIR).
+//! shards' summaries into `OUT/summary.csv` (default: the first DIR). A sweep of more than
+//! 1000 runs is refused before anything runs unless `--max-runs` allows it.
 
 use anyhow::{bail, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::path::PathBuf;
 use tactile_bench::experiment::{
-    merge_summaries, plan_experiment_file, run_experiment, RunOptions, Shard,
+    merge_summaries, plan_experiment_file_limited, run_experiment, RunOptions, Shard,
+    DEFAULT_MAX_RUNS,
 };
 
 #[derive(Debug, clap::Args)]
@@ -32,8 +36,12 @@ pub struct Args {
     #[arg(long)]
     pub resume: bool,
     /// Run only shard K of N (1-based): runs K−1, K−1+N, K−1+2N, ...
-    #[arg(long, value_name = "K/N")]
+    #[arg(long, value_name = "K/N", allow_hyphen_values = true)]
     pub shard: Option<String>,
+    /// Allow a sweep of up to this many runs (default 1000), in [1, 100000000].
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_RUNS,
+          value_parser = tactile_bench::args::int_in(1usize, 100_000_000))]
+    pub max_runs: usize,
     /// Parallel runs (default: one per core).
     #[arg(long, default_value_t = 0)]
     pub jobs: usize,
@@ -79,7 +87,7 @@ pub fn run(args: Args) -> Result<()> {
         bail!("missing --out DIR");
     };
     let shard: Option<Shard> = args.shard.as_deref().map(str::parse).transpose()?;
-    let plan = plan_experiment_file(&config)?;
+    let plan = plan_experiment_file_limited(&config, args.max_runs)?;
     let selected = plan
         .runs
         .iter()

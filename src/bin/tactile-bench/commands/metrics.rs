@@ -24,14 +24,16 @@ pub struct Args {
     /// Also write the metrics as JSON here (written atomically).
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// Move the shape by this offset, "x,y" in mm (default 0,0).
+    /// Move the shape by this offset, "x,y" in mm, each in [-1e6, 1e6] (default 0,0).
     #[arg(long, value_name = "X,Y", allow_hyphen_values = true, value_parser = parse_offset)]
     pub shape_offset: Option<Vector2<f64>>,
-    /// Rotate the shape counter-clockwise about its own origin, degrees (default 0).
+    /// Rotate the shape counter-clockwise about its own origin, degrees, in [-360, 360]
+    /// (default 0).
     #[arg(
         long,
         value_name = "DEG",
         allow_hyphen_values = true,
+        value_parser = tactile_bench::args::finite_in(-360.0, 360.0),
         default_value_t = 0.0
     )]
     pub shape_rotation: f64,
@@ -45,8 +47,10 @@ pub fn parse_offset(s: &str) -> Result<Vector2<f64>, String> {
     }
     let num = |t: &str| -> Result<f64, String> {
         match t.parse::<f64>() {
-            Ok(v) if v.is_finite() => Ok(v),
-            _ => Err(format!("'{t}' is not a finite number (in '{s}')")),
+            Ok(v) if v.is_finite() && v.abs() <= 1e6 => Ok(v),
+            _ => Err(format!(
+                "'{t}' is not a number in [-1e6, 1e6] mm (in '{s}')"
+            )),
         }
     };
     Ok(Vector2::new(num(parts[0])?, num(parts[1])?))

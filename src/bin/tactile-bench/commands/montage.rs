@@ -17,19 +17,21 @@ pub struct Args {
     /// Output PNG.
     #[arg(long)]
     pub out: PathBuf,
-    /// Edge distances, mm (columns).
+    /// Edge distances, mm (columns), each in [-20, 20].
     #[arg(
         long,
         value_delimiter = ',',
         allow_hyphen_values = true,
+        value_parser = tactile_bench::args::finite_in(-20.0, 20.0),
         default_value = "-5,-2.5,0,2.5,5"
     )]
     pub xs: Vec<f64>,
-    /// Yaws, degrees (rows).
+    /// Yaws, degrees (rows), each in [-180, 180].
     #[arg(
         long,
         value_delimiter = ',',
         allow_hyphen_values = true,
+        value_parser = tactile_bench::args::finite_in(-180.0, 180.0),
         default_value = "-45,-20,0,20,45"
     )]
     pub yaws: Vec<f64>,

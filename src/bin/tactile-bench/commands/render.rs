@@ -7,31 +7,34 @@ use anyhow::{Context, Result};
 use shapes::{EdgePose, Pose2};
 use sim::{SensorConfig, TactileSensor};
 use std::path::PathBuf;
+use tactile_bench::args::finite_in;
 use tactile_bench::generate::{load_config, load_shape};
 use tactile_bench::io::write_atomic;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Edge distance of the sensor centre, mm (positive off the object).
-    #[arg(long, allow_hyphen_values = true)]
+    /// Edge distance of the sensor centre, mm (positive off the object), in [-20, 20] (the
+    /// dome's radius).
+    #[arg(long, allow_hyphen_values = true, value_parser = finite_in(-20.0, 20.0))]
     pub x: f64,
-    /// Sensor yaw relative to the edge normal, degrees.
-    #[arg(long, allow_hyphen_values = true)]
+    /// Sensor yaw relative to the edge normal, degrees, in [-180, 180].
+    #[arg(long, allow_hyphen_values = true, value_parser = finite_in(-180.0, 180.0))]
     pub yaw: f64,
-    /// Shear perturbation along the sensor's x, mm (start pose in the labelled pose's frame).
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    /// Shear perturbation along the sensor's x, mm (start pose in the labelled pose's frame),
+    /// in [-20, 20].
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = finite_in(-20.0, 20.0))]
     pub shear_x: f64,
-    /// Shear perturbation along the sensor's y, mm.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    /// Shear perturbation along the sensor's y, mm, in [-20, 20].
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = finite_in(-20.0, 20.0))]
     pub shear_y: f64,
-    /// Shear perturbation of yaw, degrees.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    /// Shear perturbation of yaw, degrees, in [-90, 90].
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = finite_in(-90.0, 90.0))]
     pub shear_yaw: f64,
-    /// Press depth, mm (default: the config's nominal `sensor.contact.depth_mm`).
-    #[arg(long)]
+    /// Press depth, mm, in [0, 10] (default: the config's nominal `sensor.contact.depth_mm`).
+    #[arg(long, value_parser = finite_in(0.0, 10.0))]
     pub depth: Option<f64>,
-    /// Arc length of the contour point, mm.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    /// Arc length of the contour point, mm, in [-1e6, 1e6] (taken modulo the perimeter).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = finite_in(-1e6, 1e6))]
     pub s: f64,
     /// Object: disk, clover, teardrop, or an x_mm,y_mm CSV path.
     #[arg(long, default_value = "disk")]

@@ -15,8 +15,8 @@ pub struct Args {
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
-    /// Points per outline.
-    #[arg(long, default_value_t = DEFAULT_POLYLINE_POINTS)]
+    /// Points per outline, in [3, 100000].
+    #[arg(long, default_value_t = DEFAULT_POLYLINE_POINTS, value_parser = tactile_bench::args::int_in(3usize, 100_000))]
     pub points: usize,
 }
 
