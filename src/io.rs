@@ -34,17 +34,33 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| IoError::new("creating", dir, e))?;
+    if path.is_dir() {
+        return Err(IoError::new(
+            "writing",
+            path,
+            std::io::Error::new(
+                std::io::ErrorKind::IsADirectory,
+                "is a folder; give a file name",
+            ),
+        ));
+    }
     let tmp = temp_path(path);
-    {
+    let written = (|| {
         let mut f = std::fs::File::create(&tmp).map_err(|e| IoError::new("creating", &tmp, e))?;
         f.write_all(bytes)
             .map_err(|e| IoError::new("writing", &tmp, e))?;
         f.sync_all().ok();
+        drop(f);
+        std::fs::rename(&tmp, path).map_err(|source| IoError {
+            what: format!("renaming {} to {}", tmp.display(), path.display()),
+            source,
+        })
+    })();
+    if written.is_err() {
+        // Leave nothing behind: the target is untouched, the temporary goes.
+        let _ = std::fs::remove_file(&tmp);
     }
-    std::fs::rename(&tmp, path).map_err(|source| IoError {
-        what: format!("renaming {} to {}", tmp.display(), path.display()),
-        source,
-    })
+    written
 }
 
 /// The temporary name [`write_atomic`] uses for `path`: `.NAME.tmp` beside it.
@@ -60,6 +76,76 @@ fn temp_path(path: &Path) -> PathBuf {
 pub(crate) fn toml_line(text: &str, e: &toml::de::Error) -> Option<usize> {
     e.span()
         .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
+}
+
+/// Where the error deserialising `table` into `T` lies, for a table that has no positions
+/// of its own (one built from a file and command-line overrides, or one run of a sweep):
+/// the dotted key path (`servo.pi.kp_x`) and, when `text` (the file it came from) has that
+/// key, its 1-based line there. `None` when `table` deserialises or the key cannot be
+/// found. The table is written out as TOML and read back, so the reader's error position
+/// names the key.
+pub(crate) fn locate_table_error<T: serde::de::DeserializeOwned>(
+    table: &toml::Table,
+    text: Option<&str>,
+) -> Option<(String, Option<usize>)> {
+    let regen = toml::to_string(table).ok()?;
+    let e = toml::from_str::<T>(&regen).err()?;
+    let at = e.span()?.start.min(regen.len());
+    let line_idx = regen[..at].matches('\n').count();
+    let header_of = |l: &str| {
+        let l = l.trim();
+        l.starts_with('[')
+            .then(|| l.trim_matches(|c| c == '[' || c == ']').trim().to_string())
+    };
+    let key_of = |l: &str| {
+        let l = l.split('#').next().unwrap_or("");
+        l.split_once('=')
+            .map(|(k, _)| k.trim().trim_matches('"').to_string())
+            .filter(|k| !k.is_empty() && !k.starts_with('['))
+    };
+    let join = |h: &str, k: &str| {
+        if h.is_empty() {
+            k.to_string()
+        } else {
+            format!("{h}.{k}")
+        }
+    };
+    let mut header = String::new();
+    let mut path = None;
+    for (i, l) in regen.lines().enumerate().take(line_idx + 1) {
+        if let Some(h) = header_of(l) {
+            header = h;
+            path = (i == line_idx).then(|| header.clone());
+        } else if i == line_idx {
+            path = Some(key_of(l).map_or_else(|| header.clone(), |k| join(&header, &k)));
+        }
+    }
+    let path = path.filter(|p| !p.is_empty())?;
+    // The line in the original file: the key itself, else the inline table holding it.
+    let line = text.and_then(|text| {
+        let mut header = String::new();
+        let mut prefix_line = None;
+        for (i, l) in text.lines().enumerate() {
+            if let Some(h) = header_of(l) {
+                header = h;
+                if header == path {
+                    return Some(i + 1);
+                }
+                continue;
+            }
+            if let Some(k) = key_of(l) {
+                let full = join(&header, &k);
+                if full == path {
+                    return Some(i + 1);
+                }
+                if path.starts_with(&format!("{full}.")) && prefix_line.is_none() {
+                    prefix_line = Some(i + 1);
+                }
+            }
+        }
+        prefix_line
+    });
+    Some((path, line))
 }
 
 /// A TOML error's message on one line.
@@ -97,6 +183,21 @@ pub fn median(v: &mut [f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn writing_over_a_folder_fails_and_leaves_no_temp_file() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("out");
+        std::fs::create_dir(&dir).unwrap();
+        let e = write_atomic(&dir, b"x").unwrap_err().to_string();
+        assert!(e.contains("is a folder"), "{e}");
+        let names: Vec<_> = std::fs::read_dir(tmp.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("out")]);
+        assert!(!temp_path(&dir).exists());
+    }
 
     #[test]
     fn atomic_write_replaces_and_leaves_no_temp() -> Result<(), Box<dyn std::error::Error>> {

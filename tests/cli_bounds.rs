@@ -199,3 +199,53 @@ fn a_sweep_of_a_million_runs_is_refused_unless_max_runs_allows_it() {
         assert!(out.join(format!("s{seed}")).join("metrics.json").exists());
     }
 }
+
+#[test]
+fn an_output_path_that_is_a_folder_is_refused_without_a_stray_temp_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("d");
+    std::fs::create_dir(&dir).unwrap();
+    let traj = tmp.path().join("t.csv");
+    let mut csv = String::from("x_mm,y_mm\n");
+    for i in 0..36 {
+        let a = (i as f64 * 10.0).to_radians();
+        csv.push_str(&format!("{},{}\n", 50.0 * a.cos(), 50.0 * a.sin()));
+    }
+    std::fs::write(&traj, csv).unwrap();
+    for args in [
+        vec!["render", "--x", "0", "--yaw", "0", "--out", s(&dir)],
+        vec![
+            "metrics",
+            "--trajectory",
+            s(&traj),
+            "--shape",
+            "disk",
+            "--json",
+            s(&dir),
+        ],
+    ] {
+        let r = bench(&args);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("is a folder"), "{args:?}: {err}");
+        let names: Vec<_> = std::fs::read_dir(tmp.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(!names.iter().any(|n| n.ends_with(".tmp")), "{names:?}");
+    }
+}
+
+#[test]
+fn a_huge_trajectory_value_names_its_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let traj = tmp.path().join("t.csv");
+    std::fs::write(&traj, "x_mm,y_mm\n50,0\n0,50\n1e300,0\n0,-50\n").unwrap();
+    let r = bench(&["metrics", "--trajectory", s(&traj), "--shape", "disk"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("line 4, column x_mm") && err.contains("1e300"),
+        "{err}"
+    );
+}

@@ -299,7 +299,7 @@ impl HardwareConfig {
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let cfg: HardwareConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: path.to_path_buf(),
-            detail: e.message().to_string(),
+            detail: located(text, &e),
         })?;
         cfg.validate(path)?;
         Ok(cfg)
@@ -509,6 +509,40 @@ fn distance_to_hull(pts: &[(f64, f64)]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// A TOML error as `line N: table.key: message` (line, table and key where it has a
+/// position), on one line.
+fn located(text: &str, e: &toml::de::Error) -> String {
+    let message = e.message().trim().replace('\n', " ");
+    let Some(span) = e.span() else {
+        return message;
+    };
+    let at = span.start.min(text.len());
+    let line_idx = text[..at].matches('\n').count();
+    let mut table = String::new();
+    let mut key = None;
+    for (i, l) in text.lines().enumerate().take(line_idx + 1) {
+        let t = l.trim();
+        if t.starts_with('[') {
+            table = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+        } else if i == line_idx {
+            key = t
+                .split_once('=')
+                .map(|(k, _)| k.trim().to_string())
+                .filter(|k| !k.is_empty());
+        }
+    }
+    let path = match (table.is_empty(), key) {
+        (_, None) => table,
+        (true, Some(k)) => k,
+        (false, Some(k)) => format!("{table}.{k}"),
+    };
+    if path.is_empty() {
+        format!("line {}: {message}", line_idx + 1)
+    } else {
+        format!("line {}: {path}: {message}", line_idx + 1)
+    }
+}
+
 /// A quaternion must be finite and of norm 1 within 1e-3 (it is normalised before use).
 fn check_unit(q: [f64; 4]) -> Result<(), String> {
     let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -534,7 +568,14 @@ mod tests {
         let e = bad("[arm]\nlinear_sped_mm_s = 3\n");
         assert!(
             matches!(&e, ConfigError::Parse { path, detail }
-                if path == Path::new("h.toml") && detail.contains("linear_sped_mm_s")),
+                if path == Path::new("h.toml") && detail.contains("line 2: arm.linear_sped_mm_s")),
+            "{e}"
+        );
+        // A type error names the table, key and line too.
+        let e = bad("# c\n[connection]\nread_timeout_ms = \"a\"\n");
+        assert!(
+            e.to_string()
+                .contains("h.toml: line 3: connection.read_timeout_ms: invalid type"),
             "{e}"
         );
         let invalid = |e: &ConfigError| match e {

@@ -7,6 +7,10 @@ use std::path::Path;
 
 /// Read the `x_mm` and `y_mm` columns of a CSV file with a header row (other columns are
 /// ignored, column order is free). Every cell in those columns must be a finite number.
+/// The largest |coordinate| a points CSV may hold, mm (1 km): beyond it the metrics'
+/// areas and distances lose all precision.
+pub(crate) const MAX_COORDINATE_MM: f64 = 1e6;
+
 pub(crate) fn read_points_csv(path: &Path) -> Result<Vec<Point2<f64>>, ShapeError> {
     let shown = path.display().to_string();
     let file = std::fs::File::open(path).map_err(|source| ShapeError::Io {
@@ -83,10 +87,15 @@ pub(crate) fn read_points<R: std::io::Read>(
             let v: f64 = raw
                 .parse()
                 .map_err(|_| bad(format!("'{raw}' is not a number")))?;
-            if v.is_finite() {
-                Ok(v)
-            } else {
+            if !v.is_finite() {
                 Err(bad(format!("'{raw}' is not a finite number")))
+            } else if v.abs() > MAX_COORDINATE_MM {
+                Err(bad(format!(
+                    "{raw} mm is beyond ±{MAX_COORDINATE_MM:e} mm (a coordinate that large \
+                     leaves no precision for the metrics)"
+                )))
+            } else {
+                Ok(v)
             }
         };
         out.push(Point2::new(cell(ix, "x_mm")?, cell(iy, "y_mm")?));
@@ -133,6 +142,12 @@ mod tests {
         assert_eq!(e.to_string(), "t.csv: line 3, column y_mm: missing value");
         let e = parse("x_mm,y_mm\n1,2\n,3\n").unwrap_err();
         assert_eq!(e.to_string(), "t.csv: line 3, column x_mm: missing value");
+        let e = parse("x_mm,y_mm\n1,2\n1e300,0\n").unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("t.csv: line 3, column x_mm: 1e300 mm is beyond"),
+            "{e}"
+        );
         let e = parse("x,y_mm\n1,2\n").unwrap_err();
         assert!(matches!(e, ShapeError::MissingColumn { ref column, .. } if column == "x_mm"));
     }

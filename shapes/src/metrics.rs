@@ -222,8 +222,8 @@ pub fn coverage(
 }
 
 /// Read a trajectory CSV: a header row with at least `x_mm,y_mm` (any order; other columns
-/// ignored), one point per row. Bad cells (non-numeric, NaN, infinite) are errors naming
-/// the line and column. The point count is not checked here; the metrics check it.
+/// ignored), one point per row. Bad cells (non-numeric, NaN, infinite, beyond ±1e6 mm) are
+/// errors naming the line and column. The point count is not checked here; the metrics check it.
 pub fn read_trajectory_csv(path: &Path) -> Result<Vec<Point2<f64>>, ShapeError> {
     crate::csvio::read_points_csv(path)
 }

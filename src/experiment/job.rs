@@ -192,7 +192,7 @@ impl JobConfig {
     /// Parse a single job from TOML (no lists); `origin` names the source in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ExperimentError> {
         let value: toml::Table = toml::from_str(text).map_err(|e| toml_error(origin, text, e))?;
-        job_from_table(value, origin)
+        job_from_table(value, origin, Some(text))
     }
 
     /// [`Self::from_toml_str`] on a file.
@@ -251,7 +251,7 @@ impl JobConfig {
                 message: "missing: pass --shape or set `shape` in the config".into(),
             });
         }
-        let job = job_from_table(table, &origin)?;
+        let job = job_from_table(table, &origin, file.map(|(text, _)| text))?;
         job.validate()?;
         Ok(job)
     }
@@ -341,22 +341,35 @@ impl JobConfig {
 }
 
 /// A job from a parsed table (no lists), with the `servo.use_filter` / `filter` check.
+/// The job in `table`, read from `origin` (`text`: that file's text, to give an error's
+/// line). A type error or an unknown key names its `table.key` and, where the file has
+/// it, the line.
 pub(super) fn job_from_table(
     table: toml::Table,
     origin: &str,
+    text: Option<&str>,
 ) -> Result<JobConfig, ExperimentError> {
     let explicit_use_filter = table
         .get("servo")
         .and_then(|s| s.get("use_filter"))
         .and_then(|v| v.as_bool());
-    let job: JobConfig = toml::Value::Table(table)
-        .try_into()
-        .map_err(|e: toml::de::Error| ExperimentError::Parse {
-            path: origin.to_string(),
-            line: None,
-            message: crate::io::toml_message(&e),
-            source: Box::new(e),
-        })?;
+    let job: JobConfig =
+        toml::Value::Table(table.clone())
+            .try_into()
+            .map_err(|e: toml::de::Error| {
+                let message = crate::io::toml_message(&e);
+                let (message, line) = match crate::io::locate_table_error::<JobConfig>(&table, text)
+                {
+                    Some((key, line)) => (format!("{key}: {message}"), line),
+                    None => (message, None),
+                };
+                ExperimentError::Parse {
+                    path: origin.to_string(),
+                    line,
+                    message,
+                    source: Box::new(e),
+                }
+            })?;
     if let Some(u) = explicit_use_filter {
         if u != (job.filter == FilterChoice::Kalman) {
             return Err(ExperimentError::Invalid {

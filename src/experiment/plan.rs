@@ -190,7 +190,7 @@ pub fn plan_experiment_limited(
             name = format!("{name}_{index:04}");
             names.insert(name.clone());
         }
-        let job = job_from_table(t, origin)?;
+        let job = job_from_table(t, origin, Some(text))?;
         job.validate()?;
         runs.push(PlannedRun {
             index,
@@ -527,6 +527,26 @@ mod tests {
             (
                 "shape = [\"disk\"".into(),
                 |e| matches!(e, E::Parse { path, line: Some(1), .. } if path == "t.toml"),
+            ),
+            // A type error and an unknown key inside a table name table.key and the line
+            // (the file's line, though the run's table was built from the lists).
+            (format!("{oracle}\nseed = [1, \"a\"]"), |e| {
+                matches!(e, E::Parse { line: Some(3), message, .. }
+                    if message.starts_with("seed: invalid type: string \"a\""))
+            }),
+            (
+                format!("{oracle}\n[servo.pi]\nkp_x = [0.4]\nkp_xx = 1"),
+                |e| {
+                    matches!(e, E::Parse { line: Some(5), message, .. }
+                    if message.starts_with("servo.pi.kp_xx: unknown field"))
+                },
+            ),
+            (
+                format!("{oracle}\n[servo]\npi = {{ kp_yaw = \"b\" }}"),
+                |e| {
+                    matches!(e, E::Parse { line: Some(4), message, .. }
+                    if message.starts_with("servo.pi.kp_yaw: invalid type"))
+                },
             ),
         ];
         for (text, want) in cases {
