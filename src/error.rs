@@ -71,6 +71,19 @@ pub enum StageError {
     /// A plot.
     #[error(transparent)]
     Plot(#[from] crate::plot::PlotError),
+    /// `--data` is not the dataset the model was trained on ([`crate::fingerprint`]).
+    #[error(
+        "{data} is not the dataset {model} was trained on ({detail}); its splits would index \
+         images the model may have trained on: pass --other-dataset to use it anyway"
+    )]
+    OtherDataset {
+        /// The model folder.
+        model: String,
+        /// The dataset folder given.
+        data: String,
+        /// Both fingerprints.
+        detail: String,
+    },
 }
 
 /// Result of a stage.

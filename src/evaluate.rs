@@ -42,6 +42,10 @@ pub struct EvaluateOptions {
     #[command(flatten)]
     /// MC-dropout overrides of the tuned settings.
     pub mc: McOverrides,
+    /// Use `--data` although it is not the dataset the model was trained on (by
+    /// MODEL/dataset.json): its test split may then hold training images.
+    #[arg(long)]
+    pub other_dataset: bool,
 }
 
 /// MC-dropout settings that override the model's tuned ones (`predict`, `evaluate`).
@@ -62,6 +66,23 @@ pub struct McOverrides {
 }
 
 impl McOverrides {
+    /// The line to print when `model` (in `dir`) has no `mc.json` and these overrides do
+    /// not set every MC setting: what stands in for the tuned values (`None` otherwise).
+    pub fn untuned_note(&self, model: &Model, dir: &std::path::Path) -> Option<String> {
+        let all_set = self.samples.is_some() && self.p.is_some() && self.placement.is_some();
+        (!model.is_tuned() && !all_set).then(|| {
+            let d = McConfig::default();
+            format!(
+                "note: {} has no mc.json (not tuned): using the paper's MC settings n = {}, \
+                 p = {} ({:?}) where no flag sets them; run `tactile-bench tune` first",
+                dir.display(),
+                d.samples,
+                d.p,
+                d.placement
+            )
+        })
+    }
+
     /// The model's tuned settings with these overrides, validated.
     pub fn resolve(&self, model: &Model) -> estimator::Result<McConfig> {
         let t = model.tuned_mc();
@@ -266,6 +287,7 @@ impl std::fmt::Display for Offline {
 pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     crate::train::quiet_candle_threads();
     let model = Model::load(&args.model)?;
+    crate::fingerprint::check(&args.model, &args.data, args.other_dataset)?;
     let mc = args.mc.resolve(&model)?;
     for (name, q) in [("--q-x", args.q_x), ("--q-yaw", args.q_yaw)] {
         if !(q.is_finite() && q >= 0.0) {

@@ -22,6 +22,7 @@ pub mod error;
 pub mod estimate;
 pub mod evaluate;
 pub mod experiment;
+pub mod fingerprint;
 pub mod generate;
 pub mod io;
 mod plot;

@@ -192,6 +192,7 @@ pub fn train(args: &TrainOptions) -> Result<TrainReport> {
             r.images_per_s
         );
     }
+    crate::fingerprint::record(&args.out, &args.data)?;
     // Test-split MAE of the saved (best-validation) model.
     let model = Model::load(&args.out)?;
     let split = model.split()?;

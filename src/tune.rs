@@ -47,6 +47,10 @@ pub struct TuneOptions {
     /// (the paper's framework treats σ0² as a hyperparameter). Default: the model's.
     #[arg(long)]
     pub input_var: Option<String>,
+    /// Use `--data` although it is not the dataset the model was trained on (by
+    /// MODEL/dataset.json): its validation split may then hold training images.
+    #[arg(long)]
+    pub other_dataset: bool,
 }
 
 /// Parse `a:b:s` (inclusive) or `p1,p2,...`.
@@ -155,6 +159,7 @@ pub fn tune(args: &TuneOptions) -> Result<TuneReport> {
             },
         )
     });
+    crate::fingerprint::check(&args.model, &args.data, args.other_dataset)?;
     let ds = Dataset::load(&args.data)?;
     let split = model.split()?;
     let mut idx = ds.indices_of(&split.val)?;

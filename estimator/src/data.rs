@@ -79,8 +79,29 @@ pub fn load_image(path: &Path) -> Result<Vec<u8>> {
     check_image(&img, &path.display().to_string())
 }
 
+/// A generated dataset's `meta.json` records how many samples it has; a `targets.csv` with
+/// another row count (truncated, or from another run) is refused rather than used in part.
+/// No meta.json, or one without `count`: nothing to check.
+fn check_meta_count(dir: &Path, rows: usize) -> std::result::Result<(), String> {
+    let path = dir.join("meta.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(());
+    };
+    let meta: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| format!("{} is not valid JSON: {e}", path.display()))?;
+    match meta.get("count").and_then(|c| c.as_u64()) {
+        Some(c) if c as usize != rows => Err(format!(
+            "{rows} rows, but {} says count {c}: the dataset is incomplete or mixed; \
+             regenerate it (or `generate --resume` to finish it)",
+            path.display()
+        )),
+        _ => Ok(()),
+    }
+}
+
 impl Dataset {
-    /// Load `dir/targets.csv` and every image it lists.
+    /// Load `dir/targets.csv` and every image it lists (as many rows as `meta.json`'s
+    /// `count`, where it has one).
     pub fn load(dir: &Path) -> Result<Self> {
         let csv_path = dir.join("targets.csv");
         let ds = |message: String| EstimatorError::Dataset {
@@ -140,6 +161,7 @@ impl Dataset {
         if samples.is_empty() {
             return Err(ds("no samples".into()));
         }
+        check_meta_count(dir, samples.len()).map_err(ds)?;
         Ok(Dataset {
             dir: dir.to_path_buf(),
             samples,
@@ -295,6 +317,20 @@ mod tests {
         std::fs::write(&t, lines.join("\n"))?;
         let e = err_string(Dataset::load(d.path()));
         assert!(e.contains("line 3") && e.contains("pose_x_mm"), "{e}");
+        Ok(())
+    }
+
+    #[test]
+    fn targets_with_fewer_rows_than_meta_count_are_refused() -> R {
+        let (d, _) = synth(3, 17)?;
+        std::fs::write(d.path().join("meta.json"), "{\"count\": 3}")?;
+        Dataset::load(d.path())?;
+        let t = d.path().join("targets.csv");
+        let good = std::fs::read_to_string(&t)?;
+        let short: Vec<&str> = good.lines().take(3).collect();
+        std::fs::write(&t, short.join("\n") + "\n")?;
+        let e = err_string(Dataset::load(d.path()));
+        assert!(e.contains("2 rows") && e.contains("count 3"), "{e}");
         Ok(())
     }
 }

@@ -332,17 +332,27 @@ pub fn generate(
     cfg.config.validate()?;
     let shape_name = shape.name().to_string();
     let meta = meta_json(cfg, &shape_name);
-    match opts.existing {
+    // The folder is locked while it is written (a second generate on it is refused).
+    let _lock = match opts.existing {
         ExistingOutput::Refuse => {
             if !is_empty_dir(out)? {
                 return Err(SimError::NotEmpty {
                     path: out.display().to_string(),
                 });
             }
+            crate::lock::acquire(out)?
         }
-        ExistingOutput::Overwrite => remove_generated(out)?,
-        ExistingOutput::Resume => check_resume(out, &meta)?,
-    }
+        ExistingOutput::Overwrite => {
+            let lock = crate::lock::acquire(out)?;
+            remove_generated(out)?;
+            lock
+        }
+        ExistingOutput::Resume => {
+            let lock = crate::lock::acquire(out)?;
+            check_resume(out, &meta)?;
+            lock
+        }
+    };
     let images = out.join("images");
     std::fs::create_dir_all(&images).map_err(|e| SimError::io(&images, e))?;
     if opts.existing != ExistingOutput::Resume {
@@ -359,9 +369,13 @@ pub fn generate(
     let todo: Vec<&SamplePlan> = plans
         .iter()
         .filter(|p| {
-            let done = std::fs::metadata(path_of(p.index))
+            // A kept image must decode in full as 8-bit gray (a truncated or foreign file is
+            // made again).
+            let path = path_of(p.index);
+            let done = std::fs::metadata(&path)
                 .map(|m| m.is_file() && m.len() > 0)
-                .unwrap_or(false);
+                .unwrap_or(false)
+                && image::open(&path).is_ok_and(|i| i.color() == image::ColorType::L8);
             if done {
                 progress();
             }

@@ -48,6 +48,12 @@ pub enum SimError {
     /// The output folder already holds files and neither force nor resume was asked for.
     #[error("{path} is not empty (use --force to overwrite or --resume to complete it)")]
     NotEmpty { path: String },
+    /// Another `generate` is writing the folder.
+    #[error(
+        "{path}: the folder is being written by process {pid}; wait for it (or, if no such \
+         process runs, delete the lock file)"
+    )]
+    Locked { path: String, pid: u32 },
     /// A resume target that does not match the requested run.
     #[error("cannot resume {path}: {message}")]
     ResumeMismatch { path: String, message: String },

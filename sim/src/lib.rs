@@ -66,6 +66,7 @@ pub mod config;
 pub mod contact;
 pub mod dataset;
 mod error;
+pub mod lock;
 pub mod render;
 mod sensor;
 pub mod step;

@@ -226,6 +226,53 @@ fn resume_completes_an_interrupted_run_without_redoing_finished_samples() -> R {
 }
 
 #[test]
+fn resume_remakes_a_truncated_image_and_a_locked_folder_is_refused() -> R {
+    let dir = tempfile::tempdir()?;
+    let c = cfg(4, 9);
+    generate(
+        &c,
+        shape("disk"),
+        dir.path(),
+        &opts(1, ExistingOutput::Refuse),
+        &|| {},
+    )?;
+    let expected = snapshot(dir.path());
+    // No lock is left behind by a finished run.
+    assert!(!dir.path().join(sim::lock::LOCK_FILE).exists());
+    // A truncated PNG (as a kill during a copy leaves it) is not kept.
+    let img = dir.path().join("images/000002.png");
+    let bytes = std::fs::read(&img)?;
+    std::fs::write(&img, &bytes[..bytes.len() / 2])?;
+    let s = generate(
+        &c,
+        shape("disk"),
+        dir.path(),
+        &opts(1, ExistingOutput::Resume),
+        &|| {},
+    )?;
+    assert_eq!((s.written, s.skipped), (1, 3));
+    assert_eq!(snapshot(dir.path()), expected);
+    // While another live process holds the folder (pid 1 always lives), a second generate
+    // is refused and touches nothing.
+    if cfg!(target_os = "linux") {
+        let lock = dir.path().join(sim::lock::LOCK_FILE);
+        std::fs::write(&lock, "1\n")?;
+        let e = generate(
+            &c,
+            shape("disk"),
+            dir.path(),
+            &opts(1, ExistingOutput::Resume),
+            &|| {},
+        )
+        .unwrap_err();
+        assert!(matches!(e, SimError::Locked { pid: 1, .. }), "{e}");
+        std::fs::remove_file(&lock)?;
+        assert_eq!(snapshot(dir.path()), expected);
+    }
+    Ok(())
+}
+
+#[test]
 fn zero_samples_and_bad_ranges_are_errors() -> R {
     let dir = tempfile::tempdir()?;
     let e = generate(

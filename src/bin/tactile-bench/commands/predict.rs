@@ -25,6 +25,13 @@ pub fn run(args: Args) -> Result<()> {
     tactile_bench::train::quiet_candle_threads();
     let model = Model::load(&args.model)?;
     let mc = args.mc.resolve(&model)?;
+    if let Some(note) = args
+        .mc
+        .untuned_note(&model, &args.model)
+        .filter(|_| !args.deterministic)
+    {
+        eprintln!("{note}");
+    }
     let mut pred = model.uncertain(mc, args.mc.seed);
     for path in &args.images {
         let px = estimator::data::load_image(path)?;
