@@ -3,8 +3,8 @@
 //! A [`JobConfig`] is everything one closed-loop run needs: the shape, the filter setting,
 //! the seed, the estimator (network or oracle), the controller, simulator and limiter
 //! settings, and the backend. `run_servo_job` (behind [`servo`]) runs one job into a folder (`config.toml`,
-//! `trajectory.csv`, `trajectory.png`, then `metrics.json` last, each written atomically, so
-//! the presence of `metrics.json` means "finished"). The `servo` command, `experiment` and
+//! `trajectory.csv` streamed one flushed row per step, then `trajectory.png` and, last,
+//! `metrics.json`, written atomically, so the presence of `metrics.json` means "finished"). The `servo` command, `experiment` and
 //! `reproduce` all go through it.
 //!
 //! An experiment file is a job config in which any value may be a list: the lists are the
