@@ -229,5 +229,7 @@ fn abb_without_a_hardware_config_keeps_the_builtin_workspace_box() -> R {
     let err = String::from_utf8_lossy(&r.stderr);
     assert_eq!(r.status.code(), Some(2), "{err}");
     assert!(err.contains("needs --hardware-config"), "{err}");
+    // A run that cannot start writes nothing (a fixed retry may use the same --out).
+    assert!(!tmp.path().join("real").exists());
     Ok(())
 }

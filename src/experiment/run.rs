@@ -266,15 +266,7 @@ pub(crate) fn run_servo_job(
 ) -> Result<RunMetrics, ExperimentError> {
     job.validate()?;
     let contour = load_job_shape(job)?;
-    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
-    write(&dir.join("config.toml"), job.to_toml()?.as_bytes())?;
-    // An interrupted earlier attempt may have left a metrics.json only if it finished, so
-    // a rerun starts by removing it: the folder is "unfinished" until the end.
-    let metrics_path = dir.join("metrics.json");
-    if metrics_path.exists() {
-        std::fs::remove_file(&metrics_path).map_err(|e| io_err(&metrics_path, e))?;
-    }
-
+    let toml_text = job.to_toml()?;
     let spec = match job.backend {
         BackendChoice::Sim => BackendSpec::Sim {
             sensor: Box::new(job.sensor.clone()),
@@ -318,6 +310,16 @@ pub(crate) fn run_servo_job(
             )
         }
     };
+    // The backend and the estimator are open: only now is anything written, so a run that
+    // cannot start (no model, no robot) leaves no folder behind.
+    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+    write(&dir.join("config.toml"), toml_text.as_bytes())?;
+    // An interrupted earlier attempt may have left a metrics.json only if it finished, so
+    // a rerun starts by removing it: the folder is "unfinished" until the end.
+    let metrics_path = dir.join("metrics.json");
+    if metrics_path.exists() {
+        std::fs::remove_file(&metrics_path).map_err(|e| io_err(&metrics_path, e))?;
+    }
     let bb = contour.bounding_box();
     let limits = LimiterConfig::around(
         (bb.min.x, bb.min.y),
