@@ -33,8 +33,9 @@ pub struct Args {
     /// same file the client uses. Default: built-in defaults.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Stop after serving this many clients (default: serve until killed).
-    #[arg(long)]
+    /// Stop after serving this many clients, in [1, 1000000000] (default: serve until
+    /// killed).
+    #[arg(long, value_parser = tactile_bench::args::int_in(1usize, 1_000_000_000))]
     pub clients: Option<usize>,
     /// Misbehave on purpose (to test a client's error handling): on the `--fault-on-move`-th
     /// move_linear, drop the connection, nack, send a short reply, stall `--stall-ms`, or go
@@ -46,13 +47,13 @@ pub struct Args {
     #[arg(long)]
     pub silent_failures: bool,
     /// Disconnect a client that sends nothing for this long, ms (1 to 3 600 000; 0: never).
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = 10_000, value_parser = tactile_bench::args::int_in(0u64, 3_600_000))]
     pub idle_timeout_ms: u64,
-    /// Which move_linear (from 1) the fault hits.
-    #[arg(long, default_value_t = 1)]
+    /// Which move_linear (from 1) the fault hits, in [1, 1000000000].
+    #[arg(long, default_value_t = 1, value_parser = tactile_bench::args::int_in(1usize, 1_000_000_000))]
     pub fault_on_move: usize,
-    /// How long a `stall` fault waits before the ack, ms.
-    #[arg(long, default_value_t = 5000)]
+    /// How long a `stall` fault waits before the ack, ms, in [0, 600000].
+    #[arg(long, default_value_t = 5000, value_parser = tactile_bench::args::int_in(0u64, 600_000))]
     pub stall_ms: u64,
 }
 
@@ -88,12 +89,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seed: args.seed,
         ..SimRobotOptions::default()
     };
-    if args.idle_timeout_ms > 3_600_000 {
-        anyhow::bail!(
-            "--idle-timeout-ms must be at most 3600000 (0: never), got {}",
-            args.idle_timeout_ms
-        );
-    }
     // Built once here so a bad sensor config fails before listening.
     SimRobot::new(&sensor, std::sync::Arc::clone(&object), options)?;
     let listener = std::net::TcpListener::bind(&args.addr)
@@ -109,9 +104,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.seed,
         if args.no_noise { "off" } else { "on" }
     );
-    if args.fault.is_some() && args.fault_on_move == 0 {
-        anyhow::bail!("--fault-on-move counts from 1, got 0");
-    }
     let fault = args.fault.map(|f| Fault {
         on_move: args.fault_on_move,
         kind: match f {

@@ -42,8 +42,8 @@ pub struct Args {
     #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_RUNS,
           value_parser = tactile_bench::args::int_in(1usize, 100_000_000))]
     pub max_runs: usize,
-    /// Parallel runs (default: one per core).
-    #[arg(long, default_value_t = 0)]
+    /// Parallel runs, in [0, 256] (0, the default: one per core).
+    #[arg(long, default_value_t = 0, value_parser = tactile_bench::args::int_in(0usize, 256))]
     pub jobs: usize,
     /// Merge the summaries of these experiment folders instead of running.
     #[arg(long, value_name = "DIR", num_args = 1..)]
