@@ -137,6 +137,19 @@ fn out_of_range_and_negative_flags_are_one_line_field_errors() {
             ],
             "--yaw",
         ),
+        (
+            &["experiment", "c.toml", "--out", "o", "--jobs", "-2"],
+            "--jobs",
+        ),
+        (
+            &["abb-emulator", "--fault", "drop", "--fault-on-move", "0"],
+            "--fault-on-move",
+        ),
+        (
+            &["abb-emulator", "--idle-timeout-ms", "-1"],
+            "--idle-timeout-ms",
+        ),
+        (&["abb-emulator", "--stall-ms", "99999999999"], "--stall-ms"),
     ];
     let tmp = tempfile::tempdir().unwrap();
     for (args, field) in cases {
