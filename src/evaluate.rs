@@ -33,11 +33,11 @@ pub struct EvaluateOptions {
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
-    /// Kalman process variance for x, mm² per step (paper 0.1).
-    #[arg(long, default_value_t = 0.1)]
+    /// Kalman process variance for x, mm² per step (paper 0.1), in [0, 1e6].
+    #[arg(long, default_value_t = 0.1, value_parser = crate::args::finite_in(0.0, 1e6))]
     pub q_x: f64,
-    /// Kalman process variance for yaw, deg² per step (paper 1).
-    #[arg(long, default_value_t = 1.0)]
+    /// Kalman process variance for yaw, deg² per step (paper 1), in [0, 1e6].
+    #[arg(long, default_value_t = 1.0, value_parser = crate::args::finite_in(0.0, 1e6))]
     pub q_yaw: f64,
     #[command(flatten)]
     /// MC-dropout overrides of the tuned settings.
@@ -51,8 +51,8 @@ pub struct EvaluateOptions {
 /// MC-dropout settings that override the model's tuned ones (`predict`, `evaluate`).
 #[derive(Debug, Clone, clap::Args)]
 pub struct McOverrides {
-    /// MC samples (default: the tuned value).
-    #[arg(long)]
+    /// MC samples, in [1, 10000] (default: the tuned value).
+    #[arg(long, value_parser = crate::args::int_in(1usize, 10_000))]
     pub samples: Option<usize>,
     /// MC dropout rate p_MC in [0, 1) (default: the tuned value).
     #[arg(long)]

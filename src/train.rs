@@ -18,11 +18,11 @@ pub struct TrainOptions {
     /// Model folder to write.
     #[arg(long)]
     pub out: PathBuf,
-    /// Number of epochs.
-    #[arg(long)]
+    /// Number of epochs, in [1, 100000].
+    #[arg(long, value_parser = crate::args::int_in(1usize, 100_000))]
     pub epochs: Option<usize>,
-    /// Base width of the ResNet (paper: 64).
-    #[arg(long)]
+    /// Base width of the ResNet (paper: 64), in [1, 512].
+    #[arg(long, value_parser = crate::args::int_in(1usize, 512))]
     pub width: Option<usize>,
     /// Stem convolution stride (1, 2, 4 or 8).
     #[arg(long)]
@@ -30,8 +30,8 @@ pub struct TrainOptions {
     /// Add (true) or drop (false) the 2×2 max-pool after the stem.
     #[arg(long)]
     pub stem_pool: Option<bool>,
-    /// Minibatch size.
-    #[arg(long)]
+    /// Minibatch size, in [1, 65536].
+    #[arg(long, value_parser = crate::args::int_in(1usize, 65_536))]
     pub batch_size: Option<usize>,
     /// Adam learning rate, in [1e-9, 1].
     #[arg(long, value_parser = crate::args::finite_in(1e-9, 1.0))]
@@ -54,8 +54,8 @@ pub struct TrainOptions {
     #[arg(long)]
     pub method: Option<estimator::Method>,
     /// β of the β-NLL loss of the log-variance head (0 = plain NLL, 1 = the MSE's mean
-    /// gradient).
-    #[arg(long)]
+    /// gradient), in [0, 1].
+    #[arg(long, value_parser = crate::args::finite_in(0.0, 1.0))]
     pub beta_nll: Option<f64>,
 }
 

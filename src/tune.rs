@@ -26,8 +26,8 @@ pub struct TuneOptions {
     /// before its spread matches the errors (measured optimum ≈ 0.85 on a 10k dataset).
     #[arg(long, default_value = "0.0:0.95:0.01")]
     pub p: String,
-    /// MC samples per prediction.
-    #[arg(long, default_value_t = 13)]
+    /// MC samples per prediction, in [1, 10000].
+    #[arg(long, default_value_t = 13, value_parser = crate::args::int_in(1usize, 10_000))]
     pub samples: usize,
     /// Dropout placement: head_only or every_block.
     #[arg(long, default_value = "head_only")]
@@ -35,8 +35,8 @@ pub struct TuneOptions {
     /// Seed of the dropout masks (the same for every p).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Use at most this many validation images (0 = all).
-    #[arg(long, default_value_t = 0)]
+    /// Use at most this many validation images (0 = all), in [0, 10000000].
+    #[arg(long, default_value_t = 0, value_parser = crate::args::int_in(0usize, 10_000_000))]
     pub max_images: usize,
     /// Uncertainty method (adf-mc-head, adf-mc-framework, hetero, hetero-mc,
     /// adf-mc-every-block). Default: what the model and --placement amount to. Its own
