@@ -16,11 +16,13 @@
 
 #![warn(missing_docs)]
 
+pub mod args;
 pub mod backend;
 pub mod error;
 pub mod estimate;
 pub mod evaluate;
 pub mod experiment;
+pub mod fingerprint;
 pub mod generate;
 pub mod io;
 mod plot;

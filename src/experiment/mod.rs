@@ -3,8 +3,8 @@
 //! A [`JobConfig`] is everything one closed-loop run needs: the shape, the filter setting,
 //! the seed, the estimator (network or oracle), the controller, simulator and limiter
 //! settings, and the backend. `run_servo_job` (behind [`servo`]) runs one job into a folder (`config.toml`,
-//! `trajectory.csv`, `trajectory.png`, then `metrics.json` last, each written atomically, so
-//! the presence of `metrics.json` means "finished"). The `servo` command, `experiment` and
+//! `trajectory.csv` streamed one flushed row per step, then `trajectory.png` and, last,
+//! `metrics.json`, written atomically, so the presence of `metrics.json` means "finished"). The `servo` command, `experiment` and
 //! `reproduce` all go through it.
 //!
 //! An experiment file is a job config in which any value may be a list: the lists are the
@@ -28,10 +28,11 @@ pub use job::{
     SimSettings,
 };
 pub use plan::{
-    plan_experiment, plan_experiment_file, run_experiment, Axis, ExperimentPlan, ExperimentReport,
-    PlannedRun, RunOptions, Shard,
+    plan_experiment, plan_experiment_file, plan_experiment_file_limited, plan_experiment_limited,
+    run_experiment, Axis, ExperimentPlan, ExperimentReport, PlannedRun, RunOptions, Shard,
+    DEFAULT_MAX_RUNS,
 };
-pub use run::{servo, RunMetrics, ServoOptions, ServoReport};
+pub use run::{servo, servo_until, RunMetrics, ServoOptions, ServoReport};
 pub use summary::{merge_summaries, SummaryRow};
 
 use crate::backend::BackendError;
@@ -116,7 +117,10 @@ pub enum ExperimentError {
     BadSummary { path: String, message: String },
     #[error(transparent)]
     Backend(#[from] BackendError),
-    #[error("estimator: the oracle needs a simulator backend")]
+    #[error(
+        "estimator: the oracle needs the true pose, which only the simulator and the \
+         abb-emulator know (a real arm's images come from a camera or a replay)"
+    )]
     OracleNeedsSim,
     #[error("estimator: {0}")]
     Oracle(#[source] controller::EstimateError),
@@ -131,6 +135,16 @@ pub enum ExperimentError {
     ConfigMismatch { dir: String },
     #[error("{dir}: already holds finished runs; pass --resume to continue, or use a new --out")]
     NotEmpty { dir: String },
+    #[error(
+        "{origin}: {runs} runs ({axes}) is more than {max}; pass --max-runs N to allow more \
+         (each run is a servo lap: seconds of CPU and its own folder)"
+    )]
+    TooManyRuns {
+        origin: String,
+        runs: String,
+        axes: String,
+        max: usize,
+    },
     #[error("bad --shard '{spec}': expected K/N with 1 <= K <= N")]
     Shard { spec: String },
     #[error(transparent)]
