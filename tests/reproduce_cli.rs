@@ -87,6 +87,20 @@ fn tiny_reproduce_writes_the_report() -> TestResult {
     ] {
         assert!(out.join(f).exists(), "missing {f}");
     }
+    // A rerun into the same folder replaces its servo runs (`servo` alone refuses a
+    // non-empty folder; the report owns these).
+    let again = bench()
+        .args(["reproduce", "--resume", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .output()?;
+    assert!(
+        again.status.success(),
+        "reproduce --resume into its own folder failed: {}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    assert!(out.join("servo/disk-kalman/trajectory.csv").exists());
     Ok(())
 }
 

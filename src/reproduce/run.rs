@@ -312,6 +312,12 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
                         config: r.job.clone(),
                         ..stage.servo.clone()
                     };
+                    // The run folders are this report's own: a rerun (or `--resume`) replaces
+                    // them, while `servo` itself never overwrites a non-empty folder.
+                    if opts.out.exists() {
+                        std::fs::remove_dir_all(&opts.out)
+                            .with_context(|| format!("clearing {}", opts.out.display()))?;
+                    }
                     let done = crate::experiment::servo(&opts)
                         .with_context(|| format!("servo {} / {}", r.shape, r.label))?;
                     println!("{done}");
