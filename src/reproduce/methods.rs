@@ -119,20 +119,26 @@ pub(crate) fn compare(
             },
         ));
     }
-    // The default: lowest validation NLL among the methods on the main model.
+    // The default: lowest validation NLL among the methods on the main model, each as it is
+    // deployed — with its validation-fitted recalibration, which `servo` and `predict`
+    // apply (mc.json's var_scale).
     let best = rows
         .iter()
         .enumerate()
         .filter(|(_, r)| r.1.model == model.dir().display().to_string())
-        .min_by(|a, b| a.1 .1.val_nll.total_cmp(&b.1 .1.val_nll))
+        .min_by(|a, b| {
+            a.1 .1
+                .val_nll_recalibrated
+                .total_cmp(&b.1 .1.val_nll_recalibrated)
+        })
         .map(|(i, _)| i);
     if let Some(i) = best {
         rows[i].1.default = true;
         estimator::tune::write_tuned(model_dir, &rows[i].0)?;
         eprintln!(
-            "      methods: default {} (validation NLL {:.3}) written to {}",
+            "      methods: default {} (recalibrated validation NLL {:.3}) written to {}",
             rows[i].1.method,
-            rows[i].1.val_nll,
+            rows[i].1.val_nll_recalibrated,
             model_dir.join("mc.json").display()
         );
     }
@@ -154,7 +160,8 @@ fn markdown(rows: &[MethodRow]) -> String {
         "Each method tuned on the validation split (p_MC and σ0² by NLL), measured on the test \
          split; the constant-σ NLL uses one σ per parameter fitted on the validation errors. \
          \"recal.\" = one variance scale per parameter fitted on validation (reported apart \
-         from the raw method). Default (★): lowest validation NLL on the main model.\n\n",
+         from the raw method). Default (★): lowest recalibrated validation NLL on the main \
+         model (the recalibrated variance is what `servo` and `predict` use).\n\n",
     );
     md.push_str("| method | p_tr | p_MC | σ0² | param | MAE | NLL | NLL const σ | ρ | AUSE | cov 1σ | cov 2σ | top/bottom σ-decile MAE | NLL recal. | cov 1σ/2σ recal. | latency (ms) |\n");
     md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");

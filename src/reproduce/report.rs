@@ -503,6 +503,59 @@ fn findings(md: &mut String, s: &Summary) {
             format!(" ({})", unfinished.join("; "))
         }
     );
+    // Uncertainty quality of the servo's method on the test split (ρ and the decile ratio do
+    // not depend on a variance scale; coverage and NLL as deployed, recalibrated).
+    let o = &s.offline;
+    for (name, unit, rho, dec, nll, nll_c, c1, c2) in [
+        (
+            "x",
+            "mm",
+            o.spearman_x,
+            o.sigma_decile_ratio_x,
+            o.nll_recalibrated_x,
+            o.nll_constant_sigma_x,
+            o.coverage_1sigma_recalibrated_x,
+            o.coverage_2sigma_recalibrated_x,
+        ),
+        (
+            "yaw",
+            "deg",
+            o.spearman_yaw,
+            o.sigma_decile_ratio_yaw,
+            o.nll_recalibrated_yaw,
+            o.nll_constant_sigma_yaw,
+            o.coverage_1sigma_recalibrated_yaw,
+            o.coverage_2sigma_recalibrated_yaw,
+        ),
+    ] {
+        let ok = rho >= 0.25
+            && dec >= 2.0
+            && nll <= nll_c - 0.05
+            && (0.63..=0.73).contains(&c1)
+            && (0.92..=0.97).contains(&c2);
+        let _ = writeln!(
+            md,
+            "- σ predicts the error ({name}, `{}` recalibrated; ρ ≥ 0.25, top/bottom σ-decile MAE ≥ 2, \
+             NLL ≥ 0.05 nats below one constant σ, coverage 1σ in [0.63, 0.73] and 2σ in \
+             [0.92, 0.97]): {} (ρ {rho:.3}, ratio {dec:.2}, NLL {nll:.3} vs {nll_c:.3} ({unit}), \
+             coverage {c1:.3} / {c2:.3}).",
+            o.method,
+            yes(ok)
+        );
+    }
+    let run = |filter: &str| {
+        s.servo
+            .iter()
+            .find(|r| r.shape == "disk" && r.filter == filter)
+            .and_then(|r| r.metrics.mae_mm)
+    };
+    if let (Some(k), Some(c)) = (run("kalman"), run("kalman-constant-r")) {
+        let _ = writeln!(
+            md,
+            "- Disk: per-step R no worse than a constant R: {} (MAE {k:.3} vs {c:.3} mm).",
+            yes(k <= c)
+        );
+    }
     for r in s.servo.iter().filter(|r| r.shape == "disk") {
         if r.filter == "none" || r.filter == "kalman" {
             continue;
