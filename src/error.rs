@@ -53,6 +53,9 @@ pub enum StageError {
     /// A progress-bar template that indicatif rejects.
     #[error("progress template: {0}")]
     Template(#[from] indicatif::style::TemplateError),
+    /// No `--model` and no default model folder.
+    #[error(transparent)]
+    DefaultModel(#[from] crate::default_model::DefaultModelMissing),
     /// The simulator (config, dataset generation).
     #[error(transparent)]
     Sim(#[from] sim::SimError),

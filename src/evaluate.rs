@@ -24,9 +24,10 @@ use std::path::PathBuf;
 /// The `evaluate` stage's settings (the command's flags).
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvaluateOptions {
-    /// Model folder (trained, ideally tuned).
+    /// Model folder (trained, ideally tuned). Default: the committed default model,
+    /// results/model (or $TACTILE_BENCH_MODEL).
     #[arg(long)]
-    pub model: PathBuf,
+    pub model: Option<PathBuf>,
     /// The dataset the model was trained on (its test split is used).
     #[arg(long)]
     pub data: PathBuf,
@@ -265,7 +266,8 @@ impl std::fmt::Display for Offline {
 /// plots into `args.out`.
 pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     crate::train::quiet_candle_threads();
-    let model = Model::load(&args.model)?;
+    let model_dir = crate::default_model::resolve(args.model.as_deref())?;
+    let model = Model::load(&model_dir)?;
     let mc = args.mc.resolve(&model)?;
     for (name, q) in [("--q-x", args.q_x), ("--q-yaw", args.q_yaw)] {
         if !(q.is_finite() && q >= 0.0) {
@@ -277,7 +279,7 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     if !model.is_tuned() {
         eprintln!(
             "note: {} is not tuned; using p_MC = {}, n = {}",
-            args.model.display(),
+            model_dir.display(),
             mc.p,
             mc.samples
         );

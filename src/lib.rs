@@ -17,6 +17,7 @@
 #![warn(missing_docs)]
 
 pub mod backend;
+pub mod default_model;
 pub mod error;
 pub mod estimate;
 pub mod evaluate;

@@ -84,9 +84,16 @@ fn tiny_reproduce_writes_the_report() -> TestResult {
         "tune/tune.csv",
         "servo/disk-kalman/trajectory.csv",
         "reproduce-config.toml",
+        "model/model.json",
+        "model/model.safetensors",
+        "model/mc.json",
+        "model/train_log.csv",
     ] {
         assert!(out.join(f).exists(), "missing {f}");
     }
+    // The published default model is the servo model, and loads.
+    let published = estimator::Model::load(&out.join("model"))?;
+    assert!(published.is_tuned());
     Ok(())
 }
 

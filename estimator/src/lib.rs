@@ -28,6 +28,7 @@ pub mod method;
 pub mod model;
 pub mod net;
 pub mod quality;
+pub mod torch_names;
 pub mod train;
 pub mod tune;
 

@@ -113,6 +113,16 @@ pub(crate) fn check_checkpoint(
     map: &HashMap<String, Tensor>,
     path: &Path,
 ) -> Result<()> {
+    check_named(config, map, path, &|n: &str| format!("'{n}'"))
+}
+
+/// [`check_checkpoint`], naming each tensor with `describe` (e.g. its PyTorch name too).
+fn check_named(
+    config: &NetConfig,
+    map: &HashMap<String, Tensor>,
+    path: &Path,
+    describe: &dyn Fn(&str) -> String,
+) -> Result<()> {
     let (varmap, _) = init_network(config, 0)?;
     let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
     let err = |message: String| EstimatorError::Checkpoint {
@@ -127,7 +137,8 @@ pub(crate) fn check_checkpoint(
             None => return Err(err(format!("tensor '{name}' is missing"))),
             Some(t) if t.dims() != want.as_slice() => {
                 return Err(err(format!(
-                    "tensor '{name}' has shape {:?}, the config needs {:?}",
+                    "tensor {} has shape {:?}, the config needs {:?}",
+                    describe(name),
                     t.dims(),
                     want
                 )))
@@ -135,10 +146,20 @@ pub(crate) fn check_checkpoint(
             Some(_) => {}
         }
     }
-    if let Some(extra) = map.keys().find(|k| !data.contains_key(*k)) {
-        return Err(err(format!("unexpected tensor '{extra}'")));
+    let mut extra: Vec<&String> = map.keys().filter(|k| !data.contains_key(*k)).collect();
+    extra.sort();
+    if let Some(extra) = extra.first() {
+        return Err(err(format!("unexpected tensor {}", describe(extra))));
     }
     Ok(())
+}
+
+/// The mapped tensors by canonical name (cheap: tensors are reference-counted).
+fn mapped_view(m: &crate::torch_names::Mapped) -> HashMap<String, Tensor> {
+    m.tensors
+        .iter()
+        .map(|(k, (_, t))| (k.clone(), t.clone()))
+        .collect()
 }
 
 impl Model {
@@ -167,13 +188,18 @@ impl Model {
                 std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
             ));
         }
-        let map = candle_core::safetensors::load(&wp, &Device::Cpu).map_err(|e| {
+        let raw = candle_core::safetensors::load(&wp, &Device::Cpu).map_err(|e| {
             EstimatorError::Checkpoint {
                 path: wp.clone(),
                 message: e.to_string().lines().next().unwrap_or("").to_string(),
             }
         })?;
-        Self::from_tensors(dir, info, &map, &wp)
+        // PyTorch's names (python/tactile_net.py, torchvision style) or ours.
+        let mapped = crate::torch_names::map_names(raw, &wp)?;
+        check_named(&info.net, &mapped_view(&mapped), &wp, &|n| {
+            mapped.describe(n)
+        })?;
+        Self::from_tensors(dir, info, &mapped.into_map(), &wp)
     }
 
     /// Build from in-memory tensors (checked against the config).

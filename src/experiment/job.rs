@@ -355,14 +355,19 @@ pub(super) fn job_from_table(
         .get("servo")
         .and_then(|s| s.get("use_filter"))
         .and_then(|v| v.as_bool());
-    let job: JobConfig = toml::Value::Table(table)
-        .try_into()
-        .map_err(|e: toml::de::Error| ExperimentError::Parse {
-            path: origin.to_string(),
-            line: None,
-            message: crate::io::toml_message(&e),
-            source: Box::new(e),
-        })?;
+    let mut job: JobConfig =
+        toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| ExperimentError::Parse {
+                path: origin.to_string(),
+                line: None,
+                message: crate::io::toml_message(&e),
+                source: Box::new(e),
+            })?;
+    if job.estimator == EstimatorChoice::Net && job.model.is_none() {
+        // No model named: the committed default (results/model).
+        job.model = Some(crate::default_model::dir());
+    }
     if let Some(u) = explicit_use_filter {
         if u != (job.filter == FilterChoice::Kalman) {
             return Err(ExperimentError::Invalid {

@@ -76,6 +76,9 @@ pub enum ExperimentError {
     },
     #[error("model folder {path}: not found (train one with `tactile-bench train`)")]
     ModelNotFound { path: String },
+    /// No model named and no default model folder.
+    #[error(transparent)]
+    DefaultModel(#[from] crate::default_model::DefaultModelMissing),
     #[error("model folder {path}: {source}")]
     Model {
         path: String,

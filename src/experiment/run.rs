@@ -31,6 +31,9 @@ impl ModelCache {
         if let Some(m) = self.models.get(dir) {
             return Ok(m.clone());
         }
+        if crate::default_model::is_default(dir) {
+            crate::default_model::resolve(None)?;
+        }
         if !dir.is_dir() {
             return Err(ExperimentError::ModelNotFound {
                 path: dir.display().to_string(),
@@ -341,7 +344,8 @@ pub(crate) fn run_servo_job(
 /// top-level keys.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServoOptions {
-    /// Model folder (from `train`/`tune`); needed with the default `--estimator net`.
+    /// Model folder (from `train`/`tune`) for the default `--estimator net`. Default: the
+    /// committed default model, results/model (or $TACTILE_BENCH_MODEL).
     #[arg(long, value_name = "MODEL_DIR")]
     pub model: Option<PathBuf>,
     /// disk, clover, teardrop, or the path of an x_mm,y_mm outline CSV.

@@ -68,6 +68,42 @@ pub(crate) fn copy_tune_outputs(model: &Path, dest: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The files of the servo model that `reproduce` publishes as the default model
+/// (`OUT/model/`, see [`crate::default_model`]); `mc.json` only when tuned.
+pub(crate) const MODEL_FILES: [&str; 5] = [
+    "model.json",
+    "model.safetensors",
+    "mc.json",
+    "split.json",
+    "train_log.csv",
+];
+
+/// Copy the model's [`MODEL_FILES`] into `dest`, replacing it whole: they are copied into a
+/// sibling temporary folder first, which is then renamed, so `dest` is never half-written.
+pub(crate) fn publish_model(model: &Path, dest: &Path) -> Result<()> {
+    let parent = dest.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let tmp = parent.join(".model.tmp");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("clearing {}", tmp.display()))?;
+    }
+    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    for name in MODEL_FILES {
+        let src = model.join(name);
+        if src.is_file() {
+            std::fs::copy(&src, tmp.join(name))
+                .with_context(|| format!("copying {}", src.display()))?;
+        } else if name != "mc.json" {
+            anyhow::bail!("{}: missing, cannot publish the model", src.display());
+        }
+    }
+    if dest.exists() {
+        std::fs::remove_dir_all(dest).with_context(|| format!("clearing {}", dest.display()))?;
+    }
+    std::fs::rename(&tmp, dest).with_context(|| format!("renaming to {}", dest.display()))?;
+    Ok(())
+}
+
 /// Batch-1 latency of the deterministic and the probabilistic (tuned ADF + MC) prediction.
 #[derive(Debug, Clone, Serialize)]
 pub struct Latency {

@@ -193,7 +193,7 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
     let offline_dir = out.join("offline");
     let offline = stages.run("evaluate", || {
         let opts = crate::evaluate::EvaluateOptions {
-            model: model.clone(),
+            model: Some(model.clone()),
             data: data.clone(),
             out: offline_dir.clone(),
             ..stage.evaluate.clone()
@@ -326,6 +326,7 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
     let timings = stages.timings.clone();
     let started = stages.started;
     stages.run("report", || {
+        report::publish_model(&model, &out.join("model"))?;
         let trained = estimator::Model::load(&model)?;
         let latency = report::measure_latency(&trained, &data, 40)?;
         let summary = Summary::collect(

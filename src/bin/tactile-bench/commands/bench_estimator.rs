@@ -15,9 +15,15 @@ use std::time::Instant;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Model folder (default: an untrained network of the default or given shape).
+    /// Model folder. Default: the committed default model, results/model (or
+    /// $TACTILE_BENCH_MODEL); with --width, --stem-stride or --stem-pool, or --untrained,
+    /// an untrained network of that shape instead.
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Time an untrained network (default shape, or the one --width, --stem-stride and
+    /// --stem-pool give) instead of the default model.
+    #[arg(long)]
+    pub untrained: bool,
     /// Base width of the untrained network.
     #[arg(long)]
     pub width: Option<usize>,
@@ -63,8 +69,12 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 fn bench(args: &Args) -> Result<()> {
+    let shaped = args.width.is_some() || args.stem_stride.is_some() || args.stem_pool.is_some();
     let model = match &args.model {
         Some(d) => Model::load(d)?,
+        None if !(args.untrained || shaped) => {
+            Model::load(&tactile_bench::default_model::resolve(None)?)?
+        }
         None => {
             let mut c = NetConfig::default();
             if let Some(w) = args.width {

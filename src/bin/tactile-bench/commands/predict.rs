@@ -8,9 +8,10 @@ use tactile_bench::evaluate::McOverrides;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Model folder written by `train`.
+    /// Model folder written by `train`. Default: the committed default model, results/model
+    /// (or $TACTILE_BENCH_MODEL).
     #[arg(long)]
-    pub model: PathBuf,
+    pub model: Option<PathBuf>,
     /// Tactile images (128×128 8-bit gray PNG).
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
@@ -19,13 +20,21 @@ pub struct Args {
     /// Deterministic prediction only (no uncertainty).
     #[arg(long)]
     pub deterministic: bool,
+    /// Print one JSON list, an object per image in order: `{"x_mm", "yaw_deg"}`, plus
+    /// `"sd_x_mm"`, `"sd_yaw_deg"` without --deterministic (the format of
+    /// `python/tactile_net.py predict`).
+    #[arg(long)]
+    pub json: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
     tactile_bench::train::quiet_candle_threads();
-    let model = Model::load(&args.model)?;
+    let model = Model::load(&tactile_bench::default_model::resolve(
+        args.model.as_deref(),
+    )?)?;
     let mc = args.mc.resolve(&model)?;
     let mut pred = model.uncertain(mc, args.mc.seed);
+    let mut json = Vec::new();
     for path in &args.images {
         let px = estimator::data::load_image(path)?;
         let p = if args.deterministic {
@@ -33,6 +42,15 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             pred.predict_pixels(&[&px])?[0]
         };
+        if args.json {
+            let mut o = serde_json::json!({ "x_mm": p.x_mm, "yaw_deg": p.yaw_deg });
+            if !args.deterministic {
+                o["sd_x_mm"] = p.var_x_mm2.sqrt().into();
+                o["sd_yaw_deg"] = p.var_yaw_deg2.sqrt().into();
+            }
+            json.push(o);
+            continue;
+        }
         println!(
             "{}: x = {:.3} ± {:.3} mm, yaw = {:.2} ± {:.2}°",
             path.display(),
@@ -41,6 +59,9 @@ pub fn run(args: Args) -> Result<()> {
             p.yaw_deg,
             p.var_yaw_deg2.sqrt()
         );
+    }
+    if args.json {
+        println!("{}", serde_json::Value::Array(json));
     }
     Ok(())
 }
