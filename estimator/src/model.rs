@@ -34,8 +34,15 @@ pub struct ModelInfo {
     pub labels: LabelRanges,
     /// Epoch (1-based) of the saved (best-validation) weights.
     pub epoch: usize,
-    /// Validation MSE (normalised units) of the saved weights.
+    /// Validation MSE (normalised units) of the saved weights; NaN (written as `null`) when
+    /// not measured, e.g. for a network exported untrained from PyTorch.
+    #[serde(deserialize_with = "nan_if_null")]
     pub val_loss: f64,
+}
+
+/// A number, or `null` as NaN (serde_json writes NaN as `null`).
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// Contents of `mc.json`, written by `tune`. The fields after `nll` were added with the
