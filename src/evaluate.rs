@@ -17,7 +17,7 @@
 
 use crate::error::{Result, StageError};
 use controller::KalmanFilter1d;
-use estimator::{Dataset, DropoutPlacement, McConfig, Model, PosePrediction, TunedMc};
+use estimator::{DropoutPlacement, McConfig, Model, PosePrediction, TunedMc};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -31,6 +31,9 @@ pub struct EvaluateOptions {
     /// The dataset the model was trained on (its test split is used).
     #[arg(long)]
     pub data: PathBuf,
+    /// The dataset's column names and image preprocessing.
+    #[command(flatten)]
+    pub layout: crate::layout::LayoutOptions,
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -284,7 +287,7 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
             mc.samples
         );
     }
-    let ds = Dataset::load(&args.data)?;
+    let ds = args.layout.load(&args.data)?;
     let split = model.split()?;
     let idx = ds.indices_of(&split.test)?;
     let val = ds.indices_of(&split.val)?;

@@ -24,6 +24,7 @@ pub mod evaluate;
 pub mod experiment;
 pub mod generate;
 pub mod io;
+pub mod layout;
 mod plot;
 pub mod reproduce;
 pub mod train;

@@ -5,7 +5,7 @@
 //! the same field names; `[net]` and `[adf]` tables), then the flags.
 
 use crate::error::{Result, StageError};
-use estimator::{Dataset, Model, NetConfig, TrainConfig};
+use estimator::{Model, NetConfig, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -15,6 +15,9 @@ pub struct TrainOptions {
     /// Dataset folder (images/ + targets.csv).
     #[arg(long)]
     pub data: PathBuf,
+    /// The dataset's column names and image preprocessing.
+    #[command(flatten)]
+    pub layout: crate::layout::LayoutOptions,
     /// Model folder to write.
     #[arg(long)]
     pub out: PathBuf,
@@ -150,7 +153,7 @@ impl std::fmt::Display for TrainReport {
 pub fn train(args: &TrainOptions) -> Result<TrainReport> {
     quiet_candle_threads();
     let config = config_from(args)?;
-    let ds = Dataset::load(&args.data)?;
+    let ds = args.layout.load(&args.data)?;
     eprintln!(
         "training on {} samples: width {}, stem {}×{}/{}{}, hidden {}, {} epochs, batch {}, lr {}",
         ds.samples.len(),

@@ -8,7 +8,7 @@
 
 use crate::error::{Result, StageError};
 use estimator::tune::write_tuned;
-use estimator::{Dataset, DropoutPlacement, McConfig, Method, MethodTuneSpec, Model, TuneRow};
+use estimator::{DropoutPlacement, McConfig, Method, MethodTuneSpec, Model, TuneRow};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -21,6 +21,9 @@ pub struct TuneOptions {
     /// The dataset the model was trained on (its validation split is used).
     #[arg(long)]
     pub data: PathBuf,
+    /// The dataset's column names and image preprocessing.
+    #[command(flatten)]
+    pub layout: crate::layout::LayoutOptions,
     /// p_MC values: START:STOP:STEP (inclusive) or a comma list. The default reaches past
     /// the paper's 0–0.5 because head-only dropout over 8192 hidden units needs a high rate
     /// before its spread matches the errors (measured optimum ≈ 0.85 on a 10k dataset).
@@ -155,7 +158,7 @@ pub fn tune(args: &TuneOptions) -> Result<TuneReport> {
             },
         )
     });
-    let ds = Dataset::load(&args.data)?;
+    let ds = args.layout.load(&args.data)?;
     let split = model.split()?;
     let mut idx = ds.indices_of(&split.val)?;
     if args.max_images > 0 {

@@ -2,9 +2,15 @@
 //! least the columns `sensor_image` (file name relative to `DIR/images`), `pose_x_mm` and
 //! `pose_yaw_deg` (the simulator also writes shear, contour position, shape and seed; they are
 //! ignored here). Images are held in memory as bytes (16 KiB each).
+//!
+//! A lab's own layout loads with [`Dataset::load_with`]: [`Columns`] names the image, x (mm)
+//! and yaw (degrees) columns, and a [`PreprocessConfig`] turns images that are not 128×128
+//! 8-bit gray into that (gray conversion, crop, area resize, adaptive threshold, mask: the
+//! camera's preprocessing, [`crate::preprocess`]).
 
 use crate::config::IMAGE_SIZE;
 use crate::error::{EstimatorError, Result};
+use crate::preprocess::{preprocess, rgb_to_gray, PreprocessConfig};
 use image::GrayImage;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -23,6 +29,75 @@ pub struct Sample {
     pub yaw_deg: f64,
     /// 128·128 pixel bytes, row-major.
     pub pixels: Vec<u8>,
+}
+
+/// Which `targets.csv` columns hold the image file name, x (mm) and yaw (degrees).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Columns {
+    /// File name relative to `DIR/images`. Default `sensor_image`.
+    pub image: String,
+    /// Edge-relative x in mm. Default `pose_x_mm`.
+    pub x: String,
+    /// Edge-relative yaw in degrees. Default `pose_yaw_deg`.
+    pub yaw: String,
+}
+
+impl Default for Columns {
+    fn default() -> Self {
+        Columns {
+            image: "sensor_image".into(),
+            x: "pose_x_mm".into(),
+            yaw: "pose_yaw_deg".into(),
+        }
+    }
+}
+
+impl std::str::FromStr for Columns {
+    type Err = String;
+    /// `x=COL,yaw=COL,image=COL`, all three keys, in any order.
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let (mut x, mut yaw, mut image) = (None, None, None);
+        for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let (k, v) = part
+                .split_once('=')
+                .map(|(k, v)| (k.trim(), v.trim()))
+                .ok_or_else(|| format!("'{part}' is not KEY=COLUMN"))?;
+            if v.is_empty() {
+                return Err(format!("'{part}': empty column name"));
+            }
+            let slot = match k {
+                "x" => &mut x,
+                "yaw" => &mut yaw,
+                "image" => &mut image,
+                _ => return Err(format!("unknown key '{k}' (expected x, yaw and image)")),
+            };
+            if slot.replace(v.to_string()).is_some() {
+                return Err(format!("'{k}' is mapped twice"));
+            }
+        }
+        let need = |v: Option<String>, k: &str| {
+            v.ok_or_else(|| format!("incomplete mapping: no '{k}=COLUMN' (need x, yaw and image)"))
+        };
+        Ok(Columns {
+            x: need(x, "x")?,
+            yaw: need(yaw, "yaw")?,
+            image: need(image, "image")?,
+        })
+    }
+}
+
+impl std::fmt::Display for Columns {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "x={},yaw={},image={}", self.x, self.yaw, self.image)
+    }
+}
+
+/// How to read a dataset folder: its column names and what to do with images that are not
+/// 128×128 8-bit gray (`None`: refuse them, the default).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DatasetLayout {
+    pub columns: Columns,
+    pub preprocess: Option<PreprocessConfig>,
 }
 
 /// A loaded dataset folder.
@@ -79,9 +154,52 @@ pub fn load_image(path: &Path) -> Result<Vec<u8>> {
     check_image(&img, &path.display().to_string())
 }
 
+/// Read one PNG file as the network's input: 128×128 8-bit gray as it is, anything else
+/// through `pre` (gray conversion first: RGB by BT.601, other formats by `image`'s own) when
+/// given, else an error naming the file.
+pub fn load_image_with(path: &Path, pre: Option<&PreprocessConfig>) -> Result<Vec<u8>> {
+    let Some(cfg) = pre else {
+        return load_image(path);
+    };
+    let bytes = std::fs::read(path).map_err(|e| EstimatorError::io(path, e))?;
+    let img = image::load_from_memory(&bytes).map_err(|e| EstimatorError::ImageDecode {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let what = path.display().to_string();
+    if let Ok(px) = check_image(&img, &what) {
+        return Ok(px);
+    }
+    if cfg.size != [IMAGE_SIZE as u32; 2] {
+        return Err(EstimatorError::BadImage {
+            what,
+            message: format!(
+                "preprocessing to {}×{}, the network needs {IMAGE_SIZE}×{IMAGE_SIZE}",
+                cfg.size[0], cfg.size[1]
+            ),
+        });
+    }
+    let gray = match img {
+        image::DynamicImage::ImageLuma8(g) => g,
+        image::DynamicImage::ImageRgb8(rgb) => rgb_to_gray(&rgb),
+        other => rgb_to_gray(&other.to_rgb8()),
+    };
+    let out = preprocess(&gray, cfg).map_err(|e| EstimatorError::BadImage {
+        what,
+        message: format!("preprocessing: {e}"),
+    })?;
+    Ok(out.into_raw())
+}
+
 impl Dataset {
-    /// Load `dir/targets.csv` and every image it lists.
+    /// Load `dir/targets.csv` and every image it lists (the default layout).
     pub fn load(dir: &Path) -> Result<Self> {
+        Self::load_with(dir, &DatasetLayout::default())
+    }
+
+    /// Load with another column mapping and, optionally, preprocessing of images that are not
+    /// 128×128 8-bit gray. A mapped column missing from the header is an error naming it.
+    pub fn load_with(dir: &Path, layout: &DatasetLayout) -> Result<Self> {
         let csv_path = dir.join("targets.csv");
         let ds = |message: String| EstimatorError::Dataset {
             path: csv_path.clone(),
@@ -93,17 +211,26 @@ impl Dataset {
             .headers()
             .map_err(|e| ds(format!("cannot read header: {e}")))?
             .clone();
-        let col = |name: &str| {
+        let cols = &layout.columns;
+        let col = |name: &str, what: &str| {
             headers
                 .iter()
                 .position(|h| h.trim() == name)
-                .ok_or_else(|| ds(format!("missing column '{name}'")))
+                .ok_or_else(|| {
+                    let role = if *cols == Columns::default() {
+                        String::new()
+                    } else {
+                        format!(" (mapped to {what})")
+                    };
+                    ds(format!("missing column '{name}'{role}"))
+                })
         };
         let (ci, cx, cy) = (
-            col("sensor_image")?,
-            col("pose_x_mm")?,
-            col("pose_yaw_deg")?,
+            col(&cols.image, "image")?,
+            col(&cols.x, "x")?,
+            col(&cols.yaw, "yaw")?,
         );
+        let (name_i, name_x, name_y) = (cols.image.as_str(), cols.x.as_str(), cols.yaw.as_str());
         let mut samples = Vec::new();
         for (row, rec) in rdr.records().enumerate() {
             let line = row + 2;
@@ -123,13 +250,14 @@ impl Dataset {
                 }
                 Ok(v)
             };
-            let name = field(ci, "sensor_image")?.to_string();
+            let name = field(ci, name_i)?.to_string();
             if name.is_empty() {
-                return Err(ds(format!("line {line}: empty sensor_image")));
+                return Err(ds(format!("line {line}: empty {name_i}")));
             }
-            let x_mm = num(cx, "pose_x_mm")?;
-            let yaw_deg = num(cy, "pose_yaw_deg")?;
-            let pixels = load_image(&dir.join("images").join(&name))?;
+            let x_mm = num(cx, name_x)?;
+            let yaw_deg = num(cy, name_y)?;
+            let pixels =
+                load_image_with(&dir.join("images").join(&name), layout.preprocess.as_ref())?;
             samples.push(Sample {
                 name,
                 x_mm,
@@ -276,6 +404,90 @@ mod tests {
         std::fs::remove_file(&p)?;
         let e = err_string(Dataset::load(d.path()));
         assert!(e.contains("000001.png"), "{e}");
+        Ok(())
+    }
+
+    #[test]
+    fn column_mappings_parse_and_incomplete_ones_name_the_gap() {
+        use crate::data::Columns;
+        let c: Columns = "yaw=pose_6, x=pose_2,image=img".parse().unwrap();
+        assert_eq!(
+            (c.x.as_str(), c.yaw.as_str(), c.image.as_str()),
+            ("pose_2", "pose_6", "img")
+        );
+        assert_eq!(c.to_string().parse::<Columns>().unwrap(), c);
+        for (text, needle) in [
+            ("x=pose_2,image=img", "no 'yaw=COLUMN'"),
+            ("x=pose_2,yaw=pose_6", "no 'image=COLUMN'"),
+            ("x=pose_2,yaw=pose_6,image=img,z=q", "unknown key 'z'"),
+            ("x=a,x=b,yaw=c,image=d", "'x' is mapped twice"),
+            ("x=,yaw=c,image=d", "empty column name"),
+            ("x", "not KEY=COLUMN"),
+        ] {
+            let e = text.parse::<Columns>().unwrap_err();
+            assert!(e.contains(needle), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_lab_layout_loads_with_its_columns_and_preprocessing() -> R {
+        use crate::data::{Columns, DatasetLayout};
+        use crate::preprocess::{preprocess, rgb_to_gray, PreprocessConfig};
+        let (d, ds) = synth(4, 18)?;
+        // The lab's column names (and order), one RGB 200×160 frame.
+        let t = d.path().join("targets.csv");
+        let csv = std::fs::read_to_string(&t)?;
+        let csv = csv.replacen(
+            "sensor_image,pose_x_mm,pose_yaw_deg",
+            "frame,pose_2,pose_6",
+            1,
+        );
+        std::fs::write(&t, csv)?;
+        let frame = image::RgbImage::from_fn(200, 160, |x, y| {
+            image::Rgb([(x % 251) as u8, ((x + y) % 253) as u8, (y * 3 % 255) as u8])
+        });
+        frame.save(d.path().join("images").join("000002.png"))?;
+        let columns: Columns = "x=pose_2,yaw=pose_6,image=frame".parse()?;
+        let lab = DatasetLayout {
+            columns: columns.clone(),
+            preprocess: Some(PreprocessConfig::default()),
+        };
+        let got = Dataset::load_with(d.path(), &lab)?;
+        assert_eq!(got.samples.len(), 4);
+        for (a, b) in got.samples.iter().zip(&ds.samples) {
+            assert_eq!((a.x_mm, a.yaw_deg, &a.name), (b.x_mm, b.yaw_deg, &b.name));
+        }
+        // 128×128 gray images are used as they are; the frame went through the camera path.
+        assert_eq!(got.samples[0].pixels, ds.samples[0].pixels);
+        let want = preprocess(&rgb_to_gray(&frame), &PreprocessConfig::default())?;
+        assert_eq!(got.samples[2].pixels, want.into_raw());
+        // Without preprocessing the frame is refused, naming it.
+        let plain = DatasetLayout {
+            columns,
+            preprocess: None,
+        };
+        let e = err_string(Dataset::load_with(d.path(), &plain));
+        assert!(e.contains("000002.png") && e.contains("200×160"), "{e}");
+        // A mapped column that is not in the file is named, with its role.
+        let missing = DatasetLayout {
+            columns: "x=pose_2,yaw=pose_9,image=frame".parse()?,
+            preprocess: None,
+        };
+        let e = err_string(Dataset::load_with(d.path(), &missing));
+        assert!(
+            e.contains("missing column 'pose_9' (mapped to yaw)") && !e.contains('\n'),
+            "{e}"
+        );
+        // A preprocessing that does not give 128×128 is refused.
+        let small = DatasetLayout {
+            preprocess: Some(PreprocessConfig {
+                size: [64, 64],
+                ..Default::default()
+            }),
+            ..lab
+        };
+        let e = err_string(Dataset::load_with(d.path(), &small));
+        assert!(e.contains("64×64"), "{e}");
         Ok(())
     }
 

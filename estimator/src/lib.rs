@@ -27,6 +27,7 @@ pub mod hetero;
 pub mod method;
 pub mod model;
 pub mod net;
+pub mod preprocess;
 pub mod quality;
 pub mod torch_names;
 pub mod train;
@@ -38,7 +39,7 @@ mod test_util;
 pub use config::{
     AdfConfig, DropoutPlacement, LabelRanges, McConfig, NetConfig, Range, IMAGE_SIZE,
 };
-pub use data::{Dataset, Sample, Split};
+pub use data::{Columns, Dataset, DatasetLayout, Sample, Split};
 pub use error::{EstimatorError, Result};
 pub use method::{assess, tune_method, Assessment, Method, MethodTune, MethodTuneSpec};
 pub use model::{Model, ModelInfo, PosePrediction, TunedMc, UncertainPredictor};

@@ -10,12 +10,13 @@
 //! - [`config`]: the hardware config file (`configs/hardware-abb.toml`), checked on load.
 //! - [`robot`]: [`robot::AbbRobot`], the `Robot` implementation (the `tactile-bench` package
 //!   opens it from a config and wraps it in the controller's limiter).
-//! - [`preprocess`], [`sensor`], `camera` (Linux): camera frames the lab's way, a replay
-//!   sensor for recorded datasets.
+//! - [`sensor`], `camera` (Linux): camera frames the lab's way ([`preprocess`], re-exported
+//!   from `estimator`), a replay sensor for recorded datasets.
 //! - [`emulator`]: a RAPID-server emulator that drives any `Robot` (the `tactile-bench
 //!   abb-emulator` command gives it the simulator), for loopback tests.
 //!
-//! Dependencies: `controller` and `shapes` only. The emulator is generic over
+//! Dependencies: `controller` and `shapes`, and `estimator` for its image preprocessing
+//! only. The emulator is generic over
 //! [`controller::Robot`], so it needs no simulator and no feature of its own. The crate
 //! builds from crates.io alone (no system libraries; the V4L2 camera is compiled on Linux
 //! only), which is why the `tactile-bench` package turns it on by default (feature
@@ -27,7 +28,9 @@ pub mod client;
 pub mod config;
 pub mod emulator;
 pub mod frames;
-pub mod preprocess;
+/// The camera preprocessing (it lives in `estimator`, whose dataset loader applies it to
+/// recorded images of other sizes too).
+pub use estimator::preprocess;
 pub mod protocol;
 pub mod robot;
 pub mod sensor;

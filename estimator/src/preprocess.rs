@@ -9,7 +9,9 @@
 //!    `THRESH_BINARY`, replicated borders, the mean rounded to an integer first), else 0;
 //! 5. [`circle_mask`] — pixels outside a centred circle set to a fill value.
 //!
-//! [`preprocess`] runs 2–5 as configured by [`PreprocessConfig`].
+//! [`preprocess`] runs 2–5 as configured by [`PreprocessConfig`]. The camera (`hardware`
+//! crate) runs it on every frame, and [`crate::data::Dataset::load_with`] on recorded images
+//! that are not already 128×128 8-bit gray.
 
 use image::{GrayImage, Luma, RgbImage};
 use serde::{Deserialize, Serialize};
