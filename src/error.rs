@@ -53,6 +53,10 @@ pub enum StageError {
     /// A progress-bar template that indicatif rejects.
     #[error("progress template: {0}")]
     Template(#[from] indicatif::style::TemplateError),
+    /// A rerun recording that cannot be written.
+    #[cfg(feature = "rerun")]
+    #[error(transparent)]
+    Recording(#[from] crate::recording::RecordingError),
     /// No `--model` and no default model folder.
     #[error(transparent)]
     DefaultModel(#[from] crate::default_model::DefaultModelMissing),

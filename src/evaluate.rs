@@ -46,6 +46,11 @@ pub struct EvaluateOptions {
     #[command(flatten)]
     /// MC-dropout overrides of the tuned settings.
     pub mc: McOverrides,
+    /// Also record the test images with prediction, truth and σ for the rerun viewer into
+    /// FILE.rrd (`tactile_bench::recording`).
+    #[cfg(feature = "rerun")]
+    #[arg(long, value_name = "FILE.rrd")]
+    pub rerun: Option<PathBuf>,
 }
 
 /// MC-dropout settings that override the model's tuned ones (`predict`, `evaluate`).
@@ -390,5 +395,21 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     crate::plot::plot_sigma(&ox, &oy, &args.out.join("sigma_vs_label.png"))?;
     crate::plot::plot_sparsification(&a.x, &a.yaw, &args.out.join("sparsification.png"))?;
     crate::plot::plot_reliability(&a.x, &a.yaw, &args.out.join("reliability.png"))?;
+    #[cfg(feature = "rerun")]
+    if let Some(path) = &args.rerun {
+        let points: Vec<crate::recording::TestPoint> = preds
+            .iter()
+            .zip(&idx)
+            .map(|(p, &i)| {
+                let s = &ds.samples[i];
+                crate::recording::TestPoint {
+                    pixels: &s.pixels,
+                    prediction: *p,
+                    truth: (s.x_mm, s.yaw_deg),
+                }
+            })
+            .collect();
+        crate::recording::record_evaluation(path, &points)?;
+    }
     Ok(off)
 }

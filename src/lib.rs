@@ -26,6 +26,8 @@ pub mod generate;
 pub mod io;
 pub mod layout;
 mod plot;
+#[cfg(feature = "rerun")]
+pub mod recording;
 pub mod reproduce;
 pub mod train;
 pub mod tune;

@@ -76,6 +76,10 @@ pub enum ExperimentError {
     },
     #[error("model folder {path}: not found (train one with `tactile-bench train`)")]
     ModelNotFound { path: String },
+    /// A rerun recording that cannot be written.
+    #[cfg(feature = "rerun")]
+    #[error(transparent)]
+    Recording(#[from] crate::recording::RecordingError),
     /// No model named and no default model folder.
     #[error(transparent)]
     DefaultModel(#[from] crate::default_model::DefaultModelMissing),

@@ -234,6 +234,34 @@ pub(crate) fn run_servo_job(
     models: &mut ModelCache,
     on_step: &mut dyn FnMut(&ServoRecord),
 ) -> Result<RunMetrics, ExperimentError> {
+    run_servo_job_tapped(job, dir, models, on_step, None)
+}
+
+/// An estimator that shows every image to `on_image` before estimating from it.
+struct ImageTap<'a> {
+    inner: &'a mut dyn PoseEstimator,
+    on_image: &'a mut dyn FnMut(&image::GrayImage),
+}
+
+impl PoseEstimator for ImageTap<'_> {
+    fn estimate(
+        &mut self,
+        image: &image::GrayImage,
+    ) -> Result<Option<controller::Measurement>, controller::EstimateError> {
+        (self.on_image)(image);
+        self.inner.estimate(image)
+    }
+}
+
+/// [`run_servo_job`], showing each step's image to `on_image` (before that step's record
+/// goes to `on_step`).
+pub(crate) fn run_servo_job_tapped(
+    job: &JobConfig,
+    dir: &Path,
+    models: &mut ModelCache,
+    on_step: &mut dyn FnMut(&ServoRecord),
+    on_image: Option<&mut dyn FnMut(&image::GrayImage)>,
+) -> Result<RunMetrics, ExperimentError> {
     job.validate()?;
     let contour = load_job_shape(job)?;
     std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
@@ -297,9 +325,20 @@ pub(crate) fn run_servo_job(
         job.limiter.max_rotation_deg,
     );
     let mut robot = Limiter::new(opened.robot, limits);
+    let mut tap;
+    let estimator: &mut dyn PoseEstimator = match on_image {
+        Some(on_image) => {
+            tap = ImageTap {
+                inner: estimator.as_mut(),
+                on_image,
+            };
+            &mut tap
+        }
+        None => estimator.as_mut(),
+    };
     let outcome = run_servo_with(
         &mut robot,
-        estimator.as_mut(),
+        estimator,
         contour.as_ref(),
         &job.servo_config(),
         on_step,
@@ -387,6 +426,12 @@ pub struct ServoOptions {
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
+    /// Also record the lap for the rerun viewer into FILE.rrd: per step the tactile image,
+    /// the contour and trajectory, the sensor pose, the raw and filtered estimates ± σ and
+    /// the commanded correction (`tactile_bench::recording`).
+    #[cfg(feature = "rerun")]
+    #[arg(long, value_name = "FILE.rrd")]
+    pub rerun: Option<PathBuf>,
 }
 
 impl ServoOptions {
@@ -504,12 +549,53 @@ pub fn servo(options: &ServoOptions) -> Result<ServoReport, ExperimentError> {
     );
     bar.set_message(format!("{} / {}", contour.name(), job.filter.as_str()));
     let mut models = ModelCache::default();
+    #[cfg(feature = "rerun")]
+    if let Some(path) = &options.rerun {
+        let result = record_servo_job(&job, options, path, contour.as_ref(), &mut models, &bar);
+        bar.finish_and_clear();
+        return Ok(ServoReport {
+            out: options.out.clone(),
+            metrics: result?,
+        });
+    }
     let result = run_servo_job(&job, &options.out, &mut models, &mut |_| bar.inc(1));
     bar.finish_and_clear();
     Ok(ServoReport {
         out: options.out.clone(),
         metrics: result?,
     })
+}
+
+/// [`run_servo_job`] with a rerun recording of every step into `path` (finished, and
+/// renamed into place, whether or not the lap completes).
+#[cfg(feature = "rerun")]
+fn record_servo_job(
+    job: &JobConfig,
+    options: &ServoOptions,
+    path: &Path,
+    contour: &dyn Contour,
+    models: &mut ModelCache,
+    bar: &indicatif::ProgressBar,
+) -> Result<RunMetrics, ExperimentError> {
+    use crate::recording::ServoRecorder;
+    use std::cell::RefCell;
+    let recorder = ServoRecorder::to_file(path, contour, job.servo.pi.step_mm)?;
+    let recorder = RefCell::new(recorder);
+    let mut on_image = |img: &image::GrayImage| recorder.borrow_mut().image(img);
+    let result = run_servo_job_tapped(
+        job,
+        &options.out,
+        models,
+        &mut |r| {
+            bar.inc(1);
+            recorder.borrow_mut().step(r);
+        },
+        Some(&mut on_image),
+    );
+    let finished = recorder.into_inner().finish();
+    let metrics = result?;
+    finished?;
+    Ok(metrics)
 }
 
 #[cfg(test)]
