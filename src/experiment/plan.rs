@@ -388,10 +388,6 @@ mod tests {
                 "shape = \"hexagon\"\nestimator = \"oracle\"".into(),
                 |e| matches!(e, E::Shape { spec, .. } if spec == "hexagon"),
             ),
-            (
-                "shape = \"disk\"".into(),
-                |e| matches!(e, E::Invalid { field, .. } if field == "model"),
-            ),
             (format!("{oracle}\n[servo]\nlost_distance_mm = -1"), |e| {
                 matches!(e, E::InvalidPart { field: "servo", source }
                 if matches!(source.downcast_ref(), Some(controller::ConfigError::NotPositive {
@@ -412,6 +408,12 @@ mod tests {
             assert!(want(&e), "{text:?}: {e:?}");
             assert!(!e.to_string().contains('\n'), "{e}");
         }
+        // No model named: the network runs use the default model folder.
+        let plan = plan_experiment("shape = \"disk\"", "t.toml").unwrap();
+        assert!(plan
+            .runs
+            .iter()
+            .all(|r| r.job.model == Some(crate::default_model::dir())));
     }
 
     #[test]
