@@ -17,19 +17,23 @@
 
 use crate::error::{Result, StageError};
 use controller::KalmanFilter1d;
-use estimator::{Dataset, DropoutPlacement, McConfig, Model, PosePrediction, TunedMc};
+use estimator::{DropoutPlacement, McConfig, Model, PosePrediction, TunedMc};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 /// The `evaluate` stage's settings (the command's flags).
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvaluateOptions {
-    /// Model folder (trained, ideally tuned).
+    /// Model folder (trained, ideally tuned). Default: the committed default model,
+    /// results/model (or $TACTILE_BENCH_MODEL).
     #[arg(long)]
-    pub model: PathBuf,
+    pub model: Option<PathBuf>,
     /// The dataset the model was trained on (its test split is used).
     #[arg(long)]
     pub data: PathBuf,
+    /// The dataset's column names and image preprocessing.
+    #[command(flatten)]
+    pub layout: crate::layout::LayoutOptions,
     /// Output folder.
     #[arg(long)]
     pub out: PathBuf,
@@ -46,6 +50,11 @@ pub struct EvaluateOptions {
     /// MODEL/dataset.json): its test split may then hold training images.
     #[arg(long)]
     pub other_dataset: bool,
+    /// Also record the test images with prediction, truth and σ for the rerun viewer into
+    /// FILE.rrd (`tactile_bench::recording`).
+    #[cfg(feature = "rerun")]
+    #[arg(long, value_name = "FILE.rrd")]
+    pub rerun: Option<PathBuf>,
 }
 
 /// MC-dropout settings that override the model's tuned ones (`predict`, `evaluate`).
@@ -286,8 +295,9 @@ impl std::fmt::Display for Offline {
 /// plots into `args.out`.
 pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     crate::train::quiet_candle_threads();
-    let model = Model::load(&args.model)?;
-    crate::fingerprint::check(&args.model, &args.data, args.other_dataset)?;
+    let model_dir = crate::default_model::resolve(args.model.as_deref())?;
+    let model = Model::load(&model_dir)?;
+    crate::fingerprint::check(&model_dir, &args.data, args.other_dataset)?;
     let mc = args.mc.resolve(&model)?;
     for (name, q) in [("--q-x", args.q_x), ("--q-yaw", args.q_yaw)] {
         if !(q.is_finite() && q >= 0.0) {
@@ -299,12 +309,12 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     if !model.is_tuned() {
         eprintln!(
             "note: {} is not tuned; using p_MC = {}, n = {}",
-            args.model.display(),
+            model_dir.display(),
             mc.p,
             mc.samples
         );
     }
-    let ds = Dataset::load(&args.data)?;
+    let ds = args.layout.load(&args.data)?;
     let split = model.split()?;
     let idx = ds.indices_of(&split.test)?;
     let val = ds.indices_of(&split.val)?;
@@ -407,5 +417,21 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     crate::plot::plot_sigma(&ox, &oy, &args.out.join("sigma_vs_label.png"))?;
     crate::plot::plot_sparsification(&a.x, &a.yaw, &args.out.join("sparsification.png"))?;
     crate::plot::plot_reliability(&a.x, &a.yaw, &args.out.join("reliability.png"))?;
+    #[cfg(feature = "rerun")]
+    if let Some(path) = &args.rerun {
+        let points: Vec<crate::recording::TestPoint> = preds
+            .iter()
+            .zip(&idx)
+            .map(|(p, &i)| {
+                let s = &ds.samples[i];
+                crate::recording::TestPoint {
+                    pixels: &s.pixels,
+                    prediction: *p,
+                    truth: (s.x_mm, s.yaw_deg),
+                }
+            })
+            .collect();
+        crate::recording::record_evaluation(path, &points)?;
+    }
     Ok(off)
 }

@@ -18,6 +18,7 @@
 
 pub mod args;
 pub mod backend;
+pub mod default_model;
 pub mod error;
 pub mod estimate;
 pub mod evaluate;
@@ -25,7 +26,10 @@ pub mod experiment;
 pub mod fingerprint;
 pub mod generate;
 pub mod io;
+pub mod layout;
 mod plot;
+#[cfg(feature = "rerun")]
+pub mod recording;
 pub mod reproduce;
 pub mod train;
 pub mod tune;
