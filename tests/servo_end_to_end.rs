@@ -31,9 +31,10 @@ stem_stride = 4
 hidden = 64
 "#;
 
-/// Narrower pose ranges than the default (±5 mm, ±45°) so that the tiny net learns enough
-/// from 500 images in 4 epochs to stay on the disk; a servo lap stays within them.
-const NARROW_RANGES: &str = "[dataset]\nx_range_mm = [-3.0, 3.0]\nyaw_range_deg = [-20.0, 20.0]\n";
+/// Narrower pose ranges than the default (±5 mm, ±45°) and press depths around the servo's
+/// nominal 3 mm (default 0.5–4.5 mm) so that the tiny net learns enough from 500 images in 4
+/// epochs to stay on the disk; a servo lap stays within them.
+const NARROW_RANGES: &str = "[dataset]\nx_range_mm = [-3.0, 3.0]\nyaw_range_deg = [-20.0, 20.0]\ndepth_range_mm = [2.0, 4.0]\n";
 
 #[test]
 fn tiny_net_laps_the_disk_and_writes_every_file() -> R {

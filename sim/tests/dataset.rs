@@ -93,7 +93,7 @@ fn one_and_two_threads_give_identical_bytes_in_the_documented_format() -> R {
             "{r:?}"
         );
         let depth: f64 = r[6].parse()?;
-        assert!((1.5..=4.5).contains(&depth), "{r:?}");
+        assert!((0.5..=4.5).contains(&depth), "{r:?}");
         assert_eq!(r[8], "disk");
         let _: u64 = r[9].parse()?;
         let img = image::open(a.path().join("images").join(&r[0]))?.to_luma8();

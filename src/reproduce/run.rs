@@ -106,14 +106,16 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
             eprintln!("      keeping the dataset in {}", data.display());
             return Ok(());
         }
-        let exists = data.exists();
+        // `--resume` finishes an interrupted dataset; otherwise the run's own work folder is
+        // regenerated (its earlier dataset may come from another simulator config).
+        let resume = args.resume && data.exists();
         let opts = crate::generate::GenerateOptions {
             samples: cfg.generate.samples,
             seed: cfg.seed,
             shape: cfg.generate.shape.clone(),
             out: data.clone(),
-            resume: exists,
-            force: !exists,
+            resume,
+            force: !resume,
             ..stage.generate.clone()
         };
         println!("{}", crate::generate::generate(&opts)?);
