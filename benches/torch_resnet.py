@@ -5,12 +5,17 @@ Same architecture as estimator/src/net.rs: 1-channel 128x128 input, stem conv k 
 (+ BN + ReLU, optional 2x2/2 max-pool), 4 stages x 2 basic blocks of widths w*(1,2,4,8),
 global average pool, fc(8w -> hidden) + ReLU + dropout + fc(hidden -> 2).
 
-    pip install torch --index-url https://download.pytorch.org/whl/cpu
-    python3 benches/torch_resnet.py --threads 2 --width 8 --stem-stride 4
+    python3 -m venv VENV && VENV/bin/pip install torch     # outside the repository
+    VENV/bin/python benches/torch_resnet.py --threads 2 --width 8 --stem-stride 4
+    VENV/bin/python benches/torch_resnet.py --threads 2 --paper --json torch-paper.json
 
-Prints batch-1 eval forward latency (median ms) and training images/s (batch 32, Adam),
-to compare with `tactile-bench bench estimator` (same flags).
+(The CPU-only wheel index, --index-url https://download.pytorch.org/whl/cpu, is smaller
+where it is reachable.) Prints batch-1 eval forward latency (median ms) and training
+images/s (batch 32, Adam), to compare with `tactile-bench bench estimator` (same flags;
+`--paper` is the paper's ResNet18: width 64, 7x7 stride-2 stem + 2x2 max-pool). `--json OUT`
+also writes `forward_ms` and `train_images_per_s` with the flags and torch's version.
 """
+import json
 import argparse
 import statistics
 import time
@@ -70,7 +75,11 @@ def main():
     ap.add_argument("--hidden", type=int, default=8192)
     ap.add_argument("--iters", type=int, default=50)
     ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--paper", action="store_true", help="width 64, 7x7/2 stem + pool (as train --paper)")
+    ap.add_argument("--json", help="also write the numbers to this JSON file")
     a = ap.parse_args()
+    if a.paper:
+        a.width, a.stem_kernel, a.stem_stride, a.stem_pool = 64, 7, 2, True
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     net = Net(a.width, a.stem_kernel, a.stem_stride, a.stem_pool, a.hidden, 0.1)
@@ -84,7 +93,8 @@ def main():
             t0 = time.perf_counter()
             net(x1)
             t.append((time.perf_counter() - t0) * 1e3)
-    print(f"torch {torch.__version__}, {a.threads} thread(s): deterministic batch-1 forward {statistics.median(t):.2f} ms")
+    forward_ms = statistics.median(t)
+    print(f"torch {torch.__version__}, {a.threads} thread(s): deterministic batch-1 forward {forward_ms:.2f} ms")
     net.train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3, weight_decay=1e-3)
     xb = (torch.rand(a.batch_size, 1, 128, 128) < 0.3).float()
@@ -99,7 +109,22 @@ def main():
             opt.step()
         if rep > 0:
             rates.append(5 * a.batch_size / (time.perf_counter() - t0))
-    print(f"training (batch {a.batch_size}): {statistics.median(rates):.0f} images/s")
+    train_rate = statistics.median(rates)
+    print(f"training (batch {a.batch_size}): {train_rate:.0f} images/s")
+    if a.json:
+        report = {
+            "torch": torch.__version__,
+            "threads": a.threads,
+            "net": {"width": a.width, "stem_kernel": a.stem_kernel, "stem_stride": a.stem_stride,
+                    "stem_pool": a.stem_pool, "hidden": a.hidden},
+            "forward_ms": forward_ms,
+            "train_batch_size": a.batch_size,
+            "train_images_per_s": train_rate,
+        }
+        with open(a.json + ".tmp", "w") as f:
+            json.dump(report, f, indent=2)
+        import os
+        os.replace(a.json + ".tmp", a.json)
 
 
 if __name__ == "__main__":

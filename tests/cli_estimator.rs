@@ -218,6 +218,7 @@ fn train_predict_tune_evaluate_and_errors() -> R {
 fn bench_estimator_prints_the_table_and_rejects_a_bad_image() -> R {
     let tmp = tempfile::tempdir()?;
     // A tiny untrained network, a few repetitions: this checks the command, not the speed.
+    let json = tmp.path().join("bench.json");
     let out = bench(&[
         "bench",
         "estimator",
@@ -230,6 +231,8 @@ fn bench_estimator_prints_the_table_and_rejects_a_bad_image() -> R {
         "--no-train",
         "--threads",
         "1",
+        "--json",
+        s(&json),
     ]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
@@ -253,6 +256,14 @@ fn bench_estimator_prints_the_table_and_rejects_a_bad_image() -> R {
         let ratio: f64 = cells[3].parse()?;
         assert!(latency > 0.0 && ratio > 0.0, "{line}");
     }
+    // The same numbers as JSON, with the network and thread count.
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json)?)?;
+    for key in ["deterministic_ms", "probabilistic_ms", "every_block_ms"] {
+        assert!(v[key].as_f64().is_some_and(|t| t > 0.0), "{key}: {v}");
+    }
+    assert!(v["train_images_per_s"].is_null(), "--no-train: {v}");
+    assert_eq!(v["net"]["width"], 4);
+    assert_eq!(v["threads"], 1);
     let bad = tmp.path().join("small.png");
     image::GrayImage::new(64, 64).save(&bad)?;
     assert_one_line_error(

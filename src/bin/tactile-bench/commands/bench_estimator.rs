@@ -33,6 +33,14 @@ pub struct Args {
     /// Stem max-pool of the untrained network.
     #[arg(long)]
     pub stem_pool: Option<bool>,
+    /// Time the paper-faithful ResNet18 untrained (width 64, 7×7/2 stem + pool, as
+    /// `train --paper`); --width, --stem-stride and --stem-pool still apply on top.
+    #[arg(long)]
+    pub paper: bool,
+    /// Also write the numbers as JSON to this file (`deterministic_ms`, `probabilistic_ms`,
+    /// `every_block_ms`, `train_images_per_s`, the network and the thread count).
+    #[arg(long, value_name = "OUT.json")]
+    pub json: Option<PathBuf>,
     /// Threads (rayon pool used by candle's matmuls).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
@@ -69,14 +77,21 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 fn bench(args: &Args) -> Result<()> {
-    let shaped = args.width.is_some() || args.stem_stride.is_some() || args.stem_pool.is_some();
+    let shaped = args.paper
+        || args.width.is_some()
+        || args.stem_stride.is_some()
+        || args.stem_pool.is_some();
     let model = match &args.model {
         Some(d) => Model::load(d)?,
         None if !(args.untrained || shaped) => {
             Model::load(&tactile_bench::default_model::resolve(None)?)?
         }
         None => {
-            let mut c = NetConfig::default();
+            let mut c = if args.paper {
+                NetConfig::paper()
+            } else {
+                NetConfig::default()
+            };
             if let Some(w) = args.width {
                 c.width = w;
             }
@@ -161,15 +176,34 @@ fn bench(args: &Args) -> Result<()> {
         args.samples,
         eb / det
     );
-    if !args.no_train {
+    let train_images_per_s = if args.no_train {
+        None
+    } else {
         let runs: Vec<f64> = (0..3)
             .map(|_| estimator::train::training_throughput(&c, args.batch_size, 5))
             .collect::<Result<_, _>>()?;
+        let t = median(runs);
         println!(
-            "| training (batch {}) | {:.0} images/s | — |",
-            args.batch_size,
-            median(runs)
+            "| training (batch {}) | {t:.0} images/s | — |",
+            args.batch_size
         );
+        Some(t)
+    };
+    if let Some(path) = &args.json {
+        let report = serde_json::json!({
+            "net": c,
+            "threads": args.threads,
+            "mc_samples": args.samples,
+            "iters": iters,
+            "deterministic_ms": det,
+            "probabilistic_ms": ho,
+            "probabilistic_ratio": ho_ratio,
+            "every_block_ms": eb,
+            "train_batch_size": args.batch_size,
+            "train_images_per_s": train_images_per_s,
+        });
+        tactile_bench::io::write_atomic(path, &serde_json::to_vec_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }
