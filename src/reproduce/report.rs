@@ -69,13 +69,15 @@ pub(crate) fn copy_tune_outputs(model: &Path, dest: &Path) -> Result<()> {
 }
 
 /// The files of the servo model that `reproduce` publishes as the default model
-/// (`OUT/model/`, see [`crate::default_model`]); `mc.json` only when tuned.
-pub(crate) const MODEL_FILES: [&str; 5] = [
+/// (`OUT/model/`, see [`crate::default_model`]); `mc.json` only when tuned, `dataset.json`
+/// (the training set's fingerprint) where the model has one.
+pub(crate) const MODEL_FILES: [&str; 6] = [
     "model.json",
     "model.safetensors",
     "mc.json",
     "split.json",
     "train_log.csv",
+    "dataset.json",
 ];
 
 /// Copy the model's [`MODEL_FILES`] into `dest`, replacing it whole: they are copied into a
@@ -93,7 +95,7 @@ pub(crate) fn publish_model(model: &Path, dest: &Path) -> Result<()> {
         if src.is_file() {
             std::fs::copy(&src, tmp.join(name))
                 .with_context(|| format!("copying {}", src.display()))?;
-        } else if name != "mc.json" {
+        } else if name != "mc.json" && name != "dataset.json" {
             anyhow::bail!("{}: missing, cannot publish the model", src.display());
         }
     }
