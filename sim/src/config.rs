@@ -541,10 +541,14 @@ impl SimConfig {
             let line = e
                 .span()
                 .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+            let message = e.message().trim().replace('\n', " ");
             SimError::ConfigParse {
                 path: origin.to_string(),
                 line,
-                message: e.message().trim().replace('\n', " "),
+                message: match line.and_then(|l| key_at_line(text, l)) {
+                    Some(key) => format!("{key}: {message}"),
+                    None => message,
+                },
             }
         })?;
         cfg.validate().map_err(|e| SimError::InConfigFile {
@@ -568,6 +572,34 @@ impl SimConfig {
         self.sensor.validate()?;
         self.dataset.validate(self.sensor.geometry.dome_radius_mm)
     }
+}
+
+/// The `table.key` that line `line` (1-based) of a TOML text sets: its key under the
+/// nearest `[table]` header above it (or the header itself, on a header line). None for a
+/// line with neither (a continuation of a multi-line value, say).
+fn key_at_line(text: &str, line: usize) -> Option<String> {
+    let mut header = String::new();
+    for (i, l) in text.lines().enumerate().take(line) {
+        let l = l.split('#').next().unwrap_or("").trim();
+        let on_it = i + 1 == line;
+        if l.starts_with('[') {
+            header = l.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+            if on_it {
+                return (!header.is_empty()).then(|| header.clone());
+            }
+        } else if on_it {
+            let key = l.split_once('=')?.0.trim().trim_matches('"');
+            if key.is_empty() {
+                return None;
+            }
+            return Some(if header.is_empty() {
+                key.to_string()
+            } else {
+                format!("{header}.{key}")
+            });
+        }
+    }
+    None
 }
 
 #[cfg(test)]
@@ -595,6 +627,26 @@ mod tests {
             .to_string();
         assert!(e.contains("depht_mm") && e.contains("x.toml"), "{e}");
         assert!(!e.contains('\n'));
+    }
+
+    #[test]
+    fn toml_errors_name_the_table_key_and_line() {
+        let bad = |text: &str| {
+            SimConfig::from_toml_str(text, "sim.toml")
+                .unwrap_err()
+                .to_string()
+        };
+        let e = bad("[dataset]\nx_range_mm = \"a\"\n");
+        assert!(
+            e.contains("line 2") && e.contains("dataset.x_range_mm"),
+            "{e}"
+        );
+        let e = bad("# comment\n[sensor.contact]\ndepth_mm = 3.0\nfoo = 1\n");
+        assert!(
+            e.contains("line 4") && e.contains("sensor.contact.foo"),
+            "{e}"
+        );
+        assert!(!e.contains('\n'), "{e}");
     }
 
     #[test]
