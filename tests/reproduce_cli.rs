@@ -32,6 +32,10 @@ args = []
 shapes = ["disk"]
 filters = ["none", "kalman"]
 args = ["--config", "{}"]
+[methods]
+compare = ["adf-mc-head"]
+p = [0.1, 0.5]
+input_vars = [1e-4, 1e-2]
 [[servo.variants]]
 name = "kalman-compensated"
 filter = "kalman"
@@ -95,7 +99,11 @@ fn tiny_reproduce_writes_the_report() -> TestResult {
     let published = estimator::Model::load(&out.join("model"))?;
     assert!(published.is_tuned());
     // A rerun into the same folder replaces its servo runs (`servo` alone refuses a
-    // non-empty folder; the report owns these).
+    // non-empty folder; the report owns these), and resuming tunes as the fresh run did
+    // (the tune stage sweeps the methods' σ0² grid, not the σ0² the methods stage left in
+    // the model's mc.json).
+    let fresh_tune = std::fs::read_to_string(out.join("tune/tune.csv"))?;
+    let fresh_offline = std::fs::read_to_string(out.join("offline/offline.json"))?;
     let again = bench()
         .args(["reproduce", "--resume", "--config"])
         .arg(&cfg)
@@ -108,6 +116,16 @@ fn tiny_reproduce_writes_the_report() -> TestResult {
         String::from_utf8_lossy(&again.stderr)
     );
     assert!(out.join("servo/disk-kalman/trajectory.csv").exists());
+    assert_eq!(
+        std::fs::read_to_string(out.join("tune/tune.csv"))?,
+        fresh_tune,
+        "tune/tune.csv after --resume"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("offline/offline.json"))?,
+        fresh_offline,
+        "offline/offline.json after --resume"
+    );
     Ok(())
 }
 

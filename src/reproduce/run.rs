@@ -168,11 +168,27 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         })?;
     }
 
-    // 3. Tuning p_MC by NLL on the validation split.
+    // 3. Tuning p_MC by NLL on the validation split. With a methods comparison, σ0² is swept
+    // over its grid too: left to `tune`'s default, the sweep would run at whatever σ0² the
+    // folder's mc.json holds, which after the methods stage of an earlier run is that run's
+    // choice, so a `--resume` would tune differently from a fresh run.
     stages.run("tune", || {
+        let input_var = stage.tune.input_var.clone().or_else(|| {
+            cfg.methods
+                .as_ref()
+                .filter(|m| !m.input_vars.is_empty())
+                .map(|m| {
+                    m.input_vars
+                        .iter()
+                        .map(|v| format!("{v:e}"))
+                        .collect::<Vec<_>>()
+                        .join(",")
+                })
+        });
         let opts = crate::tune::TuneOptions {
             model: model.clone(),
             data: data.clone(),
+            input_var,
             ..stage.tune.clone()
         };
         println!("{}", crate::tune::tune(&opts)?);
