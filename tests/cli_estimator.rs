@@ -2,18 +2,9 @@
 //! tune → evaluate, and the one-line / exit-code-2 contract for bad input.
 
 mod common;
-use common::{bench, s};
-use std::process::Output;
+use common::{assert_one_line_error, bench, s};
 
 type R = Result<(), Box<dyn std::error::Error>>;
-
-fn assert_one_line_error(out: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "stderr: {err}");
-    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error:")).collect();
-    assert_eq!(lines.len(), 1, "stderr: {err}");
-    assert!(lines[0].contains(needle), "expected '{needle}' in: {err}");
-}
 
 const TINY: &str = r#"
 epochs = 2

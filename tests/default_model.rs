@@ -2,6 +2,8 @@
 //! `evaluate`, `servo` and `bench estimator` when no `--model` is given; a missing one is a
 //! one-line error naming the folder.
 
+mod common;
+use common::s;
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -15,10 +17,6 @@ fn bench_env(args: &[&str], model_env: Option<&Path>) -> Output {
         None => c.env_remove("TACTILE_BENCH_MODEL"),
     };
     c.output().expect("running tactile-bench")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 const TINY: &str =

@@ -3,7 +3,7 @@
 //! one-line refusals of an incomplete mapping or a missing column.
 
 mod common;
-use common::{bench, s};
+use common::{assert_one_line_error, bench, s};
 
 type R = Result<(), Box<dyn std::error::Error>>;
 
@@ -12,12 +12,7 @@ const TINY: &str =
 const COLUMNS: &str = "x=pose_2,yaw=pose_6,image=sensor_image";
 
 fn one_line_error(args: &[&str], needle: &str) {
-    let out = bench(args);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error:")).collect();
-    assert_eq!(lines.len(), 1, "{err}");
-    assert!(lines[0].contains(needle), "expected '{needle}' in: {err}");
+    assert_one_line_error(&bench(args), needle);
 }
 
 #[test]

@@ -3,7 +3,7 @@
 //! exit 2), a robot error mid-run, resuming an interrupted experiment, shards and merge.
 
 mod common;
-use common::{bench, s};
+use common::{assert_one_line_error, bench, s};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -18,14 +18,6 @@ fn ok(out: &Output) {
         out.status.code(),
         String::from_utf8_lossy(&out.stderr)
     );
-}
-
-fn assert_one_line_error(out: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "stderr: {err}");
-    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error:")).collect();
-    assert_eq!(lines.len(), 1, "stderr: {err}");
-    assert!(lines[0].contains(needle), "expected '{needle}' in: {err}");
 }
 
 /// The CSV without the latency column (wall time differs between runs).
