@@ -203,10 +203,9 @@ impl Model {
         })?;
         // PyTorch's names (python/tactile_net.py, torchvision style) or ours.
         let mapped = crate::torch_names::map_names(raw, &wp)?;
-        check_named(&info.net, &mapped_view(&mapped), &wp, &|n| {
-            mapped.describe(n)
-        })?;
-        Self::from_tensors(dir, info, &mapped.into_map(), &wp)
+        let map = mapped_view(&mapped);
+        check_named(&info.net, &map, &wp, &|n| mapped.describe(n))?;
+        Self::assemble(dir, info, &map, &wp)
     }
 
     /// Build from in-memory tensors (checked against the config).
@@ -217,6 +216,17 @@ impl Model {
         wp: &Path,
     ) -> Result<Model> {
         check_checkpoint(&info.net, map, wp)?;
+        Self::assemble(dir, info, map, wp)
+    }
+
+    /// [`Self::from_tensors`] for tensors already checked against `info.net` (each check
+    /// builds a whole network to compare shapes with).
+    fn assemble(
+        dir: &Path,
+        info: ModelInfo,
+        map: &HashMap<String, Tensor>,
+        wp: &Path,
+    ) -> Result<Model> {
         let mut info = info;
         let mut net = FusedNet::new(&info.net, info.adf, map, wp)?;
         let mp = dir.join("mc.json");
