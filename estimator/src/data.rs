@@ -144,14 +144,18 @@ pub fn check_gray(img: &GrayImage, what: &str) -> Result<()> {
     Ok(())
 }
 
-/// Read and check one PNG file.
-pub fn load_image(path: &Path) -> Result<Vec<u8>> {
+/// Read and decode one image file, errors naming it.
+fn read_image(path: &Path) -> Result<image::DynamicImage> {
     let bytes = std::fs::read(path).map_err(|e| EstimatorError::io(path, e))?;
-    let img = image::load_from_memory(&bytes).map_err(|e| EstimatorError::ImageDecode {
+    image::load_from_memory(&bytes).map_err(|e| EstimatorError::ImageDecode {
         path: path.to_path_buf(),
         message: e.to_string(),
-    })?;
-    check_image(&img, &path.display().to_string())
+    })
+}
+
+/// Read and check one PNG file.
+pub fn load_image(path: &Path) -> Result<Vec<u8>> {
+    check_image(&read_image(path)?, &path.display().to_string())
 }
 
 /// A generated dataset's `meta.json` records how many samples it has; a `targets.csv` with
@@ -181,11 +185,7 @@ pub fn load_image_with(path: &Path, pre: Option<&PreprocessConfig>) -> Result<Ve
     let Some(cfg) = pre else {
         return load_image(path);
     };
-    let bytes = std::fs::read(path).map_err(|e| EstimatorError::io(path, e))?;
-    let img = image::load_from_memory(&bytes).map_err(|e| EstimatorError::ImageDecode {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    let img = read_image(path)?;
     let what = path.display().to_string();
     if let Ok(px) = check_image(&img, &what) {
         return Ok(px);
