@@ -27,7 +27,6 @@ pub struct HardwareConfig {
     /// needs a config file with its own `[limits]` table (all six keys). When the work object
     /// is set (not the identity), the box must also lie inside the RAPID server's world
     /// zones ([`check_world_zones`]).
-    #[serde(default = "default_limits")]
     pub limits: LimiterConfig,
 }
 
@@ -42,10 +41,6 @@ pub const DEFAULT_LIMITS: LimiterConfig = LimiterConfig {
     max_step_mm: 5.0,
     max_rotation_deg: 30.0,
 };
-
-fn default_limits() -> LimiterConfig {
-    DEFAULT_LIMITS
-}
 
 impl Default for HardwareConfig {
     fn default() -> Self {
