@@ -156,9 +156,14 @@ pub(crate) fn toml_message(e: &toml::de::Error) -> String {
 /// A CSV writer into memory with `\n` line ends, quoting a field only where it must (a
 /// comma, quote or line break in it).
 pub(crate) fn csv_writer() -> csv::Writer<Vec<u8>> {
+    csv_writer_to(Vec::new())
+}
+
+/// [`csv_writer`] into `out`.
+pub(crate) fn csv_writer_to<W: std::io::Write>(out: W) -> csv::Writer<W> {
     csv::WriterBuilder::new()
         .terminator(csv::Terminator::Any(b'\n'))
-        .from_writer(Vec::new())
+        .from_writer(out)
 }
 
 /// A CSV writer's output as bytes (its buffer is a `Vec`, so flushing cannot fail on I/O).

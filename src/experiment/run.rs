@@ -218,9 +218,7 @@ pub(crate) struct TrajectoryWriter<W: std::io::Write> {
 impl<W: std::io::Write> TrajectoryWriter<W> {
     /// Write the header to `out`.
     pub fn new(out: W) -> Result<Self, csv::Error> {
-        let mut w = csv::WriterBuilder::new()
-            .terminator(csv::Terminator::Any(b'\n'))
-            .from_writer(out);
+        let mut w = crate::io::csv_writer_to(out);
         w.write_record(TRAJECTORY_HEADER)?;
         w.flush()?;
         Ok(Self { w })
