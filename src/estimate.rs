@@ -5,7 +5,7 @@
 use controller::{EstimateError, Measurement, PoseEstimator};
 use estimator::{McConfig, Model, UncertainPredictor};
 use image::GrayImage;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use shapes::EdgePose;
@@ -88,12 +88,15 @@ impl TruthCell {
 /// The noise is i.i.d. from step to step by default; [`Self::with_correlation`] makes it a
 /// stationary AR(1) process, `e_k = ρ·e_{k−1} + sqrt(1 − ρ²)·σ·z_k`, with the same marginal
 /// σ and lag-1 autocorrelation ρ — errors that persist along a slide, as a real sensor's do.
+/// [`Self::with_outliers`] adds heavy tails: a fraction of frames whose error is drawn
+/// afresh with a larger σ, reported as such or hidden in one variance for every frame.
 #[derive(Debug)]
 pub struct OracleEstimator {
     truth: TruthCell,
     sd_x_mm: f64,
     sd_yaw_deg: f64,
     correlation: f64,
+    outliers: Outliers,
     /// The last step's errors in units of σ (`None` before the first estimate).
     last: Option<(f64, f64)>,
     rng: ChaCha8Rng,
@@ -120,9 +123,40 @@ impl OracleEstimator {
             sd_x_mm,
             sd_yaw_deg,
             correlation: 0.0,
+            outliers: Outliers::default(),
             last: None,
             rng: ChaCha8Rng::seed_from_u64(seed),
         })
+    }
+
+    /// The same oracle with outlier frames: each frame, with probability `rate` in [0, 1),
+    /// the error is a fresh N(0, (scale·σ)²) draw (`scale` ≥ 1) instead of the i.i.d. or
+    /// AR(1) one (which goes on underneath). `flagged`: the frame reports its own variance
+    /// (σ² or scale²·σ²), as an estimator whose σ picks out its bad frames; otherwise every
+    /// frame reports the mixture's variance σ²·(1 − rate + rate·scale²), as one with a
+    /// constant σ. Rate 0 is the oracle without outliers, draw for draw.
+    pub fn with_outliers(
+        mut self,
+        rate: f64,
+        scale: f64,
+        flagged: bool,
+    ) -> Result<Self, EstimateError> {
+        if !(rate.is_finite() && (0.0..1.0).contains(&rate)) {
+            return Err(EstimateError(format!(
+                "oracle outlier rate must be in [0, 1), got {rate}"
+            )));
+        }
+        if !(scale.is_finite() && scale >= 1.0) {
+            return Err(EstimateError(format!(
+                "oracle outlier scale must be finite and >= 1, got {scale}"
+            )));
+        }
+        self.outliers = Outliers {
+            rate,
+            scale,
+            flagged,
+        };
+        Ok(self)
     }
 
     /// The same oracle with AR(1) noise of lag-1 autocorrelation `rho` per step, in [0, 1)
@@ -153,12 +187,45 @@ impl PoseEstimator for OracleEstimator {
             None => (zx, zy),
         };
         self.last = Some((nx, ny));
+        let o = self.outliers;
+        // Drawn only when outliers are on, so rate 0 keeps the plain oracle's stream.
+        let outlier = o.rate > 0.0 && self.rng.random::<f64>() < o.rate;
+        let (nx, ny, var_scale) = if outlier {
+            let zx: f64 = StandardNormal.sample(&mut self.rng);
+            let zy: f64 = StandardNormal.sample(&mut self.rng);
+            (o.scale * zx, o.scale * zy, o.scale * o.scale)
+        } else {
+            (nx, ny, 1.0)
+        };
+        let var_scale = if o.flagged {
+            var_scale
+        } else {
+            1.0 - o.rate + o.rate * o.scale * o.scale
+        };
         Ok(Some(Measurement {
             x_mm: t.x_mm + self.sd_x_mm * nx,
             yaw_deg: t.yaw_deg + self.sd_yaw_deg * ny,
-            var_x_mm2: self.sd_x_mm * self.sd_x_mm,
-            var_yaw_deg2: self.sd_yaw_deg * self.sd_yaw_deg,
+            var_x_mm2: self.sd_x_mm * self.sd_x_mm * var_scale,
+            var_yaw_deg2: self.sd_yaw_deg * self.sd_yaw_deg * var_scale,
         }))
+    }
+}
+
+/// The oracle's outlier frames (see [`OracleEstimator::with_outliers`]); rate 0 = none.
+#[derive(Debug, Clone, Copy)]
+struct Outliers {
+    rate: f64,
+    scale: f64,
+    flagged: bool,
+}
+
+impl Default for Outliers {
+    fn default() -> Self {
+        Self {
+            rate: 0.0,
+            scale: 1.0,
+            flagged: true,
+        }
     }
 }
 
@@ -197,6 +264,67 @@ mod tests {
         for bad in [1.0, -0.1, f64::NAN] {
             assert!(OracleEstimator::new(truth.clone(), 0.4, 3.0, 5)?
                 .with_correlation(bad)
+                .is_err());
+        }
+        Ok(())
+    }
+
+    /// Outlier frames come at the asked rate with the asked σ; flagged, each frame reports
+    /// its own variance, unflagged the mixture's; rate 0 is the plain oracle, draw for draw.
+    #[test]
+    fn oracle_outliers_have_the_stated_rate_and_variance() -> Result<(), EstimateError> {
+        let truth = TruthCell::default();
+        truth.set(Some(EdgePose::new(0.0, 0.0)));
+        let img = GrayImage::new(4, 4);
+        let draws = |o: &mut OracleEstimator| -> Result<Vec<Measurement>, EstimateError> {
+            (0..20_000)
+                .map(|_| {
+                    o.estimate(&img)?
+                        .ok_or_else(|| EstimateError("none".into()))
+                })
+                .collect()
+        };
+        let mut flagged =
+            OracleEstimator::new(truth.clone(), 0.2, 2.0, 3)?.with_outliers(0.1, 5.0, true)?;
+        let m = draws(&mut flagged)?;
+        let (bad, good): (Vec<&Measurement>, Vec<&Measurement>) =
+            m.iter().partition(|m| m.var_x_mm2 > 0.05);
+        let rate = bad.len() as f64 / m.len() as f64;
+        assert!((rate - 0.1).abs() < 0.01, "rate {rate}");
+        assert!(bad
+            .iter()
+            .all(|m| (m.var_x_mm2 - 1.0).abs() < 1e-12 && (m.var_yaw_deg2 - 100.0).abs() < 1e-9));
+        assert!(good.iter().all(|m| (m.var_x_mm2 - 0.04).abs() < 1e-12));
+        let sd = |v: &[&Measurement]| {
+            (v.iter().map(|m| m.x_mm * m.x_mm).sum::<f64>() / v.len() as f64).sqrt()
+        };
+        assert!((sd(&bad) - 1.0).abs() < 0.05, "outlier σ {}", sd(&bad));
+        assert!((sd(&good) - 0.2).abs() < 0.01, "inlier σ {}", sd(&good));
+        let mut hidden =
+            OracleEstimator::new(truth.clone(), 0.2, 2.0, 3)?.with_outliers(0.1, 5.0, false)?;
+        let h = draws(&mut hidden)?;
+        let mix = 0.04 * (0.9 + 0.1 * 25.0);
+        assert!(h.iter().all(|m| (m.var_x_mm2 - mix).abs() < 1e-12));
+        let xs = |v: &[Measurement]| v.iter().map(|m| m.x_mm).collect::<Vec<_>>();
+        assert_eq!(
+            xs(&h),
+            xs(&m),
+            "flagging changes only the reported variance"
+        );
+        let plain = draws(&mut OracleEstimator::new(truth.clone(), 0.2, 2.0, 3)?)?;
+        let zero = draws(
+            &mut OracleEstimator::new(truth.clone(), 0.2, 2.0, 3)?.with_outliers(0.0, 5.0, true)?,
+        )?;
+        assert_eq!(plain, zero);
+        for (rate, scale) in [
+            (1.0, 5.0),
+            (-0.1, 5.0),
+            (f64::NAN, 5.0),
+            (0.1, 0.5),
+            (0.1, f64::INFINITY),
+        ] {
+            assert!(OracleEstimator::new(truth.clone(), 0.2, 2.0, 3)?
+                .with_outliers(rate, scale, true)
                 .is_err());
         }
         Ok(())

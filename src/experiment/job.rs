@@ -66,6 +66,14 @@ pub struct OracleConfig {
     /// default) draws them i.i.d.; above 0 they follow a stationary AR(1) process with the
     /// same σ, as a real sensor's errors persist along a slide.
     pub correlation: f64,
+    /// Fraction of frames that are outliers, in [0, 1): their error is drawn afresh with
+    /// `outlier_scale` times the σ. Default 0 (none).
+    pub outlier_rate: f64,
+    /// σ of an outlier frame over the usual σ, ≥ 1. Default 4.
+    pub outlier_scale: f64,
+    /// Whether an outlier frame reports its own, larger variance (an estimator whose σ picks
+    /// out its bad frames; the default) or every frame the mixture's one variance.
+    pub outliers_flagged: bool,
 }
 
 impl Default for OracleConfig {
@@ -74,6 +82,9 @@ impl Default for OracleConfig {
             sd_x_mm: 0.3,
             sd_yaw_deg: 3.0,
             correlation: 0.0,
+            outlier_rate: 0.0,
+            outlier_scale: 4.0,
+            outliers_flagged: true,
         }
     }
 }
@@ -299,6 +310,20 @@ impl JobConfig {
             return Err(bad(
                 "oracle.correlation",
                 format!("must be in [0, 1), got {rho}"),
+            ));
+        }
+        let rate = self.oracle.outlier_rate;
+        if !(rate.is_finite() && (0.0..1.0).contains(&rate)) {
+            return Err(bad(
+                "oracle.outlier_rate",
+                format!("must be in [0, 1), got {rate}"),
+            ));
+        }
+        let scale = self.oracle.outlier_scale;
+        if !(scale.is_finite() && scale >= 1.0) {
+            return Err(bad(
+                "oracle.outlier_scale",
+                format!("must be finite and >= 1, got {scale}"),
             ));
         }
         for (f, v) in [

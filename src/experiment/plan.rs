@@ -521,6 +521,14 @@ mod tests {
                 |e| matches!(e, E::Invalid { field, .. } if field == "servo.use_filter"),
             ),
             (
+                format!("{oracle}\n[oracle]\noutlier_rate = [0.0, 1.5]"),
+                |e| matches!(e, E::Invalid { field, .. } if field == "oracle.outlier_rate"),
+            ),
+            (
+                format!("{oracle}\n[oracle]\noutlier_scale = 0.5"),
+                |e| matches!(e, E::Invalid { field, .. } if field == "oracle.outlier_scale"),
+            ),
+            (
                 "shape = [\"disk\"".into(),
                 |e| matches!(e, E::Parse { path, line: Some(1), .. } if path == "t.toml"),
             ),

@@ -336,6 +336,13 @@ pub(crate) fn run_servo_job_tapped(
                     derive_seed(job.seed, 3),
                 )
                 .and_then(|o| o.with_correlation(job.oracle.correlation))
+                .and_then(|o| {
+                    o.with_outliers(
+                        job.oracle.outlier_rate,
+                        job.oracle.outlier_scale,
+                        job.oracle.outliers_flagged,
+                    )
+                })
                 .map_err(ExperimentError::Oracle)?,
             )
         }
