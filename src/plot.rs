@@ -192,7 +192,20 @@ pub fn plot_summary(
         });
     }
     let n = panels.len().max(1) as u32;
-    let (w, h) = (520 * n, 520u32);
+    // Labels that would overlap side by side are drawn upright, in a taller label area.
+    let most = panels.iter().map(|(_, b)| b.len()).max().unwrap_or(0);
+    let longest = panels
+        .iter()
+        .flat_map(|(_, b)| b.iter().map(|b| b.label.chars().count()))
+        .max()
+        .unwrap_or(0);
+    let upright = most * (longest * 7 + 6) > 440;
+    let label_area = if upright {
+        (longest as u32 * 6 + 20).min(320)
+    } else {
+        40
+    };
+    let (w, h) = (520 * n, 480 + label_area);
     let mut buf = vec![0u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
@@ -215,20 +228,40 @@ pub fn plot_summary(
             let mut chart = ChartBuilder::on(area)
                 .caption(*name, ("sans-serif", 18))
                 .margin(10)
-                .x_label_area_size(40)
+                .x_label_area_size(label_area)
                 .y_label_area_size(55)
                 .build_cartesian_2d((0..bars.len() - 1).into_segmented(), 0.0..top)
                 .map_err(|e| draw_err(path, e))?;
+            // Upright labels are drawn below, one text per bar: the mesh centres rotated
+            // labels on the axis line.
             chart
                 .configure_mesh()
                 .disable_x_mesh()
+                .x_label_style(("sans-serif", 12))
                 .x_labels(bars.len())
                 .x_label_formatter(&|v| match v {
-                    SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
+                    SegmentValue::CenterOf(i) if !upright => {
+                        labels.get(*i).cloned().unwrap_or_default()
+                    }
                     _ => String::new(),
                 })
                 .draw()
                 .map_err(|e| draw_err(path, e))?;
+            if upright {
+                let (bx, by) = area.get_base_pixel();
+                let font = ("sans-serif", 12)
+                    .into_font()
+                    .transform(FontTransform::Rotate90);
+                for (i, label) in labels.iter().enumerate() {
+                    let (x, y) = chart.backend_coord(&(SegmentValue::CenterOf(i), 0.0));
+                    area.draw(&Text::new(
+                        label.clone(),
+                        (x - bx + 6, y - by + 8),
+                        font.clone(),
+                    ))
+                    .map_err(|e| draw_err(path, e))?;
+                }
+            }
             for (i, b) in bars.iter().enumerate() {
                 let colour = PALETTE[i % PALETTE.len()];
                 if b.mean.is_finite() {

@@ -181,13 +181,26 @@ fn plot_points<'a>(
     if s100.is_empty() && dist.is_empty() {
         return Ok(());
     }
+    let keys: Vec<&str> = axis_keys
+        .iter()
+        .map(String::as_str)
+        .filter(|k| *k != "seed")
+        .collect();
+    let title = if keys.len() > 1 {
+        format!(
+            "bars: {} (mean over seeds; whiskers: min–max)",
+            keys.join(" / ")
+        )
+    } else {
+        "experiment summary (bars: mean over seeds; whiskers: min–max)".to_string()
+    };
     plot_summary(
         &[
             ("S100 (%)", &s100),
             ("mean distance to contour (mm)", &dist),
         ],
         path,
-        "experiment summary (bars: mean over seeds; whiskers: min–max)",
+        &title,
     )?;
     Ok(())
 }
