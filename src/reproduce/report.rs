@@ -264,6 +264,76 @@ impl OpenLoopSlide {
     }
 }
 
+/// The raw errors along one closed-loop lap, from its `trajectory.csv`: whether they have
+/// heavy tails and whether σ moves with them (what a per-step R can use).
+#[derive(Debug, Clone, Serialize)]
+pub struct LapErrors {
+    pub shape: String,
+    pub filter: String,
+    pub steps: usize,
+    /// Kurtosis of the raw error (a Gaussian's is 3; heavy tails, outlier frames, above).
+    pub kurtosis_x: f64,
+    pub kurtosis_yaw: f64,
+    /// Standard deviation over mean of the predicted σ along the lap.
+    pub sigma_cv_x: f64,
+    pub sigma_cv_yaw: f64,
+}
+
+/// Kurtosis E[(v − mean)⁴] / var²; 0 for a constant or an empty series.
+pub(crate) fn kurtosis(v: &[f64]) -> f64 {
+    let n = v.len().max(1) as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let m2 = v.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / n;
+    let m4 = v.iter().map(|a| (a - mean).powi(4)).sum::<f64>() / n;
+    if m2 > 0.0 {
+        m4 / (m2 * m2)
+    } else {
+        0.0
+    }
+}
+
+impl LapErrors {
+    fn read(run: &ServoRun) -> Result<Self> {
+        let path = Path::new(&run.dir).join("trajectory.csv");
+        let (mut ex, mut ey, mut sx, mut sy) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let cols = [
+            "raw_x_mm",
+            "true_x_mm",
+            "raw_yaw_deg",
+            "true_yaw_deg",
+            "raw_var_x_mm2",
+            "raw_var_yaw_deg2",
+        ];
+        for row in csv_columns(&path, cols)? {
+            if let [Some(a), Some(b), Some(c), Some(d), Some(vx), Some(vy)] = row {
+                ex.push(a - b);
+                ey.push(shapes::wrap_deg(c - d));
+                sx.push(vx.max(0.0).sqrt());
+                sy.push(vy.max(0.0).sqrt());
+            }
+        }
+        let cv = |v: &[f64]| {
+            let n = v.len().max(1) as f64;
+            let m = v.iter().sum::<f64>() / n;
+            let sd = (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / n).sqrt();
+            if m > 0.0 {
+                sd / m
+            } else {
+                0.0
+            }
+        };
+        Ok(Self {
+            shape: run.shape.clone(),
+            filter: run.filter.clone(),
+            steps: ex.len(),
+            kurtosis_x: kurtosis(&ex),
+            kurtosis_yaw: kurtosis(&ey),
+            sigma_cv_x: cv(&sx),
+            sigma_cv_yaw: cv(&sy),
+        })
+    }
+}
+
 /// Everything the report shows.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -281,6 +351,8 @@ pub struct Summary {
     pub servo: Vec<ServoRun>,
     /// The open-loop slide, when the config asks for one.
     pub open_loop: Option<OpenLoopSlide>,
+    /// The raw errors along the disk's no-filter lap (when the run has one).
+    pub disk_lap: Option<LapErrors>,
     pub stage_seconds: Vec<(String, f64)>,
     pub total_seconds: f64,
 }
@@ -325,6 +397,11 @@ impl Summary {
             .as_ref()
             .map(|o| OpenLoopSlide::read(o, &servo_dir.join(run_name(&o.shape, OPEN_LOOP_LABEL))))
             .transpose()?;
+        let disk_lap = servo
+            .iter()
+            .find(|r| r.shape == "disk" && r.filter == "none")
+            .map(LapErrors::read)
+            .transpose()?;
         Ok(Self {
             config: config.clone(),
             samples: config.generate.samples,
@@ -337,6 +414,7 @@ impl Summary {
             latency,
             servo,
             open_loop,
+            disk_lap,
             stage_seconds,
             total_seconds,
         })
@@ -788,6 +866,29 @@ pub(crate) fn markdown(s: &Summary) -> String {
             o.lag1_yaw,
         );
     }
+    if let Some(l) = &s.disk_lap {
+        let _ = writeln!(
+            md,
+            "### Errors along the disk lap
+"
+        );
+        let _ = writeln!(
+            md,
+            "Along the {} lap without a filter ({} steps), the raw errors have kurtosis {:.2} (x) and \
+             {:.2} (yaw) — a Gaussian's is 3, outlier frames raise it — and the predicted σ varies by \
+             {:.0} % (x) and {:.0} % (yaw) of its mean (sd / mean). A per-step R helps the paper's \
+             constant-state filter when σ picks out bad frames; where the errors are Gaussian and σ \
+             barely moves, the filter at the paper's gains adds lag without discounting anything. \
+             The oracle sweep `configs/filter-study.toml` separates the two (the project README, \
+             \"When the paper's filter helps\").\n",
+            l.shape,
+            l.steps,
+            l.kurtosis_x,
+            l.kurtosis_yaw,
+            100.0 * l.sigma_cv_x,
+            100.0 * l.sigma_cv_yaw,
+        );
+    }
 
     findings(&mut md, s);
 
@@ -819,4 +920,32 @@ pub(crate) fn markdown(s: &Summary) -> String {
     }
     let _ = writeln!(md, "| **total** | {:.1} |", s.total_seconds);
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The series statistics the report prints: lag-1 autocorrelation of an alternating and
+    /// a slowly varying series, kurtosis of a two-point (1), a uniform (1.8) and a
+    /// heavy-tailed series, and the degenerate cases.
+    #[test]
+    fn series_statistics() {
+        let alternating: Vec<f64> = (0..1000)
+            .map(|i| if i % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        assert!((lag1_autocorrelation(&alternating) + 1.0).abs() < 0.01);
+        let slow: Vec<f64> = (0..1000).map(|i| (i as f64 / 50.0).sin()).collect();
+        assert!(lag1_autocorrelation(&slow) > 0.99);
+        assert_eq!(lag1_autocorrelation(&[1.0, 1.0, 1.0]), 0.0);
+        assert!((kurtosis(&alternating) - 1.0).abs() < 1e-9);
+        let uniform: Vec<f64> = (0..10_000).map(|i| i as f64).collect();
+        assert!((kurtosis(&uniform) - 1.8).abs() < 0.01);
+        let mut tails = vec![0.1; 90];
+        tails.extend([-0.1; 90]);
+        tails.extend([2.0, -2.0]);
+        assert!(kurtosis(&tails) > 10.0, "{}", kurtosis(&tails));
+        assert_eq!(kurtosis(&[2.0; 4]), 0.0);
+        assert_eq!(kurtosis(&[]), 0.0);
+    }
 }
