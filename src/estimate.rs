@@ -141,16 +141,8 @@ impl OracleEstimator {
         scale: f64,
         flagged: bool,
     ) -> Result<Self, EstimateError> {
-        if !(rate.is_finite() && (0.0..1.0).contains(&rate)) {
-            return Err(EstimateError(format!(
-                "oracle outlier rate must be in [0, 1), got {rate}"
-            )));
-        }
-        if !(scale.is_finite() && scale >= 1.0) {
-            return Err(EstimateError(format!(
-                "oracle outlier scale must be finite and >= 1, got {scale}"
-            )));
-        }
+        unit_interval(rate).map_err(|m| EstimateError(format!("oracle outlier rate {m}")))?;
+        outlier_scale(scale).map_err(|m| EstimateError(format!("oracle outlier scale {m}")))?;
         self.outliers = Outliers {
             rate,
             scale,
@@ -162,13 +154,28 @@ impl OracleEstimator {
     /// The same oracle with AR(1) noise of lag-1 autocorrelation `rho` per step, in [0, 1)
     /// (0 is the i.i.d. noise).
     pub fn with_correlation(mut self, rho: f64) -> Result<Self, EstimateError> {
-        if !(rho.is_finite() && (0.0..1.0).contains(&rho)) {
-            return Err(EstimateError(format!(
-                "oracle correlation must be in [0, 1), got {rho}"
-            )));
-        }
+        unit_interval(rho).map_err(|m| EstimateError(format!("oracle correlation {m}")))?;
         self.correlation = rho;
         Ok(self)
+    }
+}
+
+/// The bound on the oracle's correlation and outlier rate: `Err` with the reason (to follow
+/// the setting's name) unless `v` lies in [0, 1).
+pub(crate) fn unit_interval(v: f64) -> Result<(), String> {
+    if v.is_finite() && (0.0..1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(format!("must be in [0, 1), got {v}"))
+    }
+}
+
+/// The bound on the oracle's outlier scale: `Err` with the reason unless `v` is finite and ≥ 1.
+pub(crate) fn outlier_scale(v: f64) -> Result<(), String> {
+    if v.is_finite() && v >= 1.0 {
+        Ok(())
+    } else {
+        Err(format!("must be finite and >= 1, got {v}"))
     }
 }
 
@@ -233,17 +240,25 @@ impl Default for Outliers {
 mod tests {
     use super::*;
 
+    /// `n` estimates from `o` (whose truth is set).
+    fn draws(o: &mut OracleEstimator, n: usize) -> Result<Vec<Measurement>, EstimateError> {
+        let img = GrayImage::new(4, 4);
+        (0..n)
+            .map(|_| {
+                o.estimate(&img)?
+                    .ok_or_else(|| EstimateError("none".into()))
+            })
+            .collect()
+    }
+
     /// The AR(1) option keeps the marginal σ and has the asked lag-1 autocorrelation;
     /// correlation 0 is the i.i.d. noise, draw for draw.
     #[test]
     fn correlated_oracle_noise_is_ar1_with_the_stated_sigma() -> Result<(), EstimateError> {
         let truth = TruthCell::default();
         truth.set(Some(EdgePose::new(0.0, 0.0)));
-        let img = GrayImage::new(4, 4);
         let series = |o: &mut OracleEstimator| -> Result<Vec<f64>, EstimateError> {
-            (0..20_000)
-                .map(|_| Ok(o.estimate(&img)?.map_or(f64::NAN, |m| m.x_mm)))
-                .collect()
+            Ok(draws(o, 20_000)?.iter().map(|m| m.x_mm).collect())
         };
         let mut ar = OracleEstimator::new(truth.clone(), 0.4, 3.0, 5)?.with_correlation(0.8)?;
         let v = series(&mut ar)?;
@@ -275,15 +290,7 @@ mod tests {
     fn oracle_outliers_have_the_stated_rate_and_variance() -> Result<(), EstimateError> {
         let truth = TruthCell::default();
         truth.set(Some(EdgePose::new(0.0, 0.0)));
-        let img = GrayImage::new(4, 4);
-        let draws = |o: &mut OracleEstimator| -> Result<Vec<Measurement>, EstimateError> {
-            (0..20_000)
-                .map(|_| {
-                    o.estimate(&img)?
-                        .ok_or_else(|| EstimateError("none".into()))
-                })
-                .collect()
-        };
+        let draws = |o: &mut OracleEstimator| draws(o, 20_000);
         let mut flagged =
             OracleEstimator::new(truth.clone(), 0.2, 2.0, 3)?.with_outliers(0.1, 5.0, true)?;
         let m = draws(&mut flagged)?;

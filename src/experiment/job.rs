@@ -3,6 +3,7 @@
 
 use super::{toml_error, ExperimentError};
 use crate::backend::SimMotion;
+use crate::estimate::{outlier_scale, unit_interval};
 use controller::ServoConfig;
 use estimator::McConfig;
 use serde::{Deserialize, Serialize};
@@ -305,26 +306,18 @@ impl JobConfig {
                 return Err(bad(f, format!("must be finite and >= 0, got {v}")));
             }
         }
-        let rho = self.oracle.correlation;
-        if !(rho.is_finite() && (0.0..1.0).contains(&rho)) {
-            return Err(bad(
-                "oracle.correlation",
-                format!("must be in [0, 1), got {rho}"),
-            ));
-        }
-        let rate = self.oracle.outlier_rate;
-        if !(rate.is_finite() && (0.0..1.0).contains(&rate)) {
-            return Err(bad(
+        for (f, check) in [
+            ("oracle.correlation", unit_interval(self.oracle.correlation)),
+            (
                 "oracle.outlier_rate",
-                format!("must be in [0, 1), got {rate}"),
-            ));
-        }
-        let scale = self.oracle.outlier_scale;
-        if !(scale.is_finite() && scale >= 1.0) {
-            return Err(bad(
+                unit_interval(self.oracle.outlier_rate),
+            ),
+            (
                 "oracle.outlier_scale",
-                format!("must be finite and >= 1, got {scale}"),
-            ));
+                outlier_scale(self.oracle.outlier_scale),
+            ),
+        ] {
+            check.map_err(|m| bad(f, m))?;
         }
         for (f, v) in [
             ("limiter.max_step_mm", self.limiter.max_step_mm),

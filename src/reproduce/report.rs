@@ -213,6 +213,16 @@ pub struct OpenLoopSlide {
     pub dir: String,
 }
 
+/// Mean and (population) standard deviation of a series; 0 and 0 for an empty one.
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
+}
+
 /// Lag-1 autocorrelation of a series (its mean removed); 0 for a constant or a too-short one.
 pub(crate) fn lag1_autocorrelation(v: &[f64]) -> f64 {
     let n = v.len();
@@ -243,11 +253,7 @@ impl OpenLoopSlide {
                 ey.push(shapes::wrap_deg(c - d));
             }
         }
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-        let sd = |v: &[f64]| {
-            let m = mean(v);
-            (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt()
-        };
+        let ((mean_x, sd_x), (mean_yaw, sd_yaw)) = (mean_sd(&ex), mean_sd(&ey));
         Ok(Self {
             shape: stage.shape.clone(),
             x_mm: stage.x_mm,
@@ -255,10 +261,10 @@ impl OpenLoopSlide {
             steps: ex.len(),
             lag1_x: lag1_autocorrelation(&ex),
             lag1_yaw: lag1_autocorrelation(&ey),
-            mean_error_x_mm: mean(&ex),
-            sd_error_x_mm: sd(&ex),
-            mean_error_yaw_deg: mean(&ey),
-            sd_error_yaw_deg: sd(&ey),
+            mean_error_x_mm: mean_x,
+            sd_error_x_mm: sd_x,
+            mean_error_yaw_deg: mean_yaw,
+            sd_error_yaw_deg: sd_yaw,
             dir: dir.display().to_string(),
         })
     }
@@ -312,15 +318,9 @@ impl LapErrors {
                 sy.push(vy.max(0.0).sqrt());
             }
         }
-        let cv = |v: &[f64]| {
-            let n = v.len().max(1) as f64;
-            let m = v.iter().sum::<f64>() / n;
-            let sd = (v.iter().map(|a| (a - m).powi(2)).sum::<f64>() / n).sqrt();
-            if m > 0.0 {
-                sd / m
-            } else {
-                0.0
-            }
+        let cv = |v: &[f64]| match mean_sd(v) {
+            (m, sd) if m > 0.0 => sd / m,
+            _ => 0.0,
         };
         Ok(Self {
             shape: run.shape.clone(),
