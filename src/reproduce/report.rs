@@ -334,6 +334,84 @@ impl LapErrors {
     }
 }
 
+/// What the predicted σ follows on the test split: its Spearman rank correlation with the
+/// unlabelled nuisances of each test image (press depth, shear magnitude), from the
+/// evaluation's `predictions.csv` joined by image name with the dataset's `targets.csv`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SigmaDrivers {
+    pub images: usize,
+    pub depth_x: f64,
+    pub depth_yaw: f64,
+    pub shear_x: f64,
+    pub shear_yaw: f64,
+}
+
+impl SigmaDrivers {
+    /// `None` when the dataset does not record the nuisances (a lab's `targets.csv`).
+    fn read(predictions: &Path, targets: &Path) -> Result<Option<Self>> {
+        let mut rdr = csv::Reader::from_path(targets)
+            .with_context(|| format!("reading {}", targets.display()))?;
+        let h = rdr.headers()?.clone();
+        let col = |n: &str| h.iter().position(|c| c == n);
+        let (Some(img), Some(depth), Some(sx), Some(sy)) = (
+            col("sensor_image"),
+            col("press_depth_mm"),
+            col("shear_x_mm"),
+            col("shear_y_mm"),
+        ) else {
+            return Ok(None);
+        };
+        let mut nuisance = std::collections::HashMap::new();
+        for rec in rdr.records() {
+            let rec = rec.with_context(|| format!("reading {}", targets.display()))?;
+            let num = |i: usize| rec.get(i).and_then(|v| v.trim().parse::<f64>().ok());
+            if let (Some(name), Some(d), Some(x), Some(y)) =
+                (rec.get(img), num(depth), num(sx), num(sy))
+            {
+                nuisance.insert(name.to_string(), (d, x.hypot(y)));
+            }
+        }
+        let mut rdr = csv::Reader::from_path(predictions)
+            .with_context(|| format!("reading {}", predictions.display()))?;
+        let h = rdr.headers()?.clone();
+        let need = |n: &str| {
+            h.iter()
+                .position(|c| c == n)
+                .with_context(|| format!("{}: no column '{n}'", predictions.display()))
+        };
+        let (img, sx, sy) = (
+            need("sensor_image")?,
+            need("sigma_x_mm")?,
+            need("sigma_yaw_deg")?,
+        );
+        let (mut d, mut sh, mut sig_x, mut sig_y) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for rec in rdr.records() {
+            let rec = rec.with_context(|| format!("reading {}", predictions.display()))?;
+            let num = |i: usize| rec.get(i).and_then(|v| v.trim().parse::<f64>().ok());
+            let found = rec.get(img).and_then(|n| nuisance.get(n));
+            if let (Some(&(depth, shear)), Some(a), Some(b)) = (found, num(sx), num(sy)) {
+                d.push(depth);
+                sh.push(shear);
+                sig_x.push(a);
+                sig_y.push(b);
+            }
+        }
+        if d.len() < 3 {
+            return Ok(None);
+        }
+        let rho =
+            |a: &[f64], b: &[f64]| estimator::quality::spearman(a, b).map_err(anyhow::Error::from);
+        Ok(Some(Self {
+            images: d.len(),
+            depth_x: rho(&d, &sig_x)?,
+            depth_yaw: rho(&d, &sig_y)?,
+            shear_x: rho(&sh, &sig_x)?,
+            shear_yaw: rho(&sh, &sig_y)?,
+        }))
+    }
+}
+
 /// Everything the report shows.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -353,6 +431,8 @@ pub struct Summary {
     pub open_loop: Option<OpenLoopSlide>,
     /// The raw errors along the disk's no-filter lap (when the run has one).
     pub disk_lap: Option<LapErrors>,
+    /// What σ follows on the test split (when the dataset records the nuisances).
+    pub sigma_drivers: Option<SigmaDrivers>,
     pub stage_seconds: Vec<(String, f64)>,
     pub total_seconds: f64,
 }
@@ -370,6 +450,7 @@ impl Summary {
         config: &ReproduceConfig,
         model: &estimator::Model,
         offline_dir: &Path,
+        data_dir: &Path,
         servo_dir: &Path,
         jobs: &[(String, String)],
         latency: Latency,
@@ -402,6 +483,10 @@ impl Summary {
             .find(|r| r.shape == "disk" && r.filter == "none")
             .map(LapErrors::read)
             .transpose()?;
+        let sigma_drivers = SigmaDrivers::read(
+            &offline_dir.join("predictions.csv"),
+            &data_dir.join("targets.csv"),
+        )?;
         Ok(Self {
             config: config.clone(),
             samples: config.generate.samples,
@@ -415,6 +500,7 @@ impl Summary {
             servo,
             open_loop,
             disk_lap,
+            sigma_drivers,
             stage_seconds,
             total_seconds,
         })
@@ -889,6 +975,16 @@ pub(crate) fn markdown(s: &Summary) -> String {
             100.0 * l.sigma_cv_yaw,
         );
     }
+    if let Some(d) = &s.sigma_drivers {
+        let _ = writeln!(
+            md,
+            "On the {} test images, the predicted σ has Spearman ρ {:.2} (x) and {:.2} (yaw) with \
+             the unlabelled press depth of the tap and {:.2} / {:.2} with the magnitude of the \
+             unlabelled shear perturbation. Servo runs press at the nominal depth \
+             (`contact.depth_mm`), so a lap holds that nuisance fixed.\n",
+            d.images, d.depth_x, d.depth_yaw, d.shear_x, d.shear_yaw,
+        );
+    }
 
     findings(&mut md, s);
 
@@ -947,5 +1043,31 @@ mod tests {
         assert!(kurtosis(&tails) > 10.0, "{}", kurtosis(&tails));
         assert_eq!(kurtosis(&[2.0; 4]), 0.0);
         assert_eq!(kurtosis(&[]), 0.0);
+    }
+
+    /// σ joined with the nuisances by image name: a σ that falls with depth gives ρ = −1
+    /// with depth and, with shear drawn independently of it, a small ρ with shear; images
+    /// missing from targets.csv are skipped; a dataset without the columns gives None.
+    #[test]
+    fn sigma_drivers_join_by_image() {
+        let dir = tempfile::tempdir().unwrap();
+        let (pred, targets) = (dir.path().join("p.csv"), dir.path().join("t.csv"));
+        let mut p = String::from("sensor_image,x_mm,sigma_x_mm,sigma_yaw_deg\n");
+        let mut t = String::from("sensor_image,press_depth_mm,shear_x_mm,shear_y_mm\n");
+        for i in 0..200 {
+            let depth = 0.5 + i as f64 * 0.02;
+            let shear = ((i * 37) % 101) as f64 / 20.0;
+            t.push_str(&format!("{i:06}.png,{depth},{shear},0\n"));
+            p.push_str(&format!("{i:06}.png,0,{},{}\n", 1.0 / depth, 5.0 - depth));
+        }
+        p.push_str("missing.png,0,1,1\n");
+        std::fs::write(&pred, p).unwrap();
+        std::fs::write(&targets, t).unwrap();
+        let d = SigmaDrivers::read(&pred, &targets).unwrap().unwrap();
+        assert_eq!(d.images, 200);
+        assert!((d.depth_x + 1.0).abs() < 1e-9 && (d.depth_yaw + 1.0).abs() < 1e-9);
+        assert!(d.shear_x.abs() < 0.2 && d.shear_yaw.abs() < 0.2, "{d:?}");
+        std::fs::write(&targets, "sensor_image,x_mm\n000000.png,0\n").unwrap();
+        assert!(SigmaDrivers::read(&pred, &targets).unwrap().is_none());
     }
 }

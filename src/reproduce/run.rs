@@ -357,6 +357,7 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
             &cfg,
             &trained,
             &offline_dir,
+            &data,
             &servo_dir,
             &jobs,
             latency,
