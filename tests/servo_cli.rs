@@ -394,6 +394,10 @@ fn the_shipped_configs_expand() -> Result<(), Box<dyn std::error::Error>> {
         }));
     let quick = tactile_bench::experiment::plan_experiment_file(&root.join("quick.toml"))?;
     assert_eq!(quick.runs.len(), 12);
+    let study = tactile_bench::experiment::plan_experiment_file(&root.join("filter-study.toml"))?;
+    assert_eq!(study.runs.len(), 2 * 4 * 2 * 2 * 2);
+    let net = tactile_bench::experiment::plan_experiment_file(&root.join("filter-net.toml"))?;
+    assert_eq!(net.runs.len(), 2 * 6);
     Ok(())
 }
 
