@@ -182,17 +182,27 @@ fn csv_columns<const N: usize>(path: &Path, names: [&str; N]) -> Result<Vec<[Opt
     let headers = rdr.headers()?.clone();
     let mut idx = [0usize; N];
     for (k, name) in names.iter().enumerate() {
-        idx[k] = headers
-            .iter()
-            .position(|h| h == *name)
-            .with_context(|| format!("{}: no column '{name}'", path.display()))?;
+        idx[k] = column(&headers, path, name)?;
     }
     rdr.records()
         .map(|rec| {
             let rec = rec.with_context(|| format!("reading {}", path.display()))?;
-            Ok(idx.map(|c| rec.get(c).and_then(|v| v.trim().parse::<f64>().ok())))
+            Ok(idx.map(|c| number(&rec, c)))
         })
         .collect()
+}
+
+/// The index of column `name` in the `headers` of the CSV file `path`.
+fn column(headers: &csv::StringRecord, path: &Path, name: &str) -> Result<usize> {
+    headers
+        .iter()
+        .position(|h| h == name)
+        .with_context(|| format!("{}: no column '{name}'", path.display()))
+}
+
+/// Field `i` of a CSV record as a number; `None` when it is missing or not one.
+fn number(rec: &csv::StringRecord, i: usize) -> Option<f64> {
+    rec.get(i).and_then(|v| v.trim().parse::<f64>().ok())
 }
 
 /// The open-loop slide's error statistics, from its `trajectory.csv`.
@@ -364,7 +374,7 @@ impl SigmaDrivers {
         let mut nuisance = std::collections::HashMap::new();
         for rec in rdr.records() {
             let rec = rec.with_context(|| format!("reading {}", targets.display()))?;
-            let num = |i: usize| rec.get(i).and_then(|v| v.trim().parse::<f64>().ok());
+            let num = |i: usize| number(&rec, i);
             if let (Some(name), Some(d), Some(x), Some(y)) =
                 (rec.get(img), num(depth), num(sx), num(sy))
             {
@@ -374,23 +384,19 @@ impl SigmaDrivers {
         let mut rdr = csv::Reader::from_path(predictions)
             .with_context(|| format!("reading {}", predictions.display()))?;
         let h = rdr.headers()?.clone();
-        let need = |n: &str| {
-            h.iter()
-                .position(|c| c == n)
-                .with_context(|| format!("{}: no column '{n}'", predictions.display()))
-        };
         let (img, sx, sy) = (
-            need("sensor_image")?,
-            need("sigma_x_mm")?,
-            need("sigma_yaw_deg")?,
+            column(&h, predictions, "sensor_image")?,
+            column(&h, predictions, "sigma_x_mm")?,
+            column(&h, predictions, "sigma_yaw_deg")?,
         );
         let (mut d, mut sh, mut sig_x, mut sig_y) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for rec in rdr.records() {
             let rec = rec.with_context(|| format!("reading {}", predictions.display()))?;
-            let num = |i: usize| rec.get(i).and_then(|v| v.trim().parse::<f64>().ok());
             let found = rec.get(img).and_then(|n| nuisance.get(n));
-            if let (Some(&(depth, shear)), Some(a), Some(b)) = (found, num(sx), num(sy)) {
+            if let (Some(&(depth, shear)), Some(a), Some(b)) =
+                (found, number(&rec, sx), number(&rec, sy))
+            {
                 d.push(depth);
                 sh.push(shear);
                 sig_x.push(a);
