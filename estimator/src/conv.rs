@@ -57,11 +57,22 @@ impl Geometry {
     /// `dst_offset + ox` map to source entries `src_offset + ox·stride` for ox in lo..hi
     /// (`src_offset` may be "negative" by up to `pad`, so it is returned as `isize`).
     #[inline]
-    fn for_each_run(&self, mut f: impl FnMut(usize, isize, usize, usize)) {
+    fn for_each_run(&self, f: impl FnMut(usize, isize, usize, usize)) {
+        self.for_each_run_in(0..self.c, f)
+    }
+
+    /// [`Self::for_each_run`] for the input channels `chans` only (their rows of the column
+    /// matrix are `chans.start·k²..chans.end·k²`).
+    #[inline]
+    fn for_each_run_in(
+        &self,
+        chans: std::ops::Range<usize>,
+        mut f: impl FnMut(usize, isize, usize, usize),
+    ) {
         let (ho, wo) = self.out_hw();
         let l = ho * wo;
         let ncols = self.b * l;
-        for ci in 0..self.c {
+        for ci in chans {
             for ky in 0..self.k {
                 for kx in 0..self.k {
                     let row = (ci * self.k + ky) * self.k + kx;
@@ -98,10 +109,34 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
 /// The column matrix `[C·k·k, B·H_o·W_o]` of `x` (zero where the kernel overhangs).
 fn im2col(g: &Geometry, x: &[f32]) -> Vec<f32> {
     let mut out = vec![0f32; g.rows() * g.cols()];
+    im2col_into(g, x, 0..g.c, &mut out);
+    out
+}
+
+/// [`im2col`] split by input channel between two tasks on the rayon pool when the column
+/// matrix is large (the paper-width network's are up to 2.4 MB): the same values.
+fn im2col_par(g: &Geometry, x: &[f32]) -> Vec<f32> {
+    let n = g.rows() * g.cols();
+    if n < 1 << 17 || g.c < 2 || rayon::current_num_threads() < 2 {
+        return im2col(g, x);
+    }
+    let mut out = vec![0f32; n];
+    let c1 = g.c / 2;
+    let (o1, o2) = out.split_at_mut(c1 * g.k * g.k * g.cols());
+    rayon::join(
+        || im2col_into(g, x, 0..c1, o1),
+        || im2col_into(g, x, c1..g.c, o2),
+    );
+    out
+}
+
+/// The rows of input channels `chans` into `out` (which starts at the first of them).
+fn im2col_into(g: &Geometry, x: &[f32], chans: std::ops::Range<usize>, out: &mut [f32]) {
     let st = g.stride;
-    g.for_each_run(|d, s, lo, hi| {
+    let base = chans.start * g.k * g.k * g.cols();
+    g.for_each_run_in(chans, |d, s, lo, hi| {
         let s0 = (s + (lo * st) as isize) as usize;
-        let dst = &mut out[d + lo..d + hi];
+        let dst = &mut out[d - base + lo..d - base + hi];
         if st == 1 {
             dst.copy_from_slice(&x[s0..s0 + (hi - lo)]);
         } else {
@@ -110,7 +145,6 @@ fn im2col(g: &Geometry, x: &[f32]) -> Vec<f32> {
             }
         }
     });
-    out
 }
 
 struct Im2Col(Geometry);
@@ -183,17 +217,59 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tenso
     out.reshape((co, b, ho, wo))?.transpose(0, 1)
 }
 
-/// `out [M, N] = a [M, K] · b [K, N]` (row-major), single-threaded, without packing: for
-/// the convolutions here (M ≤ 64, N = the output pixels) the rows of `b` are already
-/// contiguous, and the kernel keeps a 4 × 16 block of `out` in registers while it walks `k`.
+/// `out [M, N] = a [M, K] · b [K, N]` (row-major), without packing: for the convolutions
+/// here (M ≤ 64, N = the output pixels) the rows of `b` are already contiguous. The kernel
+/// keeps a block of `out` in registers (8 rows × 32 columns with AVX-512, 4 × 16 with AVX2)
+/// while it walks `k`; the column strips are the outer loop, so a strip of `b` stays in
+/// cache for every row block. Products of at least [`SPLIT_MACS`] multiply-adds are split
+/// into two halves of rows (or of columns for one row) on the rayon pool.
+///
 /// Every output element is one fused multiply-add chain over `k` in order, so the result
-/// does not depend on the blocking or on the instruction set (AVX2 + FMA where the CPU has
-/// them, through `pulp`).
+/// does not depend on the blocking, the split or the instruction set (AVX-512, AVX2 + FMA,
+/// or scalar, chosen at run time through `pulp`): the tests check this bit for bit.
 pub(crate) fn sgemm(a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n: usize) {
     assert!(a.len() >= m * k && b.len() >= k * n && out.len() >= m * n);
-    pulp::Arch::new().dispatch(Sgemm { a, b, out, m, k, n })
+    sgemm_on(pulp::Arch::new(), a, b, out, m, k, n)
 }
 
+/// Products at least this large (multiply-adds) run as two tasks: below it the hand-off
+/// costs more than it saves (the default network's convolutions are ≤ 0.6 M).
+pub(crate) const SPLIT_MACS: usize = 1 << 21;
+
+fn sgemm_on(arch: pulp::Arch, a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n: usize) {
+    // Rows of `out` are `n` apart except in the one-row column split, where each half is
+    // its own slice.
+    let plain = |a: &[f32], out: &mut [f32], m: usize, j0: usize, n_cols: usize| {
+        arch.dispatch(Sgemm {
+            a,
+            b: &b[j0..],
+            out,
+            m,
+            k,
+            n: n_cols,
+            ldb: n,
+            ldo: if m == 1 { n_cols } else { n },
+        })
+    };
+    if m * k * n < SPLIT_MACS || rayon::current_num_threads() < 2 {
+        plain(a, out, m, 0, n);
+    } else if m >= 16 {
+        // Halves of rows, each a multiple of 8 (the AVX-512 block height).
+        let m1 = (m / 2).div_ceil(8) * 8;
+        let (o1, o2) = out[..m * n].split_at_mut(m1 * n);
+        let (a1, a2) = a[..m * k].split_at(m1 * k);
+        rayon::join(|| plain(a1, o1, m1, 0, n), || plain(a2, o2, m - m1, 0, n));
+    } else if m == 1 {
+        // One row: halves of columns, each a multiple of 32.
+        let j1 = (n / 2).div_ceil(32) * 32;
+        let (o1, o2) = out[..n].split_at_mut(j1);
+        rayon::join(|| plain(a, o1, 1, 0, j1), || plain(a, o2, 1, j1, n - j1));
+    } else {
+        plain(a, out, m, 0, n);
+    }
+}
+
+/// `out[r·ldo + j] = Σₖ a[r·k + kk]·b[kk·ldb + j]` for r < m, j < n.
 struct Sgemm<'a> {
     a: &'a [f32],
     b: &'a [f32],
@@ -201,68 +277,136 @@ struct Sgemm<'a> {
     m: usize,
     k: usize,
     n: usize,
+    ldb: usize,
+    ldo: usize,
+}
+
+/// One vector of `f32`s read from the front of `s` (an unaligned load).
+#[inline(always)]
+pub(crate) fn load<S: pulp::Simd>(s: &[f32]) -> S::f32s {
+    pulp::bytemuck::cast_slice::<f32, S::f32s>(&s[..S::F32_LANES])[0]
+}
+
+#[inline(always)]
+pub(crate) fn store<S: pulp::Simd>(s: &mut [f32], v: S::f32s) {
+    pulp::bytemuck::cast_slice_mut::<f32, S::f32s>(&mut s[..S::F32_LANES])[0] = v;
 }
 
 impl pulp::WithSimd for Sgemm<'_> {
     type Output = ();
     // inline(always) so the kernel is compiled inside pulp's `#[target_feature]` wrapper.
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _simd: S) {
-        let Sgemm { a, b, out, m, k, n } = self;
-        let mut o = 0;
-        while o < m {
-            let rows = (m - o).min(4);
-            let mut j = 0;
-            while j + 16 <= n {
-                if rows == 4 {
-                    gemm_block::<4>(a, b, out, o, j, k, n);
-                } else {
-                    for r in o..o + rows {
-                        gemm_block::<1>(a, b, out, r, j, k, n);
-                    }
-                }
-                j += 16;
-            }
-            for r in o..o + rows {
-                for jj in j..n {
-                    let mut acc = 0f32;
-                    for kk in 0..k {
-                        acc = a[r * k + kk].mul_add(b[kk * n + jj], acc);
-                    }
-                    out[r * n + jj] = acc;
-                }
-            }
-            o += rows;
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        let lanes = S::F32_LANES;
+        if lanes >= 16 {
+            gemm_strips::<S, 8>(simd, self)
+        } else {
+            gemm_strips::<S, 4>(simd, self)
         }
     }
 }
 
-/// Rows `o..o+R`, columns `j..j+16` of `out`.
 #[inline(always)]
-fn gemm_block<const R: usize>(
+fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
+    let Sgemm {
+        a,
+        b,
+        out,
+        m,
+        k,
+        n,
+        ldb,
+        ldo,
+    } = g;
+    let lanes = S::F32_LANES;
+    // With more than one row block, each strip of `b` is first copied into a contiguous
+    // buffer: walking `k` down a strip in place strides by a whole row of `b` (4 KiB for
+    // 1024 columns), so every load would fall in the same L1 set.
+    let pack = m > R && lanes > 1;
+    let mut packed = if pack {
+        vec![0f32; k * 2 * lanes]
+    } else {
+        Vec::new()
+    };
+    let mut j = 0;
+    // Strips two vectors wide, then one vector wide, then scalar columns.
+    for (width, vecs) in [(2 * lanes, 2), (lanes, 1)] {
+        while lanes > 1 && j + width <= n {
+            let (bs, js, lds) = if pack {
+                for (kk, dst) in packed.chunks_exact_mut(width).take(k).enumerate() {
+                    dst.copy_from_slice(&b[kk * ldb + j..kk * ldb + j + width]);
+                }
+                (&packed[..], 0, width)
+            } else {
+                (b, j, ldb)
+            };
+            let mut o = 0;
+            while o + R <= m {
+                if vecs == 2 {
+                    gemm_block::<S, R, 2>(simd, a, bs, out, o, js, j, k, lds, ldo);
+                } else {
+                    gemm_block::<S, R, 1>(simd, a, bs, out, o, js, j, k, lds, ldo);
+                }
+                o += R;
+            }
+            while o < m {
+                if vecs == 2 {
+                    gemm_block::<S, 1, 2>(simd, a, bs, out, o, js, j, k, lds, ldo);
+                } else {
+                    gemm_block::<S, 1, 1>(simd, a, bs, out, o, js, j, k, lds, ldo);
+                }
+                o += 1;
+            }
+            j += width;
+        }
+    }
+    for r in 0..m {
+        for jj in j..n {
+            let mut acc = 0f32;
+            for kk in 0..k {
+                acc = a[r * k + kk].mul_add(b[kk * ldb + jj], acc);
+            }
+            out[r * ldo + jj] = acc;
+        }
+    }
+}
+
+/// Rows `o..o+R`, columns `j..j + V·lanes` of `out` from columns `jb..jb + V·lanes` of `b`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gemm_block<S: pulp::Simd, const R: usize, const V: usize>(
+    simd: S,
     a: &[f32],
     b: &[f32],
     out: &mut [f32],
     o: usize,
+    jb: usize,
     j: usize,
     k: usize,
-    n: usize,
+    ldb: usize,
+    ldo: usize,
 ) {
-    let mut acc = [[0f32; 16]; R];
+    let lanes = S::F32_LANES;
+    let mut acc = [[simd.splat_f32s(0.0); V]; R];
     let a = &a[o * k..(o + R) * k];
     for kk in 0..k {
-        let brow: &[f32; 16] = b[kk * n + j..kk * n + j + 16]
-            .try_into()
-            .expect("16 columns");
+        let brow = &b[kk * ldb + jb..kk * ldb + jb + V * lanes];
+        let mut bv = [simd.splat_f32s(0.0); V];
+        for (v, bv) in bv.iter_mut().enumerate() {
+            *bv = load::<S>(&brow[v * lanes..]);
+        }
         for (r, acc) in acc.iter_mut().enumerate() {
-            let w = a[r * k + kk];
-            for l in 0..16 {
-                acc[l] = w.mul_add(brow[l], acc[l]);
+            let w = simd.splat_f32s(a[r * k + kk]);
+            for v in 0..V {
+                acc[v] = simd.mul_add_f32s(w, bv[v], acc[v]);
             }
         }
     }
     for (r, acc) in acc.iter().enumerate() {
-        out[(o + r) * n + j..(o + r) * n + j + 16].copy_from_slice(acc);
+        let row = &mut out[(o + r) * ldo + j..(o + r) * ldo + j + V * lanes];
+        for (v, acc) in acc.iter().enumerate() {
+            store::<S>(&mut row[v * lanes..], *acc);
+        }
     }
 }
 
@@ -314,7 +458,11 @@ impl CustomOp1 for InferConv {
         let (img_in, img_out) = (c * h * w, self.c_out * ho * wo);
         let mut out = vec![0f32; b * img_out];
         let one = |(xi, oi): (&[f32], &mut [f32])| {
-            let cols = im2col(&g, xi);
+            let cols = if b == 1 {
+                im2col_par(&g, xi)
+            } else {
+                im2col(&g, xi)
+            };
             sgemm(&self.w, &cols, oi, self.c_out, g.rows(), ho * wo);
             if let Some(bias) = &self.bias {
                 for (o, bv) in oi.chunks_exact_mut(ho * wo).zip(bias) {
@@ -416,6 +564,84 @@ mod tests {
         Ok(())
     }
 
+    /// Every instruction set, blocking and split gives the same bits: each element is one
+    /// fused multiply-add chain over k in order.
+    #[test]
+    fn sgemm_gives_the_same_bits_on_every_instruction_set_and_split() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let mut arches = vec![pulp::Arch::Scalar];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if let Some(s) = pulp::x86::V3::try_new() {
+                arches.push(pulp::Arch::V3(s));
+            }
+            if let Some(s) = pulp::x86::V4::try_new() {
+                arches.push(pulp::Arch::V4(s));
+            }
+        }
+        // Shapes below and above the split size, with row and column tails, and one row.
+        for &(m, k, n) in &[
+            (9, 13, 70),
+            (64, 576, 256),
+            (1, 64, 8192 + 7),
+            (20, 300, 400),
+            (1, 4096, 600),
+            (3, 5, 2),
+        ] {
+            let a = randn(&mut rng, m * k, 1.0);
+            let b = randn(&mut rng, k * n, 1.0);
+            let mut want = vec![f32::NAN; m * n];
+            // The reference: one thread (no split), scalar.
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()?
+                .install(|| crate::conv::sgemm_on(pulp::Arch::Scalar, &a, &b, &mut want, m, k, n));
+            for &arch in &arches {
+                for threads in [1, 2] {
+                    let mut got = vec![f32::NAN; m * n];
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()?
+                        .install(|| crate::conv::sgemm_on(arch, &a, &b, &mut got, m, k, n));
+                    let same = got
+                        .iter()
+                        .zip(&want)
+                        .all(|(g, w)| g.to_bits() == w.to_bits());
+                    assert!(same, "{m}×{k}×{n} on {arch:?} with {threads} thread(s)");
+                }
+            }
+        }
+        // The shapes above cover both sides of the split size.
+        const {
+            assert!(9 * 13 * 70 < crate::conv::SPLIT_MACS);
+            assert!(64 * 576 * 256 >= crate::conv::SPLIT_MACS);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn split_im2col_equals_the_serial_one() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(25);
+        for (c, h, k, stride) in [(7, 64, 3, 1), (64, 32, 3, 2), (3, 128, 7, 4)] {
+            let g = super::Geometry {
+                b: 1,
+                c,
+                h,
+                w: h,
+                k,
+                stride,
+                pad: k / 2,
+            };
+            let x = randn(&mut rng, c * h * h, 1.0);
+            let par = rayon::ThreadPoolBuilder::new()
+                .num_threads(2)
+                .build()?
+                .install(|| super::im2col_par(&g, &x));
+            assert!(par == super::im2col(&g, &x), "c {c}, h {h}, k {k}/{stride}");
+        }
+        Ok(())
+    }
+
     #[test]
     fn inference_conv_matches_candle_conv2d() -> R {
         let mut rng = ChaCha8Rng::seed_from_u64(22);
@@ -425,6 +651,8 @@ mod tests {
             (1, 4, 8, 8, 6, 3, 2),
             (3, 2, 16, 12, 4, 1, 2),
             (1, 1, 32, 32, 8, 7, 4),
+            // Large enough for the split im2col, with an odd channel count.
+            (1, 7, 64, 64, 3, 3, 1),
         ] {
             let pad = k / 2;
             let x = Tensor::from_vec(

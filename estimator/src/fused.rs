@@ -6,7 +6,7 @@
 
 use crate::adf::{self, Gaussian};
 use crate::config::{AdfConfig, NetConfig, IMAGE_SIZE};
-use crate::conv::{sgemm, InferConv};
+use crate::conv::{load, sgemm, store, InferConv};
 use crate::error::{EstimatorError, Result};
 use crate::head::{Fc2Host, HeadTerms};
 use crate::net::fill_keep_mask;
@@ -117,7 +117,7 @@ impl FLinear {
     }
     /// ADF: mean `x·W + b` and variance `σ²·(W⊙W)` in one pass over the weights (the layer
     /// is memory-bound: `fc1` is 64 × 8192), the columns split between two tasks at batch 1
-    /// and the images between tasks otherwise.
+    /// and the images (rows) otherwise.
     fn adf(&self, g: &Gaussian) -> Result<Gaussian> {
         let (b, n_in) = g.mean.dims2()?;
         if n_in != self.n_in || g.var.dims2()? != (b, n_in) {
@@ -133,23 +133,27 @@ impl FLinear {
         let n = self.n_out;
         let mut om = vec![0f32; b * n];
         let mut ov = vec![0f32; b * n];
+        let w = &self.wt;
         if b == 1 {
             let h = n / 32 * 16; // a multiple of the kernel's 16 columns
             let (m1, m2) = om.split_at_mut(h);
             let (v1, v2) = ov.split_at_mut(h);
             rayon::join(
-                || adf_linear_row(&xm, &xv, &self.wt, n, 0, m1, v1),
-                || adf_linear_row(&xm, &xv, &self.wt, n, h, m2, v2),
+                || adf_linear_rows(&xm, &xv, w, n_in, n, 0, m1, v1),
+                || adf_linear_rows(&xm, &xv, w, n_in, n, h, m2, v2),
             );
         } else {
-            use rayon::prelude::*;
-            om.par_chunks_mut(n)
-                .zip(ov.par_chunks_mut(n))
-                .enumerate()
-                .for_each(|(r, (m, v))| {
-                    let x = r * n_in..(r + 1) * n_in;
-                    adf_linear_row(&xm[x.clone()], &xv[x], &self.wt, n, 0, m, v)
-                });
+            // Halves of rows (multiples of the kernel's 4): each task reads the weights once
+            // per 4 rows.
+            let b1 = (b / 2).div_ceil(4) * 4;
+            let (m1, m2) = om.split_at_mut(b1.min(b) * n);
+            let (v1, v2) = ov.split_at_mut(b1.min(b) * n);
+            let (xm1, xm2) = xm.split_at(b1.min(b) * n_in);
+            let (xv1, xv2) = xv.split_at(b1.min(b) * n_in);
+            rayon::join(
+                || adf_linear_rows(xm1, xv1, w, n_in, n, 0, m1, v1),
+                || adf_linear_rows(xm2, xv2, w, n_in, n, 0, m2, v2),
+            );
         }
         self.add_bias(&mut om);
         let dev = g.mean.device();
@@ -160,77 +164,136 @@ impl FLinear {
     }
 }
 
-/// Columns `j0..j0 + om.len()` of one ADF linear row: `om[j] = Σₖ xm[k]·W[k, j]`,
-/// `ov[j] = Σₖ xv[k]·W[k, j]²` for `wt` = W row-major `[in, n]`.
-fn adf_linear_row(
+/// ADF linear rows: for every row r of `xm`, `xv` (`n_in` each) and the columns
+/// `j0..j0 + w_out` of the weights (`wt` = W row-major `[n_in, n]`), with `w_out` =
+/// `om.len() / rows`: `om[r, j] = Σₖ xm[r, k]·W[k, j]` and `ov[r, j] = Σₖ xv[r, k]·W[k, j]²`.
+/// Rows go four at a time, so a strip of W is read once per four rows; each element is one
+/// fused multiply-add chain over k in order (the same bits on every instruction set and for
+/// any split).
+#[allow(clippy::too_many_arguments)]
+fn adf_linear_rows(
     xm: &[f32],
     xv: &[f32],
     wt: &[f32],
+    n_in: usize,
     n: usize,
     j0: usize,
     om: &mut [f32],
     ov: &mut [f32],
 ) {
-    pulp::Arch::new().dispatch(AdfLinearRow {
+    let rows = xm.len() / n_in.max(1);
+    if rows == 0 {
+        return;
+    }
+    let w_out = om.len() / rows;
+    pulp::Arch::new().dispatch(AdfLinearRows {
         xm,
         xv,
         wt,
+        n_in,
         n,
         j0,
+        rows,
+        w_out,
         om,
         ov,
     })
 }
 
-struct AdfLinearRow<'a> {
+struct AdfLinearRows<'a> {
     xm: &'a [f32],
     xv: &'a [f32],
     wt: &'a [f32],
+    n_in: usize,
     n: usize,
     j0: usize,
+    rows: usize,
+    w_out: usize,
     om: &'a mut [f32],
     ov: &'a mut [f32],
 }
 
-impl pulp::WithSimd for AdfLinearRow<'_> {
+impl pulp::WithSimd for AdfLinearRows<'_> {
     type Output = ();
     // inline(always) so the loops are compiled inside pulp's `#[target_feature]` wrapper.
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _simd: S) {
-        let AdfLinearRow {
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        let AdfLinearRows {
             xm,
             xv,
             wt,
+            n_in,
             n,
             j0,
+            rows,
+            w_out,
             om,
             ov,
         } = self;
-        let width = om.len().min(ov.len());
+        let lanes = S::F32_LANES;
         let mut j = 0;
-        while j < width {
-            let w16 = (width - j).min(16);
-            let (mut am, mut av) = ([0f32; 16], [0f32; 16]);
-            for (k, (&m, &v)) in xm.iter().zip(xv).enumerate() {
-                let row = &wt[k * n + j0 + j..k * n + j0 + j + w16];
-                if w16 == 16 {
-                    let row: &[f32; 16] = row.try_into().expect("16 columns");
-                    for l in 0..16 {
-                        am[l] = m.mul_add(row[l], am[l]);
-                        av[l] = v.mul_add(row[l] * row[l], av[l]);
-                    }
-                } else {
-                    for l in 0..w16 {
-                        am[l] = m.mul_add(row[l], am[l]);
-                        av[l] = v.mul_add(row[l] * row[l], av[l]);
-                    }
+        while lanes > 1 && j + lanes <= w_out {
+            let w = &wt[j0 + j..];
+            let mut r = 0;
+            while r + 4 <= rows {
+                let (m, v) = adf_linear_block::<S, 4>(simd, xm, xv, w, n_in, n, r);
+                for q in 0..4 {
+                    store::<S>(&mut om[(r + q) * w_out + j..], m[q]);
+                    store::<S>(&mut ov[(r + q) * w_out + j..], v[q]);
                 }
+                r += 4;
             }
-            om[j..j + w16].copy_from_slice(&am[..w16]);
-            ov[j..j + w16].copy_from_slice(&av[..w16]);
-            j += w16;
+            while r < rows {
+                let (m, v) = adf_linear_block::<S, 1>(simd, xm, xv, w, n_in, n, r);
+                store::<S>(&mut om[r * w_out + j..], m[0]);
+                store::<S>(&mut ov[r * w_out + j..], v[0]);
+                r += 1;
+            }
+            j += lanes;
+        }
+        for r in 0..rows {
+            for jj in j..w_out {
+                let (mut am, mut av) = (0f32, 0f32);
+                for k in 0..n_in {
+                    let w = wt[k * n + j0 + jj];
+                    am = xm[r * n_in + k].mul_add(w, am);
+                    av = xv[r * n_in + k].mul_add(w * w, av);
+                }
+                om[r * w_out + jj] = am;
+                ov[r * w_out + jj] = av;
+            }
         }
     }
+}
+
+/// Rows `r..r + R` against one vector of columns at the front of `w` (rows `n` apart):
+/// the mean and variance accumulators.
+#[allow(clippy::type_complexity)]
+#[inline(always)]
+fn adf_linear_block<S: pulp::Simd, const R: usize>(
+    simd: S,
+    xm: &[f32],
+    xv: &[f32],
+    w: &[f32],
+    n_in: usize,
+    n: usize,
+    r: usize,
+) -> ([S::f32s; R], [S::f32s; R]) {
+    let mut am = [simd.splat_f32s(0.0); R];
+    let mut av = [simd.splat_f32s(0.0); R];
+    let xm = &xm[r * n_in..(r + R) * n_in];
+    let xv = &xv[r * n_in..(r + R) * n_in];
+    for k in 0..n_in {
+        let wk = load::<S>(&w[k * n..]);
+        let w2 = simd.mul_f32s(wk, wk);
+        for q in 0..R {
+            let m = simd.splat_f32s(xm[q * n_in + k]);
+            let v = simd.splat_f32s(xv[q * n_in + k]);
+            am[q] = simd.mul_add_f32s(m, wk, am[q]);
+            av[q] = simd.mul_add_f32s(v, w2, av[q]);
+        }
+    }
+    (am, av)
 }
 
 /// Per-image normalised output means and variances.
@@ -359,7 +422,7 @@ impl FusedNet {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = self.stem.fwd(x)?.relu()?;
         if self.config.stem_pool {
-            h = h.max_pool2d(2)?;
+            h = max_pool2x2(&h)?;
         }
         for b in &self.blocks {
             let y = b.c1.fwd(&h)?.relu()?;
@@ -376,24 +439,18 @@ impl FusedNet {
     }
 
     /// ADF through the trunk and `fc1` + ReLU: the Gaussian hidden layer `[B, hidden]` that
-    /// the head's dropout acts on. With `block_dropout` = Some((rng, p)), a fresh keep mask is
-    /// applied after every residual block (the every-block placement).
+    /// the head's dropout acts on. With `block_dropout` = Some((rng, n, p)), `x` is one image
+    /// and the result is `n` samples with a fresh element keep mask after every residual
+    /// block (the every-block placement): the stem and the first block, before the first
+    /// mask, run once, and the `n` copies go on as one batch from there.
     pub(crate) fn adf_hidden(
         &self,
         x: &Tensor,
-        mut block_dropout: Option<(&mut ChaCha8Rng, f64)>,
+        mut block_dropout: Option<(&mut ChaCha8Rng, usize, f64)>,
     ) -> Result<Gaussian> {
         let floor = self.adf_cfg.var_floor;
-        let mean = self.stem.fwd(x)?;
-        let var = match &self.stem_var {
-            Some(v) => v.broadcast_as(mean.shape())?.contiguous()?,
-            None => mean.zeros_like()?,
-        };
-        let mut g = adf::relu(&Gaussian { mean, var }, floor)?;
-        if self.config.stem_pool {
-            g = adf::max_pool2x2(&g)?;
-        }
-        for b in &self.blocks {
+        let mut g = self.adf_stem(x)?;
+        for (i, b) in self.blocks.iter().enumerate() {
             let y = adf::relu(&b.c1.adf(&g)?, floor)?;
             let y = b.c2.adf(&y)?;
             let s = match &b.down {
@@ -401,7 +458,10 @@ impl FusedNet {
                 None => g.clone(),
             };
             g = adf::relu(&adf::add(&y, &s)?, floor)?;
-            if let Some((rng, p)) = block_dropout.as_mut() {
+            if let Some((rng, n, p)) = block_dropout.as_mut() {
+                if i == 0 {
+                    g = repeat(&g, *n)?;
+                }
                 if *p > 0.0 {
                     let mut m = vec![0f32; g.mean.elem_count()];
                     fill_keep_mask(rng, *p, &mut m);
@@ -414,11 +474,60 @@ impl FusedNet {
         adf::relu(&self.fc1.adf(&f)?, floor)
     }
 
+    /// ADF through the stem (conv, ReLU, max-pool if any): the input variance is σ0².
+    fn adf_stem(&self, x: &Tensor) -> Result<Gaussian> {
+        let mean = self.stem.fwd(x)?;
+        let var = match &self.stem_var {
+            Some(v) => v.broadcast_as(mean.shape())?.contiguous()?,
+            None => mean.zeros_like()?,
+        };
+        let mut g = adf::relu(&Gaussian { mean, var }, self.adf_cfg.var_floor)?;
+        if self.config.stem_pool {
+            g = adf::max_pool2x2(&g)?;
+        }
+        Ok(g)
+    }
+
     /// The mask-independent `fc2` terms of one image's hidden Gaussian (`hm`, `hv`, length
     /// `hidden`), for head sampling.
     pub(crate) fn head_terms(&self, hm: &[f32], hv: &[f32]) -> HeadTerms {
         HeadTerms::new(&self.fc2_host, hm, hv, self.adf_cfg.var_floor)
     }
+}
+
+/// 2×2 max-pool with stride 2 of `[B, C, H, W]` (odd trailing rows and columns dropped), as
+/// candle's `max_pool2d(2)` (the same comparisons in the same order) in one pass: candle's
+/// spent 0.4 ms on the paper-width stem output.
+pub(crate) fn max_pool2x2(x: &Tensor) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    let (ho, wo) = (h / 2, w / 2);
+    let xv = x.flatten_all()?.to_vec1::<f32>()?;
+    let mut out = vec![0f32; b * c * ho * wo];
+    for (plane, dst) in xv.chunks_exact(h * w).zip(out.chunks_exact_mut(ho * wo)) {
+        for (oy, row) in dst.chunks_exact_mut(wo).enumerate() {
+            let (r0, r1) = (&plane[2 * oy * w..], &plane[(2 * oy + 1) * w..]);
+            for (ox, o) in row.iter_mut().enumerate() {
+                let mut m = r0[2 * ox];
+                for v in [r0[2 * ox + 1], r1[2 * ox], r1[2 * ox + 1]] {
+                    if m < v {
+                        m = v;
+                    }
+                }
+                *o = m;
+            }
+        }
+    }
+    Ok(Tensor::from_vec(out, (b, c, ho, wo), x.device())?)
+}
+
+/// `n` copies of a one-image Gaussian `[1, C, H, W]` as a batch `[n, C, H, W]`.
+fn repeat(g: &Gaussian, n: usize) -> Result<Gaussian> {
+    let (_, c, h, w) = g.mean.dims4()?;
+    let rep = |t: &Tensor| -> Result<Tensor> { Ok(t.broadcast_as((n, c, h, w))?.contiguous()?) };
+    Ok(Gaussian {
+        mean: rep(&g.mean)?,
+        var: rep(&g.var)?,
+    })
 }
 
 /// Convert images to the network input `[B, 1, 128, 128]` (pixel/255). Each image must be
@@ -483,15 +592,7 @@ impl FusedNet {
         p: f64,
     ) -> Result<Gaussian> {
         let floor = self.adf_cfg.var_floor;
-        let mean = self.stem.fwd(x)?;
-        let var = match &self.stem_var {
-            Some(v) => v.broadcast_as(mean.shape())?.contiguous()?,
-            None => mean.zeros_like()?,
-        };
-        let mut g = adf::relu(&Gaussian { mean, var }, floor)?;
-        if self.config.stem_pool {
-            g = adf::max_pool2x2(&g)?;
-        }
+        let mut g = self.adf_stem(x)?;
         let mut drop = |g: &Gaussian| -> Result<Gaussian> {
             let (b, c, _, _) = g.mean.dims4()?;
             let mut m = vec![0f32; b * c];
@@ -502,13 +603,7 @@ impl FusedNet {
                 var: g.var.broadcast_mul(&mask.sqr()?)?,
             })
         };
-        let (_, c, hh, ww) = g.mean.dims4()?;
-        let rep =
-            |t: &Tensor| -> Result<Tensor> { Ok(t.broadcast_as((n, c, hh, ww))?.contiguous()?) };
-        g = drop(&Gaussian {
-            mean: rep(&g.mean)?,
-            var: rep(&g.var)?,
-        })?;
+        g = drop(&repeat(&g, n)?)?;
         for b in &self.blocks {
             let y = drop(&adf::relu(&b.c1.adf(&g)?, floor)?)?;
             let y = b.c2.adf(&y)?;
@@ -540,7 +635,7 @@ impl FusedNet {
 
     /// `n` MC samples of one image `x` `[1, 1, 128, 128]` with dropout in the trunk
     /// (`EveryBlock`: element masks after every block and in the head, the samples as one
-    /// batch from the input; `Framework`: see [`FusedNet::adf_hidden_framework`]), as
+    /// batch from the first mask on; `Framework`: see [`FusedNet::adf_hidden_framework`]), as
     /// normalised (mean, total variance).
     pub(crate) fn mc_trunk(
         &self,
@@ -554,8 +649,7 @@ impl FusedNet {
         let g = if framework {
             self.adf_hidden_framework(x, n, rng, p)?
         } else {
-            let xs = x.repeat((n, 1, 1, 1))?;
-            self.adf_hidden(&xs, Some((&mut *rng, p)))?
+            self.adf_hidden(x, Some((&mut *rng, n, p)))?
         };
         let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
         let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
@@ -657,6 +751,126 @@ mod tests {
         let fused_n = FusedNet::from_varmap(&cfg, AdfConfig::default(), &varmap)?;
         let (_, vn) = fused_n.adf_forward(&x)?;
         assert!(vn.iter().all(|v| v[0] > 0.0 && v[1] > 0.0));
+        Ok(())
+    }
+
+    #[test]
+    fn max_pool_equals_candles() -> R {
+        use candle_core::{Device, Tensor};
+        for (b, c, h, w) in [(2, 3, 8, 6), (1, 2, 7, 9)] {
+            let v = crate::test_util::randn(
+                &mut rand::SeedableRng::seed_from_u64(3),
+                b * c * h * w,
+                1.0,
+            );
+            let x = Tensor::from_vec(v, (b, c, h, w), &Device::Cpu)?;
+            let ours = super::max_pool2x2(&x)?.flatten_all()?.to_vec1::<f32>()?;
+            let theirs = x.max_pool2d(2)?.flatten_all()?.to_vec1::<f32>()?;
+            assert_eq!(ours, theirs, "{b}×{c}×{h}×{w}");
+        }
+        Ok(())
+    }
+
+    /// Every-block sampling runs the stem and the first block once and the samples as a
+    /// batch from the first mask on: the same bits as running all `n` copies from the input.
+    #[test]
+    fn every_block_shares_the_prefix_bit_for_bit() -> R {
+        use crate::adf::{self, Gaussian};
+        use crate::net::fill_keep_mask;
+        use candle_core::Tensor;
+        use rand::SeedableRng;
+        use rand_chacha::ChaCha8Rng;
+        let cfg = tiny_net();
+        let (varmap, _) = init_network(&cfg, 3)?;
+        perturb_bn(&varmap, 4)?;
+        let fused = FusedNet::from_varmap(&cfg, AdfConfig::default(), &varmap)?;
+        let imgs = random_images(1, 5);
+        let x = images_to_tensor(&[imgs[0].as_slice()])?;
+        let (n, p) = (5, 0.2);
+        let got = fused.adf_hidden(&x, Some((&mut ChaCha8Rng::seed_from_u64(6), n, p)))?;
+        // The reference: all n copies from the input, a mask after every block.
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let floor = fused.adf_cfg.var_floor;
+        let mut g = fused.adf_stem(&x.repeat((n, 1, 1, 1))?)?;
+        for b in &fused.blocks {
+            let y = adf::relu(&b.c1.adf(&g)?, floor)?;
+            let y = b.c2.adf(&y)?;
+            let s = match &b.down {
+                Some(d) => d.adf(&g)?,
+                None => g.clone(),
+            };
+            g = adf::relu(&adf::add(&y, &s)?, floor)?;
+            let mut m = vec![0f32; g.mean.elem_count()];
+            fill_keep_mask(&mut rng, p, &mut m);
+            let mask = Tensor::from_vec(m, g.mean.shape(), g.mean.device())?;
+            g = adf::dropout(&g, &mask)?;
+        }
+        let want = adf::relu(&fused.fc1.adf(&adf::global_avg_pool(&g)?)?, floor)?;
+        let bits = |g: &Gaussian| -> std::result::Result<Vec<u32>, candle_core::Error> {
+            let m = g.mean.flatten_all()?.to_vec1::<f32>()?;
+            let v = g.var.flatten_all()?.to_vec1::<f32>()?;
+            Ok(m.iter().chain(&v).map(|f| f.to_bits()).collect())
+        };
+        assert_eq!(got.mean.dims(), &[n, cfg.hidden]);
+        assert!(bits(&got)? == bits(&want)?, "every-block samples differ");
+        Ok(())
+    }
+
+    /// The ADF linear layer gives the same bits for a batch as row by row (blocks of four
+    /// rows, split between tasks), and matches an f64 reference.
+    #[test]
+    fn adf_linear_batch_equals_rows_bit_for_bit() -> R {
+        use crate::adf::Gaussian;
+        use crate::test_util::randn;
+        use candle_core::{Device, Tensor};
+        use rand::SeedableRng;
+        use rand_chacha::ChaCha8Rng;
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let (n_in, n_out, b) = (24, 16 * 5 + 3, 13);
+        let wt = randn(&mut rng, n_in * n_out, 0.5);
+        let lin = super::FLinear {
+            wt: wt.clone(),
+            b: randn(&mut rng, n_out, 0.1),
+            n_in,
+            n_out,
+        };
+        let xm = randn(&mut rng, b * n_in, 1.0);
+        let xv: Vec<f32> = randn(&mut rng, b * n_in, 0.3)
+            .iter()
+            .map(|v| v * v)
+            .collect();
+        let g = |m: &[f32],
+                 v: &[f32],
+                 rows: usize|
+         -> std::result::Result<Gaussian, candle_core::Error> {
+            Ok(Gaussian {
+                mean: Tensor::from_vec(m.to_vec(), (rows, n_in), &Device::Cpu)?,
+                var: Tensor::from_vec(v.to_vec(), (rows, n_in), &Device::Cpu)?,
+            })
+        };
+        let all = lin.adf(&g(&xm, &xv, b)?)?;
+        let (am, av) = (all.mean.to_vec2::<f32>()?, all.var.to_vec2::<f32>()?);
+        for r in 0..b {
+            let x = r * n_in..(r + 1) * n_in;
+            let one = lin.adf(&g(&xm[x.clone()], &xv[x], 1)?)?;
+            let (om, ov) = (one.mean.to_vec2::<f32>()?, one.var.to_vec2::<f32>()?);
+            for j in 0..n_out {
+                assert_eq!(am[r][j].to_bits(), om[0][j].to_bits(), "mean ({r}, {j})");
+                assert_eq!(
+                    av[r][j].to_bits(),
+                    ov[0][j].to_bits(),
+                    "variance ({r}, {j})"
+                );
+                let (mut wm, mut wv) = (lin.b[j] as f64, 0f64);
+                for k in 0..n_in {
+                    let w = wt[k * n_out + j] as f64;
+                    wm += xm[r * n_in + k] as f64 * w;
+                    wv += xv[r * n_in + k] as f64 * w * w;
+                }
+                assert!((am[r][j] as f64 - wm).abs() < 1e-4 * (1.0 + wm.abs()));
+                assert!((av[r][j] as f64 - wv).abs() < 1e-4 * (1.0 + wv));
+            }
+        }
         Ok(())
     }
 }
