@@ -58,19 +58,21 @@ impl Geometry {
     /// (`src_offset` may be "negative" by up to `pad`, so it is returned as `isize`).
     #[inline]
     fn for_each_run(&self, f: impl FnMut(usize, isize, usize, usize)) {
-        self.for_each_run_in(0..self.c, f)
+        self.for_each_run_in(0..self.c, 0..self.out_hw().0, f)
     }
 
-    /// [`Self::for_each_run`] for the input channels `chans` only (their rows of the column
-    /// matrix are `chans.start·k²..chans.end·k²`).
+    /// [`Self::for_each_run`] for the input channels `chans` (their rows of the column matrix
+    /// are `chans.start·k²..chans.end·k²`) and the output rows `oys` only: the column matrix
+    /// of that window has `B·|oys|·W_o` columns.
     #[inline]
     fn for_each_run_in(
         &self,
         chans: std::ops::Range<usize>,
+        oys: std::ops::Range<usize>,
         mut f: impl FnMut(usize, isize, usize, usize),
     ) {
-        let (ho, wo) = self.out_hw();
-        let l = ho * wo;
+        let (_, wo) = self.out_hw();
+        let l = oys.len() * wo;
         let ncols = self.b * l;
         for ci in chans {
             for ky in 0..self.k {
@@ -82,14 +84,14 @@ impl Geometry {
                     }
                     for b in 0..self.b {
                         let img = (b * self.c + ci) * self.h * self.w;
-                        for oy in 0..ho {
+                        for oy in oys.clone() {
                             let iy = (oy * self.stride + ky) as isize - self.pad as isize;
                             if iy < 0 || iy >= self.h as isize {
                                 continue;
                             }
                             let src = img as isize + iy * self.w as isize + kx as isize
                                 - self.pad as isize;
-                            f(row * ncols + b * l + oy * wo, src, lo, hi);
+                            f(row * ncols + b * l + (oy - oys.start) * wo, src, lo, hi);
                         }
                     }
                 }
@@ -109,32 +111,53 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
 /// The column matrix `[C·k·k, B·H_o·W_o]` of `x` (zero where the kernel overhangs).
 fn im2col(g: &Geometry, x: &[f32]) -> Vec<f32> {
     let mut out = vec![0f32; g.rows() * g.cols()];
-    im2col_into(g, x, 0..g.c, &mut out);
+    im2col_into(g, x, 0..g.c, 0..g.out_hw().0, &mut out);
     out
 }
 
-/// [`im2col`] split by input channel between two tasks on the rayon pool when the column
-/// matrix is large (the paper-width network's are up to 2.4 MB): the same values.
-fn im2col_par(g: &Geometry, x: &[f32]) -> Vec<f32> {
-    let n = g.rows() * g.cols();
-    if n < 1 << 17 || g.c < 2 || rayon::current_num_threads() < 2 {
-        return im2col(g, x);
+/// [`im2col`] into a zeroed `out`, split by input channel between two tasks on the rayon
+/// pool when the column matrix is large (the paper-width network's reach 2.4 MB): the same
+/// values.
+fn im2col_par_into(g: &Geometry, x: &[f32], out: &mut [f32]) {
+    let ho = g.out_hw().0;
+    if g.rows() * g.cols() < 1 << 17 || g.c < 2 || rayon::current_num_threads() < 2 {
+        return im2col_into(g, x, 0..g.c, 0..ho, out);
     }
-    let mut out = vec![0f32; n];
     let c1 = g.c / 2;
     let (o1, o2) = out.split_at_mut(c1 * g.k * g.k * g.cols());
     rayon::join(
-        || im2col_into(g, x, 0..c1, o1),
-        || im2col_into(g, x, c1..g.c, o2),
+        || im2col_into(g, x, 0..c1, 0..ho, o1),
+        || im2col_into(g, x, c1..g.c, 0..ho, o2),
     );
+}
+
+/// Run `f` on a zeroed buffer of `n` floats, reused from call to call on this thread: a
+/// fresh allocation of a column matrix (up to 1.2 MB) comes from `mmap`, and its pages
+/// fault in on every call.
+fn with_scratch<T>(n: usize, f: impl FnOnce(&mut [f32]) -> T) -> T {
+    thread_local! {
+        static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    let mut buf = SCRATCH.with(|s| std::mem::take(&mut *s.borrow_mut()));
+    buf.clear();
+    buf.resize(n, 0.0);
+    let out = f(&mut buf);
+    SCRATCH.with(|s| *s.borrow_mut() = buf);
     out
 }
 
-/// The rows of input channels `chans` into `out` (which starts at the first of them).
-fn im2col_into(g: &Geometry, x: &[f32], chans: std::ops::Range<usize>, out: &mut [f32]) {
+/// The rows of input channels `chans` of the column matrix of output rows `oys` into `out`
+/// (which starts at the first of those rows).
+fn im2col_into(
+    g: &Geometry,
+    x: &[f32],
+    chans: std::ops::Range<usize>,
+    oys: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
     let st = g.stride;
-    let base = chans.start * g.k * g.k * g.cols();
-    g.for_each_run_in(chans, |d, s, lo, hi| {
+    let base = chans.start * g.k * g.k * g.b * oys.len() * g.out_hw().1;
+    g.for_each_run_in(chans, oys, |d, s, lo, hi| {
         let s0 = (s + (lo * st) as isize) as usize;
         let dst = &mut out[d - base + lo..d - base + hi];
         if st == 1 {
@@ -229,14 +252,25 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tenso
 /// or scalar, chosen at run time through `pulp`): the tests check this bit for bit.
 pub(crate) fn sgemm(a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n: usize) {
     assert!(a.len() >= m * k && b.len() >= k * n && out.len() >= m * n);
-    sgemm_on(pulp::Arch::new(), a, b, out, m, k, n)
+    sgemm_on(pulp::Arch::new(), a, b, out, m, k, n, true)
 }
 
 /// Products at least this large (multiply-adds) run as two tasks: below it the hand-off
 /// costs more than it saves (the default network's convolutions are ≤ 0.6 M).
 pub(crate) const SPLIT_MACS: usize = 1 << 21;
 
-fn sgemm_on(arch: pulp::Arch, a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n: usize) {
+/// [`sgemm`] on `arch`; `split`: whether a large product may run as two tasks.
+#[allow(clippy::too_many_arguments)]
+fn sgemm_on(
+    arch: pulp::Arch,
+    a: &[f32],
+    b: &[f32],
+    out: &mut [f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    split: bool,
+) {
     // Rows of `out` are `n` apart except in the one-row column split, where each half is
     // its own slice.
     let plain = |a: &[f32], out: &mut [f32], m: usize, j0: usize, n_cols: usize| {
@@ -251,7 +285,7 @@ fn sgemm_on(arch: pulp::Arch, a: &[f32], b: &[f32], out: &mut [f32], m: usize, k
             ldo: if m == 1 { n_cols } else { n },
         })
     };
-    if m * k * n < SPLIT_MACS || rayon::current_num_threads() < 2 {
+    if !split || m * k * n < SPLIT_MACS || rayon::current_num_threads() < 2 {
         plain(a, out, m, 0, n);
     } else if m >= 16 {
         // Halves of rows, each a multiple of 8 (the AVX-512 block height).
@@ -428,20 +462,39 @@ pub struct InferConv {
 impl InferConv {
     /// `x [B, C_in, H, W]` → `[B, C_out, H_o, W_o]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.contiguous()?.apply_op1_no_bwd(self)
+        x.contiguous()?.apply_op1_no_bwd(&ConvOp {
+            conv: self,
+            relu: false,
+        })
+    }
+
+    /// `relu(forward(x))` in one pass over the output.
+    pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
+        x.contiguous()?.apply_op1_no_bwd(&ConvOp {
+            conv: self,
+            relu: true,
+        })
     }
 }
 
-impl CustomOp1 for InferConv {
+/// An [`InferConv`] as a candle op, with ReLU applied to the output or not.
+struct ConvOp<'a> {
+    conv: &'a InferConv,
+    relu: bool,
+}
+
+impl CustomOp1 for ConvOp<'_> {
     fn name(&self) -> &'static str {
         "tactile-infer-conv"
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let relu = self.relu;
+        let this = self.conv;
         let (b, c, h, w) = l.shape().dims4()?;
-        if c != self.c_in {
+        if c != this.c_in {
             candle_core::bail!(
                 "conv: input has {c} channels, the kernel expects {}",
-                self.c_in
+                this.c_in
             );
         }
         let x = slice(s, l)?;
@@ -450,27 +503,60 @@ impl CustomOp1 for InferConv {
             c,
             h,
             w,
-            k: self.k,
-            stride: self.stride,
-            pad: self.pad,
+            k: this.k,
+            stride: this.stride,
+            pad: this.pad,
         };
         let (ho, wo) = g.out_hw();
-        let (img_in, img_out) = (c * h * w, self.c_out * ho * wo);
+        let (img_in, img_out) = (c * h * w, this.c_out * ho * wo);
         let mut out = vec![0f32; b * img_out];
-        let one = |(xi, oi): (&[f32], &mut [f32])| {
-            let cols = if b == 1 {
-                im2col_par(&g, xi)
-            } else {
-                im2col(&g, xi)
-            };
-            sgemm(&self.w, &cols, oi, self.c_out, g.rows(), ho * wo);
-            if let Some(bias) = &self.bias {
-                for (o, bv) in oi.chunks_exact_mut(ho * wo).zip(bias) {
+        // The bias, then the ReLU (if any): as adding the bias and a separate `relu()`.
+        let add_bias = |o: &mut [f32], width: usize| {
+            if let Some(bias) = &this.bias {
+                for (o, bv) in o.chunks_exact_mut(width).zip(bias) {
                     o.iter_mut().for_each(|v| *v += bv);
                 }
             }
+            if relu {
+                o.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
         };
-        if b == 1 {
+        let one = |(xi, oi): (&[f32], &mut [f32])| {
+            with_scratch(g.rows() * g.cols(), |cols| {
+                if b == 1 {
+                    im2col_par_into(&g, xi, cols)
+                } else {
+                    im2col_into(&g, xi, 0..c, 0..ho, cols)
+                }
+                sgemm(&this.w, cols, oi, this.c_out, g.rows(), ho * wo);
+            });
+            add_bias(oi, ho * wo);
+        };
+        let macs = this.c_out * g.rows() * ho * wo;
+        let split = macs >= SPLIT_MACS && rayon::current_num_threads() >= 2;
+        if b == 1 && split && ho * wo >= this.c_out && ho >= 2 {
+            // More pixels than output channels: each of two tasks takes half the output rows,
+            // builds its own column matrix and multiplies all the weights by it (each reads
+            // half the columns; a split of the weight rows would read all of them twice).
+            let half = |oys: std::ops::Range<usize>| {
+                let n = oys.len() * wo;
+                let mut o = vec![0f32; this.c_out * n];
+                with_scratch(g.rows() * n, |cols| {
+                    im2col_into(&g, x, 0..c, oys, cols);
+                    let arch = pulp::Arch::new();
+                    sgemm_on(arch, &this.w, cols, &mut o, this.c_out, g.rows(), n, false);
+                });
+                add_bias(&mut o, n);
+                o
+            };
+            let h1 = ho / 2;
+            let (top, bottom) = rayon::join(|| half(0..h1), || half(h1..ho));
+            let (n1, n2) = (h1 * wo, (ho - h1) * wo);
+            for (co, dst) in out.chunks_exact_mut(ho * wo).enumerate() {
+                dst[..n1].copy_from_slice(&top[co * n1..(co + 1) * n1]);
+                dst[n1..].copy_from_slice(&bottom[co * n2..(co + 1) * n2]);
+            }
+        } else if b == 1 {
             one((x, &mut out));
         } else {
             use rayon::prelude::*;
@@ -478,7 +564,7 @@ impl CustomOp1 for InferConv {
                 .zip(out.par_chunks_mut(img_out))
                 .for_each(one);
         }
-        Ok((CpuStorage::F32(out), Shape::from((b, self.c_out, ho, wo))))
+        Ok((CpuStorage::F32(out), Shape::from((b, this.c_out, ho, wo))))
     }
 }
 
@@ -595,14 +681,16 @@ mod tests {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(1)
                 .build()?
-                .install(|| crate::conv::sgemm_on(pulp::Arch::Scalar, &a, &b, &mut want, m, k, n));
+                .install(|| {
+                    crate::conv::sgemm_on(pulp::Arch::Scalar, &a, &b, &mut want, m, k, n, false)
+                });
             for &arch in &arches {
                 for threads in [1, 2] {
                     let mut got = vec![f32::NAN; m * n];
                     rayon::ThreadPoolBuilder::new()
                         .num_threads(threads)
                         .build()?
-                        .install(|| crate::conv::sgemm_on(arch, &a, &b, &mut got, m, k, n));
+                        .install(|| crate::conv::sgemm_on(arch, &a, &b, &mut got, m, k, n, true));
                     let same = got
                         .iter()
                         .zip(&want)
@@ -633,10 +721,11 @@ mod tests {
                 pad: k / 2,
             };
             let x = randn(&mut rng, c * h * h, 1.0);
-            let par = rayon::ThreadPoolBuilder::new()
+            let mut par = vec![0f32; g.rows() * g.cols()];
+            rayon::ThreadPoolBuilder::new()
                 .num_threads(2)
                 .build()?
-                .install(|| super::im2col_par(&g, &x));
+                .install(|| super::im2col_par_into(&g, &x, &mut par));
             assert!(par == super::im2col(&g, &x), "c {c}, h {h}, k {k}/{stride}");
         }
         Ok(())
@@ -653,6 +742,9 @@ mod tests {
             (1, 1, 32, 32, 8, 7, 4),
             // Large enough for the split im2col, with an odd channel count.
             (1, 7, 64, 64, 3, 3, 1),
+            // Large enough to split by output rows (an odd number of them), and by weights.
+            (1, 12, 45, 45, 24, 3, 1),
+            (1, 64, 8, 8, 128, 3, 1),
         ] {
             let pad = k / 2;
             let x = Tensor::from_vec(
@@ -672,6 +764,24 @@ mod tests {
                 pad,
             };
             let got = conv.forward(&x)?;
+            // Every split gives the same bits as one thread.
+            let serial = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()?
+                .install(|| conv.forward(&x))?;
+            let bits = |t: &Tensor| -> candle_core::Result<Vec<u32>> {
+                Ok(t.flatten_all()?
+                    .to_vec1::<f32>()?
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect())
+            };
+            assert!(bits(&got)? == bits(&serial)?, "split conv {b}×{c}×{h}×{w}");
+            let fused = conv.forward_relu(&x)?;
+            assert!(
+                bits(&fused)? == bits(&got.relu()?)?,
+                "conv + relu {b}×{c}×{h}×{w}"
+            );
             let wt = Tensor::from_vec(wv, (co, c, k, k), &Device::Cpu)?;
             let bt = Tensor::from_vec(bias, co, &Device::Cpu)?.reshape((1, co, 1, 1))?;
             let want = x.conv2d(&wt, pad, stride, 1, 1)?.broadcast_add(&bt)?;

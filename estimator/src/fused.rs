@@ -55,6 +55,9 @@ impl FConv {
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
         Ok(self.mean.forward(x)?)
     }
+    fn fwd_relu(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(self.mean.forward_relu(x)?)
+    }
     /// The mean and variance convolutions are independent: they run concurrently on the
     /// rayon pool.
     fn adf(&self, g: &Gaussian) -> Result<Gaussian> {
@@ -420,12 +423,12 @@ impl FusedNet {
 
     /// Deterministic forward `[B,1,128,128] → [B,2]` (dropout off).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut h = self.stem.fwd(x)?.relu()?;
+        let mut h = self.stem.fwd_relu(x)?;
         if self.config.stem_pool {
             h = max_pool2x2(&h)?;
         }
         for b in &self.blocks {
-            let y = b.c1.fwd(&h)?.relu()?;
+            let y = b.c1.fwd_relu(&h)?;
             let y = b.c2.fwd(&y)?;
             let s = match &b.down {
                 Some(d) => d.fwd(&h)?,
