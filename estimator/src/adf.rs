@@ -16,6 +16,21 @@
 use crate::error::Result;
 use candle_core::Tensor;
 
+/// `v`, or 0 where it is subnormal (|v| < 1.18e-38). For the inference kernels' variance
+/// weights and head products: x86 CPUs take a microcode assist on every vector
+/// multiply-add with a subnormal operand, and a trained network has them (the committed
+/// model: 10 521 squares of `fc1` weights, 6 134 `fc2_logvar` weights). Measured: the ADF
+/// `fc1` pass 0.36 → 0.16 ms at batch 1 and 3.9 → 0.55 ms at batch 13. Next to the sums they
+/// enter (variances ≥ the 1e-6 floor, log-variances of order 1) they are far below an ulp.
+#[inline(always)]
+pub fn flush_subnormal(v: f32) -> f32 {
+    if v.is_subnormal() {
+        0.0
+    } else {
+        v
+    }
+}
+
 /// A tensor of independent Gaussians.
 #[derive(Debug, Clone)]
 pub struct Gaussian {
@@ -459,6 +474,23 @@ mod tests {
     use candle_core::{Device, Tensor};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn subnormals_flush_to_zero_and_nothing_else_changes() {
+        assert_eq!(adf::flush_subnormal(1e-40).to_bits(), 0);
+        assert_eq!(adf::flush_subnormal(-1e-41).to_bits(), 0);
+        for v in [
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+            0.0,
+            1.5,
+            -3e-30,
+            f32::MAX,
+        ] {
+            assert_eq!(adf::flush_subnormal(v).to_bits(), v.to_bits());
+        }
+        assert!(adf::flush_subnormal(f32::NAN).is_nan());
+    }
 
     #[test]
     fn adf_linear_matches_monte_carlo() -> R {

@@ -4,7 +4,7 @@
 //! The ADF stem variance does not depend on the image (the input variance σ0² is constant), so
 //! it is computed once at construction: `(W⊙W) ∗ σ0²` is a fixed `[1, C, H, W]` map.
 
-use crate::adf::{self, Gaussian};
+use crate::adf::{self, flush_subnormal, Gaussian};
 use crate::config::{AdfConfig, NetConfig, IMAGE_SIZE};
 use crate::conv::{load, sgemm, store, InferConv};
 use crate::error::{EstimatorError, Result};
@@ -46,7 +46,7 @@ impl FConv {
             pad: k / 2,
         };
         let var = InferConv {
-            w: w.iter().map(|v| v * v).collect(),
+            w: w.iter().map(|v| flush_subnormal(v * v)).collect(),
             bias: None,
             ..mean.clone()
         };
@@ -80,6 +80,11 @@ struct FBlock {
 #[derive(Debug, Clone)]
 struct FLinear {
     wt: Vec<f32>,
+    /// The weights and their squares in strips of [`STRIP`] output columns, each strip
+    /// `[in, STRIP]` contiguous (the last one zero-padded), for the ADF pass: walking `in`
+    /// down a column of `wt` strides by a whole row (32 KiB for `fc1`).
+    packed: Vec<f32>,
+    packed2: Vec<f32>,
     b: Vec<f32>,
     n_in: usize,
     n_out: usize,
@@ -90,12 +95,29 @@ impl FLinear {
         let w = t.get(&format!("{name}.weight"))?;
         let (n_out, n_in) = w.dims2()?;
         let wt = w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-        Ok(FLinear {
+        let b = t.get(&format!("{name}.bias"))?.to_vec1::<f32>()?;
+        Ok(FLinear::from_host(wt, b, n_in, n_out))
+    }
+
+    /// From the transposed weights `wt` (`[n_in, n_out]` row-major) and the bias.
+    fn from_host(wt: Vec<f32>, b: Vec<f32>, n_in: usize, n_out: usize) -> Self {
+        let strips = n_out.div_ceil(STRIP);
+        let mut packed = vec![0f32; strips * n_in * STRIP];
+        for (st, dst) in packed.chunks_exact_mut(n_in * STRIP).enumerate() {
+            let j0 = st * STRIP;
+            let w = (n_out - j0).min(STRIP);
+            for (k, row) in dst.chunks_exact_mut(STRIP).enumerate() {
+                row[..w].copy_from_slice(&wt[k * n_out + j0..k * n_out + j0 + w]);
+            }
+        }
+        FLinear {
+            packed2: packed.iter().map(|w| flush_subnormal(w * w)).collect(),
+            packed,
             wt,
-            b: t.get(&format!("{name}.bias"))?.to_vec1::<f32>()?,
+            b,
             n_in,
             n_out,
-        })
+        }
     }
     /// Add the bias to every row of `out` (`[B, out]`).
     fn add_bias(&self, out: &mut [f32]) {
@@ -136,26 +158,29 @@ impl FLinear {
         let n = self.n_out;
         let mut om = vec![0f32; b * n];
         let mut ov = vec![0f32; b * n];
-        let w = &self.wt;
+        let (wp, wp2) = (&self.packed[..], &self.packed2[..]);
         if b == 1 {
-            let h = n / 32 * 16; // a multiple of the kernel's 16 columns
-            let (m1, m2) = om.split_at_mut(h);
-            let (v1, v2) = ov.split_at_mut(h);
+            // Halves of the strips.
+            let s1 = n.div_ceil(STRIP) / 2;
+            let (m1, m2) = om.split_at_mut((s1 * STRIP).min(n));
+            let (v1, v2) = ov.split_at_mut((s1 * STRIP).min(n));
+            let (p1, p2) = wp.split_at(s1 * n_in * STRIP);
+            let (q1, q2) = wp2.split_at(s1 * n_in * STRIP);
             rayon::join(
-                || adf_linear_rows(&xm, &xv, w, n_in, n, 0, m1, v1),
-                || adf_linear_rows(&xm, &xv, w, n_in, n, h, m2, v2),
+                || adf_linear_rows(&xm, &xv, p1, q1, n_in, m1, v1),
+                || adf_linear_rows(&xm, &xv, p2, q2, n_in, m2, v2),
             );
         } else {
             // Halves of rows (multiples of the kernel's 4): each task reads the weights once
             // per 4 rows.
-            let b1 = (b / 2).div_ceil(4) * 4;
-            let (m1, m2) = om.split_at_mut(b1.min(b) * n);
-            let (v1, v2) = ov.split_at_mut(b1.min(b) * n);
-            let (xm1, xm2) = xm.split_at(b1.min(b) * n_in);
-            let (xv1, xv2) = xv.split_at(b1.min(b) * n_in);
+            let b1 = ((b / 2).div_ceil(4) * 4).min(b);
+            let (m1, m2) = om.split_at_mut(b1 * n);
+            let (v1, v2) = ov.split_at_mut(b1 * n);
+            let (xm1, xm2) = xm.split_at(b1 * n_in);
+            let (xv1, xv2) = xv.split_at(b1 * n_in);
             rayon::join(
-                || adf_linear_rows(xm1, xv1, w, n_in, n, 0, m1, v1),
-                || adf_linear_rows(xm2, xv2, w, n_in, n, 0, m2, v2),
+                || adf_linear_rows(xm1, xv1, wp, wp2, n_in, m1, v1),
+                || adf_linear_rows(xm2, xv2, wp, wp2, n_in, m2, v2),
             );
         }
         self.add_bias(&mut om);
@@ -167,35 +192,49 @@ impl FLinear {
     }
 }
 
-/// ADF linear rows: for every row r of `xm`, `xv` (`n_in` each) and the columns
-/// `j0..j0 + w_out` of the weights (`wt` = W row-major `[n_in, n]`), with `w_out` =
-/// `om.len() / rows`: `om[r, j] = Σₖ xm[r, k]·W[k, j]` and `ov[r, j] = Σₖ xv[r, k]·W[k, j]²`.
-/// Rows go four at a time, so a strip of W is read once per four rows; each element is one
-/// fused multiply-add chain over k in order (the same bits on every instruction set and for
-/// any split).
-#[allow(clippy::too_many_arguments)]
+/// Output columns per strip of [`FLinear::packed`].
+const STRIP: usize = 32;
+
+/// ADF linear rows against packed strips: for every row r of `xm`, `xv` (`n_in` each) and
+/// output column j of `om`/`ov` (`w_out` = `om.len() / rows` columns, the strips of `wp`,
+/// `wp2` in order): `om[r, j] = Σₖ xm[r, k]·W[k, j]`, `ov[r, j] = Σₖ xv[r, k]·W[k, j]²`.
+/// Rows go four at a time, so a strip is read once per four rows; each element is one fused
+/// multiply-add chain over k in order (the same bits on every instruction set, for any split
+/// and batch size).
 fn adf_linear_rows(
     xm: &[f32],
     xv: &[f32],
-    wt: &[f32],
+    wp: &[f32],
+    wp2: &[f32],
     n_in: usize,
-    n: usize,
-    j0: usize,
+    om: &mut [f32],
+    ov: &mut [f32],
+) {
+    adf_linear_rows_on(pulp::Arch::new(), xm, xv, wp, wp2, n_in, om, ov)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn adf_linear_rows_on(
+    arch: pulp::Arch,
+    xm: &[f32],
+    xv: &[f32],
+    wp: &[f32],
+    wp2: &[f32],
+    n_in: usize,
     om: &mut [f32],
     ov: &mut [f32],
 ) {
     let rows = xm.len() / n_in.max(1);
-    if rows == 0 {
+    if rows == 0 || om.is_empty() {
         return;
     }
     let w_out = om.len() / rows;
-    pulp::Arch::new().dispatch(AdfLinearRows {
+    arch.dispatch(AdfLinearRows {
         xm,
         xv,
-        wt,
+        wp,
+        wp2,
         n_in,
-        n,
-        j0,
         rows,
         w_out,
         om,
@@ -206,10 +245,9 @@ fn adf_linear_rows(
 struct AdfLinearRows<'a> {
     xm: &'a [f32],
     xv: &'a [f32],
-    wt: &'a [f32],
+    wp: &'a [f32],
+    wp2: &'a [f32],
     n_in: usize,
-    n: usize,
-    j0: usize,
     rows: usize,
     w_out: usize,
     om: &'a mut [f32],
@@ -221,79 +259,101 @@ impl pulp::WithSimd for AdfLinearRows<'_> {
     // inline(always) so the loops are compiled inside pulp's `#[target_feature]` wrapper.
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, simd: S) {
-        let AdfLinearRows {
-            xm,
-            xv,
-            wt,
-            n_in,
-            n,
-            j0,
-            rows,
-            w_out,
-            om,
-            ov,
-        } = self;
-        let lanes = S::F32_LANES;
-        let mut j = 0;
-        while lanes > 1 && j + lanes <= w_out {
-            let w = &wt[j0 + j..];
-            let mut r = 0;
-            while r + 4 <= rows {
-                let (m, v) = adf_linear_block::<S, 4>(simd, xm, xv, w, n_in, n, r);
-                for q in 0..4 {
-                    store::<S>(&mut om[(r + q) * w_out + j..], m[q]);
-                    store::<S>(&mut ov[(r + q) * w_out + j..], v[q]);
-                }
-                r += 4;
-            }
-            while r < rows {
-                let (m, v) = adf_linear_block::<S, 1>(simd, xm, xv, w, n_in, n, r);
-                store::<S>(&mut om[r * w_out + j..], m[0]);
-                store::<S>(&mut ov[r * w_out + j..], v[0]);
-                r += 1;
-            }
-            j += lanes;
-        }
-        for r in 0..rows {
-            for jj in j..w_out {
-                let (mut am, mut av) = (0f32, 0f32);
-                for k in 0..n_in {
-                    let w = wt[k * n + j0 + jj];
-                    am = xm[r * n_in + k].mul_add(w, am);
-                    av = xv[r * n_in + k].mul_add(w * w, av);
-                }
-                om[r * w_out + jj] = am;
-                ov[r * w_out + jj] = av;
-            }
+        match S::F32_LANES {
+            16 => adf_linear_strips::<S, 4, 2>(simd, self),
+            8 => adf_linear_strips::<S, 2, 4>(simd, self),
+            _ => adf_linear_strips::<pulp::Scalar, 1, STRIP>(pulp::Scalar, self),
         }
     }
 }
 
-/// Rows `r..r + R` against one vector of columns at the front of `w` (rows `n` apart):
-/// the mean and variance accumulators.
+/// Every strip, rows `R` at a time (then one at a time), `V` vectors across a strip.
+#[inline(always)]
+fn adf_linear_strips<S: pulp::Simd, const R: usize, const V: usize>(simd: S, g: AdfLinearRows<'_>) {
+    let AdfLinearRows {
+        xm,
+        xv,
+        wp,
+        wp2,
+        n_in,
+        rows,
+        w_out,
+        om,
+        ov,
+    } = g;
+    debug_assert_eq!(V * S::F32_LANES, STRIP);
+    let strip_len = n_in * STRIP;
+    for (st, (w, w2)) in wp
+        .chunks_exact(strip_len)
+        .zip(wp2.chunks_exact(strip_len))
+        .enumerate()
+    {
+        let j = st * STRIP;
+        if j >= w_out {
+            break;
+        }
+        let width = (w_out - j).min(STRIP);
+        let mut put = |r: usize, m: &[S::f32s; V], v: &[S::f32s; V]| {
+            let (mut bm, mut bv) = ([0f32; STRIP], [0f32; STRIP]);
+            for q in 0..V {
+                store::<S>(&mut bm[q * S::F32_LANES..], m[q]);
+                store::<S>(&mut bv[q * S::F32_LANES..], v[q]);
+            }
+            om[r * w_out + j..r * w_out + j + width].copy_from_slice(&bm[..width]);
+            ov[r * w_out + j..r * w_out + j + width].copy_from_slice(&bv[..width]);
+        };
+        let mut r = 0;
+        while r + R <= rows {
+            let (m, v) = adf_linear_block::<S, R, V>(simd, xm, xv, w, w2, n_in, r);
+            for q in 0..R {
+                put(r + q, &m[q], &v[q]);
+            }
+            r += R;
+        }
+        while r < rows {
+            let (m, v) = adf_linear_block::<S, 1, V>(simd, xm, xv, w, w2, n_in, r);
+            put(r, &m[0], &v[0]);
+            r += 1;
+        }
+    }
+}
+
+/// Rows `r..r + R` against one packed strip (`w`, `w2`: `[n_in, STRIP]`): the mean and
+/// variance accumulators.
 #[allow(clippy::type_complexity)]
 #[inline(always)]
-fn adf_linear_block<S: pulp::Simd, const R: usize>(
+fn adf_linear_block<S: pulp::Simd, const R: usize, const V: usize>(
     simd: S,
     xm: &[f32],
     xv: &[f32],
     w: &[f32],
+    w2: &[f32],
     n_in: usize,
-    n: usize,
     r: usize,
-) -> ([S::f32s; R], [S::f32s; R]) {
-    let mut am = [simd.splat_f32s(0.0); R];
-    let mut av = [simd.splat_f32s(0.0); R];
+) -> ([[S::f32s; V]; R], [[S::f32s; V]; R]) {
+    let lanes = S::F32_LANES;
+    let mut am = [[simd.splat_f32s(0.0); V]; R];
+    let mut av = [[simd.splat_f32s(0.0); V]; R];
     let xm = &xm[r * n_in..(r + R) * n_in];
     let xv = &xv[r * n_in..(r + R) * n_in];
     for k in 0..n_in {
-        let wk = load::<S>(&w[k * n..]);
-        let w2 = simd.mul_f32s(wk, wk);
-        for q in 0..R {
-            let m = simd.splat_f32s(xm[q * n_in + k]);
-            let v = simd.splat_f32s(xv[q * n_in + k]);
-            am[q] = simd.mul_add_f32s(m, wk, am[q]);
-            av[q] = simd.mul_add_f32s(v, w2, av[q]);
+        let (row, row2) = (
+            &w[k * STRIP..(k + 1) * STRIP],
+            &w2[k * STRIP..(k + 1) * STRIP],
+        );
+        let mut wk = [simd.splat_f32s(0.0); V];
+        let mut wk2 = [simd.splat_f32s(0.0); V];
+        for q in 0..V {
+            wk[q] = load::<S>(&row[q * lanes..]);
+            wk2[q] = load::<S>(&row2[q * lanes..]);
+        }
+        for i in 0..R {
+            let m = simd.splat_f32s(xm[i * n_in + k]);
+            let v = simd.splat_f32s(xv[i * n_in + k]);
+            for q in 0..V {
+                am[i][q] = simd.mul_add_f32s(m, wk[q], am[i][q]);
+                av[i][q] = simd.mul_add_f32s(v, wk2[q], av[i][q]);
+            }
         }
     }
     (am, av)
@@ -830,13 +890,12 @@ mod tests {
         use rand_chacha::ChaCha8Rng;
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let (n_in, n_out, b) = (24, 16 * 5 + 3, 13);
-        let wt = randn(&mut rng, n_in * n_out, 0.5);
-        let lin = super::FLinear {
-            wt: wt.clone(),
-            b: randn(&mut rng, n_out, 0.1),
-            n_in,
-            n_out,
-        };
+        let mut wt = randn(&mut rng, n_in * n_out, 0.5);
+        // Weights whose squares are subnormal (flushed in the variance weights).
+        for w in wt.iter_mut().step_by(37) {
+            *w *= 1e-20;
+        }
+        let lin = super::FLinear::from_host(wt.clone(), randn(&mut rng, n_out, 0.1), n_in, n_out);
         let xm = randn(&mut rng, b * n_in, 1.0);
         let xv: Vec<f32> = randn(&mut rng, b * n_in, 0.3)
             .iter()
@@ -852,6 +911,30 @@ mod tests {
             })
         };
         let all = lin.adf(&g(&xm, &xv, b)?)?;
+        // Every instruction set gives the same bits.
+        let mut arches = vec![pulp::Arch::Scalar];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if let Some(s) = pulp::x86::V3::try_new() {
+                arches.push(pulp::Arch::V3(s));
+            }
+            if let Some(s) = pulp::x86::V4::try_new() {
+                arches.push(pulp::Arch::V4(s));
+            }
+        }
+        let on = |arch| {
+            let (mut om, mut ov) = (vec![0f32; b * n_out], vec![0f32; b * n_out]);
+            let (p, p2) = (&lin.packed, &lin.packed2);
+            super::adf_linear_rows_on(arch, &xm, &xv, p, p2, n_in, &mut om, &mut ov);
+            (om, ov)
+        };
+        let (sm, sv) = on(pulp::Arch::Scalar);
+        for &arch in &arches {
+            let (om, ov) = on(arch);
+            let same =
+                |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same(&om, &sm) && same(&ov, &sv), "{arch:?}");
+        }
         let (am, av) = (all.mean.to_vec2::<f32>()?, all.var.to_vec2::<f32>()?);
         for r in 0..b {
             let x = r * n_in..(r + 1) * n_in;

@@ -11,7 +11,7 @@
 //! samples can run on the rayon pool and still give the same bytes on any number of threads,
 //! and a p sweep from one seed uses the same uniforms for every p (common random numbers).
 
-use crate::adf::combine_mc;
+use crate::adf::{combine_mc, flush_subnormal};
 use crate::net::KeepRule;
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -44,8 +44,22 @@ impl HeadTerms {
         let h = fc2.hidden;
         debug_assert!(hm.len() == h && hv.len() == h);
         let row = |k: usize| &fc2.w[k * h..(k + 1) * h];
-        let a = |k: usize| row(k).iter().zip(hm).map(|(w, m)| w * m).collect();
-        let c = |k: usize| row(k).iter().zip(hv).map(|(w, v)| w * w * v).collect();
+        // Subnormal products (a trained `fc2` has weights whose square is subnormal) would
+        // cost an assist in every masked sum; they are below 1.2e-38 of any sum here.
+        let a = |k: usize| {
+            row(k)
+                .iter()
+                .zip(hm)
+                .map(|(w, m)| flush_subnormal(w * m))
+                .collect()
+        };
+        let c = |k: usize| {
+            row(k)
+                .iter()
+                .zip(hv)
+                .map(|(w, v)| flush_subnormal(w * w * v))
+                .collect()
+        };
         HeadTerms {
             a: [a(0), a(1)],
             c: [c(0), c(1)],

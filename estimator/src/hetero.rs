@@ -14,7 +14,7 @@
 //! variance of s itself is not propagated). Total variance = mean over samples of
 //! (vₛ + σ²ₛ) + variance of the μₛ. With n = 1 and p = 0 it is the head alone.
 
-use crate::adf::combine_mc;
+use crate::adf::{combine_mc, flush_subnormal};
 use crate::config::{NetConfig, LOG_VAR_RANGE};
 use crate::error::{EstimatorError, Result};
 use crate::head::{sample_uniforms, HeadTerms};
@@ -86,7 +86,13 @@ impl LogVarHead {
         }
         let b = get("fc2_logvar.bias")?.to_vec1::<f32>()?;
         Ok(Some(LogVarHead {
-            w: w.flatten_all()?.to_vec1::<f32>()?,
+            // Subnormal weights (the trained head has thousands) make every product with
+            // them a slow assist; their share of a log-variance is below 1e-37.
+            w: w.flatten_all()?
+                .to_vec1::<f32>()?
+                .into_iter()
+                .map(flush_subnormal)
+                .collect(),
             b: [b[0], b[1]],
             hidden,
         }))
