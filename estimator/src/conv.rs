@@ -655,16 +655,7 @@ mod tests {
     #[test]
     fn sgemm_gives_the_same_bits_on_every_instruction_set_and_split() -> R {
         let mut rng = ChaCha8Rng::seed_from_u64(23);
-        let mut arches = vec![pulp::Arch::Scalar];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if let Some(s) = pulp::x86::V3::try_new() {
-                arches.push(pulp::Arch::V3(s));
-            }
-            if let Some(s) = pulp::x86::V4::try_new() {
-                arches.push(pulp::Arch::V4(s));
-            }
-        }
+        let arches = crate::test_util::instruction_sets();
         // Shapes below and above the split size, with row and column tails, and one row.
         for &(m, k, n) in &[
             (9, 13, 70),

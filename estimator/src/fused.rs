@@ -912,16 +912,7 @@ mod tests {
         };
         let all = lin.adf(&g(&xm, &xv, b)?)?;
         // Every instruction set gives the same bits.
-        let mut arches = vec![pulp::Arch::Scalar];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if let Some(s) = pulp::x86::V3::try_new() {
-                arches.push(pulp::Arch::V3(s));
-            }
-            if let Some(s) = pulp::x86::V4::try_new() {
-                arches.push(pulp::Arch::V4(s));
-            }
-        }
+        let arches = crate::test_util::instruction_sets();
         let on = |arch| {
             let (mut om, mut ov) = (vec![0f32; b * n_out], vec![0f32; b * n_out]);
             let (p, p2) = (&lin.packed, &lin.packed2);
