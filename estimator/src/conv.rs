@@ -240,11 +240,10 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tenso
     out.reshape((co, b, ho, wo))?.transpose(0, 1)
 }
 
-/// `out [M, N] = a [M, K] · b [K, N]` (row-major), without packing: for the convolutions
-/// here (M ≤ 64, N = the output pixels) the rows of `b` are already contiguous. The kernel
-/// keeps a block of `out` in registers (8 rows × 32 columns with AVX-512, 4 × 16 with AVX2)
-/// while it walks `k`; the column strips are the outer loop, so a strip of `b` stays in
-/// cache for every row block. Products of at least [`SPLIT_MACS`] multiply-adds are split
+/// `out [M, N] = a [M, K] · b [K, N]` (row-major). The kernel keeps a block of `out` in
+/// registers (8 rows × 32 columns with AVX-512, 4 × 16 with AVX2) while it walks `k`; the
+/// column strips of `b` are the outer loop, each copied contiguous first when more than one
+/// row block will read it, so it stays in cache for every row block. Products of at least [`SPLIT_MACS`] multiply-adds are split
 /// into two halves of rows (or of columns for one row) on the rayon pool.
 ///
 /// Every output element is one fused multiply-add chain over `k` in order, so the result
@@ -295,7 +294,7 @@ fn sgemm_on(
         rayon::join(|| plain(a1, o1, m1, 0, n), || plain(a2, o2, m - m1, 0, n));
     } else if m == 1 {
         // One row: halves of columns, each a multiple of 32.
-        let j1 = (n / 2).div_ceil(32) * 32;
+        let j1 = ((n / 2).div_ceil(32) * 32).min(n);
         let (o1, o2) = out[..n].split_at_mut(j1);
         rayon::join(|| plain(a, o1, 1, 0, j1), || plain(a, o2, 1, j1, n - j1));
     } else {
@@ -445,9 +444,11 @@ fn gemm_block<S: pulp::Simd, const R: usize, const V: usize>(
 }
 
 /// A convolution for inference: weights `[C_out, C·k·k]` (row-major) and optional bias
-/// `[C_out]` on the host. Each image is one im2col and one single-threaded sgemm, and a
-/// batch runs its images in parallel on the rayon pool. At batch 1 this beats a gemm split
-/// over threads: the matrices (C_out ≤ 64 rows) are too small to pay for the hand-offs.
+/// `[C_out]` on the host. Each image is one im2col and one `sgemm`; a batch runs its images
+/// in parallel on the rayon pool. At batch 1 the small layers (the default network's, ≤ 0.6 M
+/// multiply-adds) stay on one thread, where a split costs more than it saves; a layer of at
+/// least `SPLIT_MACS` (2²¹) runs as two tasks, by halves of the output rows when it has more
+/// pixels than channels, else by halves of the weight rows (inside `sgemm`).
 #[derive(Debug, Clone)]
 pub struct InferConv {
     pub(crate) w: Vec<f32>,
@@ -663,6 +664,7 @@ mod tests {
             (1, 64, 8192 + 7),
             (20, 300, 400),
             (1, 4096, 600),
+            (1, 1 << 19, 5),
             (3, 5, 2),
         ] {
             let a = randn(&mut rng, m * k, 1.0);
