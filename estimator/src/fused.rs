@@ -80,45 +80,34 @@ struct FBlock {
 #[derive(Debug, Clone)]
 struct FLinear {
     wt: Vec<f32>,
-    /// The weights and their squares in strips of [`STRIP`] output columns, each strip
-    /// `[in, STRIP]` contiguous (the last one zero-padded), for the ADF pass: walking `in`
-    /// down a column of `wt` strides by a whole row (32 KiB for `fc1`).
-    packed: Vec<f32>,
-    packed2: Vec<f32>,
     b: Vec<f32>,
     n_in: usize,
     n_out: usize,
+}
+
+/// A linear layer that also runs in ADF (`fc1`): its weights and their squares are kept
+/// in strips of [`STRIP`] output columns, each strip `[in, STRIP]` contiguous (the last one
+/// zero-padded), because walking `in` down a column of `wt` strides by a whole row
+/// (32 KiB for `fc1`).
+#[derive(Debug, Clone)]
+struct AdfLinear {
+    lin: FLinear,
+    packed: Vec<f32>,
+    packed2: Vec<f32>,
 }
 
 impl FLinear {
     fn new(t: &Tensors, name: &str) -> Result<Self> {
         let w = t.get(&format!("{name}.weight"))?;
         let (n_out, n_in) = w.dims2()?;
-        let wt = w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-        let b = t.get(&format!("{name}.bias"))?.to_vec1::<f32>()?;
-        Ok(FLinear::from_host(wt, b, n_in, n_out))
-    }
-
-    /// From the transposed weights `wt` (`[n_in, n_out]` row-major) and the bias.
-    fn from_host(wt: Vec<f32>, b: Vec<f32>, n_in: usize, n_out: usize) -> Self {
-        let strips = n_out.div_ceil(STRIP);
-        let mut packed = vec![0f32; strips * n_in * STRIP];
-        for (st, dst) in packed.chunks_exact_mut(n_in * STRIP).enumerate() {
-            let j0 = st * STRIP;
-            let w = (n_out - j0).min(STRIP);
-            for (k, row) in dst.chunks_exact_mut(STRIP).enumerate() {
-                row[..w].copy_from_slice(&wt[k * n_out + j0..k * n_out + j0 + w]);
-            }
-        }
-        FLinear {
-            packed2: packed.iter().map(|w| flush_subnormal(w * w)).collect(),
-            packed,
-            wt,
-            b,
+        Ok(FLinear {
+            wt: w.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?,
+            b: t.get(&format!("{name}.bias"))?.to_vec1::<f32>()?,
             n_in,
             n_out,
-        }
+        })
     }
+
     /// Add the bias to every row of `out` (`[B, out]`).
     fn add_bias(&self, out: &mut [f32]) {
         for row in out.chunks_exact_mut(self.n_out) {
@@ -140,22 +129,47 @@ impl FLinear {
         self.add_bias(&mut out);
         Ok(Tensor::from_vec(out, (b, self.n_out), x.device())?)
     }
+}
+
+impl AdfLinear {
+    fn new(lin: FLinear) -> Self {
+        let (n_in, n_out, wt) = (lin.n_in, lin.n_out, &lin.wt);
+        let strips = n_out.div_ceil(STRIP);
+        let mut packed = vec![0f32; strips * n_in * STRIP];
+        for (st, dst) in packed.chunks_exact_mut(n_in * STRIP).enumerate() {
+            let j0 = st * STRIP;
+            let w = (n_out - j0).min(STRIP);
+            for (k, row) in dst.chunks_exact_mut(STRIP).enumerate() {
+                row[..w].copy_from_slice(&wt[k * n_out + j0..k * n_out + j0 + w]);
+            }
+        }
+        AdfLinear {
+            packed2: packed.iter().map(|w| flush_subnormal(w * w)).collect(),
+            packed,
+            lin,
+        }
+    }
+
+    fn fwd(&self, x: &Tensor) -> Result<Tensor> {
+        self.lin.fwd(x)
+    }
+
     /// ADF: mean `x·W + b` and variance `σ²·(W⊙W)` in one pass over the weights (the layer
-    /// is memory-bound: `fc1` is 64 × 8192), the columns split between two tasks at batch 1
+    /// is memory-bound: `fc1` is 64 × 8192), the strips split between two tasks at batch 1
     /// and the images (rows) otherwise.
     fn adf(&self, g: &Gaussian) -> Result<Gaussian> {
         let (b, n_in) = g.mean.dims2()?;
-        if n_in != self.n_in || g.var.dims2()? != (b, n_in) {
+        if n_in != self.lin.n_in || g.var.dims2()? != (b, n_in) {
             return Err(EstimatorError::Numerical(format!(
                 "linear layer: input is {:?}/{:?}, expected {} features",
                 g.mean.dims(),
                 g.var.dims(),
-                self.n_in
+                self.lin.n_in
             )));
         }
         let xm = g.mean.flatten_all()?.to_vec1::<f32>()?;
         let xv = g.var.flatten_all()?.to_vec1::<f32>()?;
-        let n = self.n_out;
+        let n = self.lin.n_out;
         let mut om = vec![0f32; b * n];
         let mut ov = vec![0f32; b * n];
         let (wp, wp2) = (&self.packed[..], &self.packed2[..]);
@@ -183,7 +197,7 @@ impl FLinear {
                 || adf_linear_rows(xm2, xv2, wp, wp2, n_in, m2, v2),
             );
         }
-        self.add_bias(&mut om);
+        self.lin.add_bias(&mut om);
         let dev = g.mean.device();
         Ok(Gaussian {
             mean: Tensor::from_vec(om, (b, n), dev)?,
@@ -389,7 +403,7 @@ pub struct FusedNet {
     /// `[1, C, H, W]` stem output variance for the constant input variance, or None when σ0² = 0.
     stem_var: Option<Tensor>,
     blocks: Vec<FBlock>,
-    fc1: FLinear,
+    fc1: AdfLinear,
     fc2: FLinear,
     pub(crate) fc2_host: Fc2Host,
     /// The heteroscedastic head's log-variance layer (when `config.log_var`).
@@ -428,7 +442,7 @@ impl FusedNet {
                 });
             }
         }
-        let fc1 = FLinear::new(&t, "fc1")?;
+        let fc1 = AdfLinear::new(FLinear::new(&t, "fc1")?);
         let fc2 = FLinear::new(&t, "fc2")?;
         let w2 = t.get("fc2.weight")?;
         let (o, hidden) = w2.dims2()?;
@@ -895,7 +909,12 @@ mod tests {
         for w in wt.iter_mut().step_by(37) {
             *w *= 1e-20;
         }
-        let lin = super::FLinear::from_host(wt.clone(), randn(&mut rng, n_out, 0.1), n_in, n_out);
+        let lin = super::AdfLinear::new(super::FLinear {
+            wt: wt.clone(),
+            b: randn(&mut rng, n_out, 0.1),
+            n_in,
+            n_out,
+        });
         let xm = randn(&mut rng, b * n_in, 1.0);
         let xv: Vec<f32> = randn(&mut rng, b * n_in, 0.3)
             .iter()
@@ -938,7 +957,7 @@ mod tests {
                     ov[0][j].to_bits(),
                     "variance ({r}, {j})"
                 );
-                let (mut wm, mut wv) = (lin.b[j] as f64, 0f64);
+                let (mut wm, mut wv) = (lin.lin.b[j] as f64, 0f64);
                 for k in 0..n_in {
                     let w = wt[k * n_out + j] as f64;
                     wm += xm[r * n_in + k] as f64 * w;
