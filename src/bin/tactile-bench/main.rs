@@ -4,6 +4,12 @@
 
 mod commands;
 
+/// mimalloc instead of the system allocator: training frees and reallocates multi-MiB
+/// tensors every step, and glibc returns those to the kernel (about a third of a step went
+/// to page faults); mimalloc reuses them. Numbers are unchanged: only where memory lives.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
