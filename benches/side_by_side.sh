@@ -26,7 +26,8 @@ mkdir -p "$out"
 {
   lscpu | sed -n 's/^Model name: *//p' | tr -d '\n'
   echo -n ", $(nproc) CPUs visible; "
-  grep -m1 -o -w -E 'avx512f|avx512_bf16|avx512_fp16|amx_bf16|amx_int8' /proc/cpuinfo | sort -u | tr '\n' ' '
+  # `|| true`: a CPU with none of these (AVX2 only) must not end the script under pipefail.
+  { grep -m1 -w '^flags' /proc/cpuinfo | grep -o -w -E 'avx2|fma|avx512f|avx512_bf16|avx512_fp16|amx_bf16|amx_int8' || true; } | sort -u | tr '\n' ' '
 } > "$out/cpu.txt"
 # SUMMARY_ONLY=1: only print the table of the JSONs already in OUT.
 for r in $(seq 1 "$rounds"); do
