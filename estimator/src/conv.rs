@@ -55,13 +55,18 @@ impl Geometry {
     /// Walk the column matrix row by row; for every (row, image, output row) inside the
     /// image call `f(dst_offset, src_offset, ox_lo, ox_hi)`: destination entries
     /// `dst_offset + ox` map to source entries `src_offset + ox·stride` for ox in lo..hi
-    /// (`src_offset` may be "negative" by up to `pad`, so it is returned as `isize`).
+    /// (`src_offset` may be "negative" by up to `pad`, so it is returned as `isize`). Only
+    /// the images `imgs`; the offsets are the whole column matrix's.
     #[inline]
-    fn for_each_run(&self, f: impl FnMut(usize, isize, usize, usize)) {
-        self.for_each_run_in(0..self.c, 0..self.out_hw().0, f)
+    fn for_each_run_of(
+        &self,
+        imgs: std::ops::Range<usize>,
+        f: impl FnMut(usize, isize, usize, usize),
+    ) {
+        self.runs(0..self.c, 0..self.out_hw().0, imgs, f)
     }
 
-    /// [`Self::for_each_run`] for the input channels `chans` (their rows of the column matrix
+    /// [`Self::for_each_run_of`] for all the images, and for the input channels `chans` (their rows of the column matrix
     /// are `chans.start·k²..chans.end·k²`) and the output rows `oys` only: the column matrix
     /// of that window has `B·|oys|·W_o` columns.
     #[inline]
@@ -69,6 +74,17 @@ impl Geometry {
         &self,
         chans: std::ops::Range<usize>,
         oys: std::ops::Range<usize>,
+        f: impl FnMut(usize, isize, usize, usize),
+    ) {
+        self.runs(chans, oys, 0..self.b, f)
+    }
+
+    #[inline]
+    fn runs(
+        &self,
+        chans: std::ops::Range<usize>,
+        oys: std::ops::Range<usize>,
+        imgs: std::ops::Range<usize>,
         mut f: impl FnMut(usize, isize, usize, usize),
     ) {
         let (_, wo) = self.out_hw();
@@ -82,7 +98,7 @@ impl Geometry {
                     if lo >= hi {
                         continue;
                     }
-                    for b in 0..self.b {
+                    for b in imgs.clone() {
                         let img = (b * self.c + ci) * self.h * self.w;
                         for oy in oys.clone() {
                             let iy = (oy * self.stride + ky) as isize - self.pad as isize;
@@ -109,6 +125,7 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
 }
 
 /// The column matrix `[C·k·k, B·H_o·W_o]` of `x` (zero where the kernel overhangs).
+#[cfg(test)]
 fn im2col(g: &Geometry, x: &[f32]) -> Vec<f32> {
     let mut out = vec![0f32; g.rows() * g.cols()];
     im2col_into(g, x, 0..g.c, 0..g.out_hw().0, &mut out);
@@ -178,7 +195,8 @@ impl CustomOp1 for Im2Col {
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = self.0;
-        let out = im2col(&g, slice(s, l)?);
+        let mut out = vec![0f32; g.rows() * g.cols()];
+        im2col_par_into(&g, slice(s, l)?, &mut out);
         Ok((CpuStorage::F32(out), Shape::from((g.rows(), g.cols()))))
     }
     fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
@@ -195,21 +213,35 @@ impl CustomOp1 for Col2Im {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = self.0;
         let cols = slice(s, l)?;
-        let mut out = vec![0f32; g.b * g.c * g.h * g.w];
+        let img = g.c * g.h * g.w;
+        let mut out = vec![0f32; g.b * img];
         let st = g.stride;
-        g.for_each_run(|d, s, lo, hi| {
-            let s0 = (s + (lo * st) as isize) as usize;
-            let src = &cols[d + lo..d + hi];
-            if st == 1 {
-                for (o, v) in out[s0..s0 + (hi - lo)].iter_mut().zip(src) {
-                    *o += *v;
+        // Images `imgs` into `out` (which starts at the first of them). Each image's sums
+        // run in the same order however the images are split, so the values do not depend
+        // on the thread count.
+        let scatter = |imgs: std::ops::Range<usize>, out: &mut [f32]| {
+            let base = imgs.start * img;
+            g.for_each_run_of(imgs, |d, s, lo, hi| {
+                let s0 = (s + (lo * st) as isize) as usize - base;
+                let src = &cols[d + lo..d + hi];
+                if st == 1 {
+                    for (o, v) in out[s0..s0 + (hi - lo)].iter_mut().zip(src) {
+                        *o += *v;
+                    }
+                } else {
+                    for (o, v) in out[s0..].iter_mut().step_by(st).zip(src) {
+                        *o += *v;
+                    }
                 }
-            } else {
-                for (o, v) in out[s0..].iter_mut().step_by(st).zip(src) {
-                    *o += *v;
-                }
-            }
-        });
+            })
+        };
+        if g.b >= 2 && cols.len() >= 1 << 17 && rayon::current_num_threads() >= 2 {
+            let b1 = g.b / 2;
+            let (o1, o2) = out.split_at_mut(b1 * img);
+            rayon::join(|| scatter(0..b1, o1), || scatter(b1..g.b, o2));
+        } else {
+            scatter(0..g.b, &mut out);
+        }
         Ok((CpuStorage::F32(out), Shape::from((g.b, g.c, g.h, g.w))))
     }
 }
@@ -238,6 +270,89 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tenso
     let cols = x.contiguous()?.apply_op1(Im2Col(g))?;
     let out = w.reshape((co, g.rows()))?.matmul(&cols)?;
     out.reshape((co, b, ho, wo))?.transpose(0, 1)
+}
+
+/// [`conv2d`] with the output channels first: `[C_out, B, H_o, W_o]`, contiguous (what
+/// training-mode batch-norm reads, [`crate::bn`]), as one op whose backward does the two
+/// gemms and the col2im itself. Through candle's graph instead (im2col, reshape, matmul,
+/// reshape), every edge's gradient, the column matrix's among them, is a zeroed tensor plus
+/// an add in candle's gradient store; here only `x`'s and `w`'s are.
+pub(crate) fn conv2d_channels_first(
+    x: &Tensor,
+    w: &Tensor,
+    stride: usize,
+    pad: usize,
+) -> Result<Tensor> {
+    let (b, c, h, wd) = x.dims4()?;
+    let (_, ci, k, k2) = w.dims4()?;
+    if ci != c || k != k2 {
+        candle_core::bail!(
+            "conv2d: input {:?} does not fit kernel {:?}",
+            x.dims(),
+            w.dims()
+        );
+    }
+    let g = Geometry {
+        b,
+        c,
+        h,
+        w: wd,
+        k,
+        stride,
+        pad,
+    };
+    let x = x.contiguous()?;
+    let cols = x.apply_op1_no_bwd(&Im2Col(g))?;
+    x.apply_op3(&w.contiguous()?, &cols, ConvTrain(g))
+}
+
+/// (x, w, the column matrix of x) → `[C_out, B, H_o, W_o]`; the gradient goes to x and w.
+struct ConvTrain(Geometry);
+
+impl candle_core::CustomOp3 for ConvTrain {
+    fn name(&self) -> &'static str {
+        "tactile-conv-train"
+    }
+    fn cpu_fwd(
+        &self,
+        _s1: &CpuStorage,
+        _l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let w = slice(s2, l2)?;
+        let cols = slice(s3, l3)?;
+        let co = w.len() / g.rows();
+        let (ho, wo) = g.out_hw();
+        let mut out = vec![0f32; co * g.cols()];
+        sgemm(w, cols, &mut out, co, g.rows(), g.cols());
+        Ok((CpuStorage::F32(out), Shape::from((co, g.b, ho, wo))))
+    }
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        w: &Tensor,
+        cols: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let g = self.0;
+        let co = w.dim(0)?;
+        let dy = grad.contiguous()?.reshape((co, g.cols()))?;
+        // dwᵀ = cols · dyᵀ: gemm then packs the transposed operand dy, which is 9× (3×3) to
+        // 49× (the stem) smaller than the column matrix it would pack for dy · colsᵀ.
+        let dw = cols
+            .matmul(&dy.t()?)?
+            .t()?
+            .contiguous()?
+            .reshape(w.shape())?;
+        let dcols = w.reshape((co, g.rows()))?.t()?.matmul(&dy)?;
+        let dx = dcols.apply_op1_no_bwd(&Col2Im(g))?;
+        Ok((Some(dx), Some(dw), None))
+    }
 }
 
 /// `out [M, N] = a [M, K] · b [K, N]` (row-major). The kernel keeps a block of `out` in
@@ -597,24 +712,32 @@ mod tests {
                 (4, 3, k, k),
                 &Device::Cpu,
             )?)?;
-            let ours = crate::conv::conv2d(x.as_tensor(), w.as_tensor(), stride, pad)?;
             let theirs = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1)?;
-            assert_eq!(ours.dims(), theirs.dims());
-            let d = (&ours - &theirs)?.abs()?.max_all()?.to_scalar::<f32>()?;
-            assert!(
-                d < 1e-4,
-                "forward differs by {d} (k {k}, stride {stride}, pad {pad})"
-            );
-            let go = ours.sqr()?.sum_all()?.backward()?;
             let gt = theirs.sqr()?.sum_all()?.backward()?;
-            for v in [&x, &w] {
-                let a = go.get(v.as_tensor()).unwrap();
-                let b = gt.get(v.as_tensor()).unwrap();
-                let d = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            // The graph of im2col + matmul, and the one-op training convolution.
+            for one_op in [false, true] {
+                let ours = if one_op {
+                    super::conv2d_channels_first(x.as_tensor(), w.as_tensor(), stride, pad)?
+                        .transpose(0, 1)?
+                } else {
+                    crate::conv::conv2d(x.as_tensor(), w.as_tensor(), stride, pad)?
+                };
+                assert_eq!(ours.dims(), theirs.dims());
+                let d = (&ours - &theirs)?.abs()?.max_all()?.to_scalar::<f32>()?;
                 assert!(
-                    d < 2e-3,
-                    "gradient differs by {d} (k {k}, stride {stride}, pad {pad})"
+                    d < 1e-4,
+                    "forward differs by {d} (k {k}, stride {stride}, pad {pad}, one op {one_op})"
                 );
+                let go = ours.sqr()?.sum_all()?.backward()?;
+                for v in [&x, &w] {
+                    let a = go.get(v.as_tensor()).unwrap();
+                    let b = gt.get(v.as_tensor()).unwrap();
+                    let d = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                    assert!(
+                        d < 2e-3,
+                        "gradient differs by {d} (k {k}, stride {stride}, pad {pad}, one op {one_op})"
+                    );
+                }
             }
         }
         Ok(())
@@ -720,6 +843,55 @@ mod tests {
                 .build()?
                 .install(|| super::im2col_par_into(&g, &x, &mut par));
             assert!(par == super::im2col(&g, &x), "c {c}, h {h}, k {k}/{stride}");
+        }
+        Ok(())
+    }
+
+    /// col2im split by image on two threads gives the bits of one thread, and it is the
+    /// adjoint of im2col: ⟨im2col(x), c⟩ = ⟨x, col2im(c)⟩.
+    #[test]
+    fn split_col2im_equals_the_serial_one_and_is_im2cols_adjoint() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(26);
+        for (b, c, h, k, stride) in [(4, 8, 32, 3, 1), (5, 3, 65, 3, 2), (3, 1, 128, 7, 4)] {
+            let g = super::Geometry {
+                b,
+                c,
+                h,
+                w: h,
+                k,
+                stride,
+                pad: k / 2,
+            };
+            assert!(g.rows() * g.cols() >= 1 << 17, "the split must be reached");
+            let cols = Tensor::from_vec(
+                randn(&mut rng, g.rows() * g.cols(), 1.0),
+                (g.rows(), g.cols()),
+                &Device::Cpu,
+            )?;
+            let run = |threads: usize| -> candle_core::Result<Vec<f32>> {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .map_err(candle_core::Error::wrap)?
+                    .install(|| {
+                        cols.apply_op1_no_bwd(&super::Col2Im(g))?
+                            .flatten_all()?
+                            .to_vec1::<f32>()
+                    })
+            };
+            let (one, two) = (run(1)?, run(2)?);
+            assert!(one == two, "b {b}, c {c}, h {h}, k {k}/{stride}");
+            let x = randn(&mut rng, b * c * h * h, 1.0);
+            let lhs: f64 = super::im2col(&g, &x)
+                .iter()
+                .zip(cols.flatten_all()?.to_vec1::<f32>()?)
+                .map(|(&a, b)| a as f64 * b as f64)
+                .sum();
+            let rhs: f64 = x.iter().zip(&one).map(|(&a, &b)| a as f64 * b as f64).sum();
+            assert!(
+                (lhs - rhs).abs() < 1e-3 * lhs.abs().max(1.0),
+                "{lhs} vs {rhs}"
+            );
         }
         Ok(())
     }

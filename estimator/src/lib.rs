@@ -17,6 +17,7 @@
 //! by the training split's ranges (stored in `model.json`).
 
 pub mod adf;
+mod bn;
 pub mod config;
 pub mod conv;
 pub mod data;

@@ -139,9 +139,20 @@ impl ConvBn {
         })
     }
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        self.forward_relu(x, train, false)
+    }
+    /// Conv, batch-norm, then a ReLU when `relu`. In training, batch-norm (with the ReLU) is
+    /// one op with its own backward ([`crate::bn`]); in eval, candle-nn's.
+    fn forward_relu(&self, x: &Tensor, train: bool, relu: bool) -> Result<Tensor> {
         let c = self.conv.config();
-        let y = crate::conv::conv2d(x, self.conv.weight(), c.stride, c.padding)?;
-        Ok(y.apply_t(&self.bn, train)?)
+        let w = self.conv.weight();
+        if train {
+            let y = crate::conv::conv2d_channels_first(x, w, c.stride, c.padding)?;
+            return Ok(crate::bn::batch_norm_train(&y, &self.bn, relu)?.transpose(0, 1)?);
+        }
+        let y = crate::conv::conv2d(x, w, c.stride, c.padding)?;
+        let y = y.apply_t(&self.bn, false)?;
+        Ok(if relu { y.relu()? } else { y })
     }
 }
 
@@ -177,7 +188,7 @@ impl BasicBlock {
         train: bool,
         mut channels: Option<&mut DropoutCtx>,
     ) -> Result<Tensor> {
-        let mut y = self.c1.forward_t(x, train)?.relu()?;
+        let mut y = self.c1.forward_relu(x, train, true)?;
         if let Some(d) = channels.as_deref_mut() {
             y = d.apply_channels(&y)?;
         }
@@ -302,7 +313,7 @@ impl ResNet {
     ) -> Result<Tensor> {
         let every = self.config.train_dropout == DropoutPlacement::EveryBlock;
         let framework = train && self.config.train_dropout == DropoutPlacement::Framework;
-        let mut h = self.stem.forward_t(x, train)?.relu()?;
+        let mut h = self.stem.forward_relu(x, train, true)?;
         if self.config.stem_pool {
             // A per-channel mask commutes with max-pooling, so the framework's dropout after
             // the stem can come after the pool.
