@@ -314,17 +314,8 @@ impl candle_core::CustomOp2 for AdfRelu {
         s2: &candle_core::CpuStorage,
         l2: &candle_core::Layout,
     ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let slice = |_s: &'_ candle_core::CpuStorage,
-                     l: &candle_core::Layout|
-         -> candle_core::Result<std::ops::Range<usize>> {
-            match l.contiguous_offsets() {
-                Some((a, b)) => Ok(a..b),
-                None => candle_core::bail!("adf relu: input must be contiguous"),
-            }
-        };
-        let (r1, r2) = (slice(s1, l1)?, slice(s2, l2)?);
-        let m = &s1.as_slice::<f32>()?[r1];
-        let v = &s2.as_slice::<f32>()?[r2];
+        let m = crate::conv::contiguous_f32(s1, l1, "adf relu: input")?;
+        let v = crate::conv::contiguous_f32(s2, l2, "adf relu: input")?;
         if m.len() != v.len() {
             candle_core::bail!("adf relu: mean and variance sizes differ");
         }

@@ -12,19 +12,17 @@
 //! The sums are in f64, one channel at a time in a fixed order, so the result does not
 //! depend on the thread count.
 
+use crate::conv::contiguous_f32;
 use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Result, Shape, Tensor, Var};
 use candle_nn::BatchNorm;
 use rayon::prelude::*;
 
-/// Channels per rayon task: below this the hand-off costs more than it saves.
+/// Elements per rayon task at least: below this the hand-off costs more than it saves.
 const MIN_ELEMS_PER_TASK: usize = 1 << 14;
 
-fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let data = s.as_slice::<f32>()?;
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&data[a..b]),
-        None => candle_core::bail!("batch-norm: {what} must be contiguous"),
-    }
+/// Channels (rows of `n` elements) per rayon task at least.
+fn rows_per_task(n: usize) -> usize {
+    (MIN_ELEMS_PER_TASK / n.max(1)).max(1)
 }
 
 /// Per channel: the mean and the biased variance (mean of squared deviations), f64 sums.
@@ -52,9 +50,9 @@ impl CustomOp1 for Stats {
         "tactile-bn-stats"
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = slice(s, l, "input")?;
+        let x = contiguous_f32(s, l, "batch-norm: input")?;
         let n = x.len() / self.c;
-        let per = (MIN_ELEMS_PER_TASK / n.max(1)).max(1);
+        let per = rows_per_task(n);
         let mv: Vec<(f32, f32)> = x.par_chunks(n).with_min_len(per).map(stats).collect();
         let mut out: Vec<f32> = mv.iter().map(|p| p.0).collect();
         out.extend(mv.iter().map(|p| p.1));
@@ -95,13 +93,13 @@ impl CustomOp3 for Normalise {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let x = slice(s1, l1, "input")?;
-        let gamma = slice(s2, l2, "weight")?;
-        let beta = slice(s3, l3, "bias")?;
+        let x = contiguous_f32(s1, l1, "batch-norm: input")?;
+        let gamma = contiguous_f32(s2, l2, "batch-norm: weight")?;
+        let beta = contiguous_f32(s3, l3, "batch-norm: bias")?;
         let c = self.mean.len();
         let n = x.len() / c;
         let mut out = vec![0f32; x.len()];
-        let per = (MIN_ELEMS_PER_TASK / n.max(1)).max(1);
+        let per = rows_per_task(n);
         out.par_chunks_mut(n)
             .zip(x.par_chunks(n))
             .enumerate()
@@ -153,15 +151,15 @@ impl CustomOp3 for Backward<'_> {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let op = self.0;
-        let x = slice(s1, l1, "input")?;
-        let dy = slice(s2, l2, "gradient")?;
-        let gb = slice(s3, l3, "weight and bias")?;
+        let x = contiguous_f32(s1, l1, "batch-norm: input")?;
+        let dy = contiguous_f32(s2, l2, "batch-norm: gradient")?;
+        let gb = contiguous_f32(s3, l3, "batch-norm: weight and bias")?;
         let c = op.mean.len();
         let (gamma, beta) = gb.split_at(c);
         let n = x.len() / c;
         let mut out = vec![0f32; x.len() + 2 * c];
         let (dx, rest) = out.split_at_mut(x.len());
-        let per = (MIN_ELEMS_PER_TASK / n.max(1)).max(1);
+        let per = rows_per_task(n);
         let sums: Vec<(f32, f32)> = dx
             .par_chunks_mut(n)
             .zip(x.par_chunks(n).zip(dy.par_chunks(n)))
@@ -170,26 +168,25 @@ impl CustomOp3 for Backward<'_> {
             .map(|(ch, (dxr, (xr, dyr)))| {
                 let (g, b) = (gamma[ch], beta[ch]);
                 let (mean, inv) = (op.mean[ch], op.inv[ch]);
-                // The upstream gradient through the ReLU (zero where the output was clipped).
-                let gy = |v: f32, d: f32| {
-                    if op.relu && op.y(ch, g, b, v) <= 0.0 {
+                // First pass: the upstream gradient through the ReLU (zero where the output
+                // was clipped) into `dxr`, and its two sums.
+                let (mut sb, mut sg) = (0f64, 0f64);
+                for (o, (&v, &d)) in dxr.iter_mut().zip(xr.iter().zip(dyr)) {
+                    let d = if op.relu && op.y(ch, g, b, v) <= 0.0 {
                         0.0
                     } else {
                         d
-                    }
-                };
-                let (mut sb, mut sg) = (0f64, 0f64);
-                for (&v, &d) in xr.iter().zip(dyr) {
-                    let d = gy(v, d) as f64;
-                    sb += d;
-                    sg += d * ((v - mean) * inv) as f64;
+                    };
+                    *o = d;
+                    sb += d as f64;
+                    sg += d as f64 * ((v - mean) * inv) as f64;
                 }
                 let nf = n as f64;
                 let (mb, mg) = ((sb / nf) as f32, (sg / nf) as f32);
                 let k = g * inv;
-                for (o, (&v, &d)) in dxr.iter_mut().zip(xr.iter().zip(dyr)) {
+                for (o, &v) in dxr.iter_mut().zip(xr) {
                     let xhat = (v - mean) * inv;
-                    *o = k * (gy(v, d) - mb - xhat * mg);
+                    *o = k * (*o - mb - xhat * mg);
                 }
                 (sg as f32, sb as f32)
             })
@@ -213,8 +210,8 @@ pub(crate) fn batch_norm_train(x: &Tensor, bn: &BatchNorm, relu: bool) -> Result
     let Some((gamma, beta)) = bn.weight_and_bias() else {
         candle_core::bail!("batch-norm: the training op needs a weight and a bias");
     };
-    let rows = x.contiguous()?;
-    let st = rows.apply_op1_no_bwd(&Stats { c })?.to_vec2::<f32>()?;
+    let x = x.contiguous()?;
+    let st = x.apply_op1_no_bwd(&Stats { c })?.to_vec2::<f32>()?;
     let (mean, var) = (&st[0], &st[1]);
     let eps = bn.eps();
     let inv: Vec<f32> = var
@@ -245,7 +242,7 @@ pub(crate) fn batch_norm_train(x: &Tensor, bn: &BatchNorm, relu: bool) -> Result
         inv,
         relu,
     };
-    rows.apply_op3(gamma, beta, op)
+    x.apply_op3(gamma, beta, op)
 }
 
 #[cfg(test)]

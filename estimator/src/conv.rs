@@ -21,6 +21,28 @@ struct Geometry {
 }
 
 impl Geometry {
+    /// The geometry of `x [B, C, H, W]` ∗ `w [C_out, C, k, k]`; an error when they do not fit.
+    fn of(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Self> {
+        let (b, c, h, wd) = x.dims4()?;
+        let (_, ci, k, k2) = w.dims4()?;
+        if ci != c || k != k2 {
+            candle_core::bail!(
+                "conv2d: input {:?} does not fit kernel {:?}",
+                x.dims(),
+                w.dims()
+            );
+        }
+        Ok(Geometry {
+            b,
+            c,
+            h,
+            w: wd,
+            k,
+            stride,
+            pad,
+        })
+    }
+
     fn out_hw(&self) -> (usize, usize) {
         (
             (self.h + 2 * self.pad - self.k) / self.stride + 1,
@@ -66,9 +88,9 @@ impl Geometry {
         self.runs(0..self.c, 0..self.out_hw().0, imgs, f)
     }
 
-    /// [`Self::for_each_run_of`] for all the images, and for the input channels `chans` (their rows of the column matrix
-    /// are `chans.start·k²..chans.end·k²`) and the output rows `oys` only: the column matrix
-    /// of that window has `B·|oys|·W_o` columns.
+    /// [`Self::for_each_run_of`] for all the images, the input channels `chans` (their rows
+    /// of the column matrix are `chans.start·k²..chans.end·k²`) and the output rows `oys`
+    /// only: the column matrix of that window has `B·|oys|·W_o` columns.
     #[inline]
     fn for_each_run_in(
         &self,
@@ -116,11 +138,13 @@ impl Geometry {
     }
 }
 
-fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
+/// The f32 values of a custom op's contiguous argument; `what` names it in the error
+/// ("im2col: input").
+pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     let data = s.as_slice::<f32>()?;
     match l.contiguous_offsets() {
         Some((a, b)) => Ok(&data[a..b]),
-        None => candle_core::bail!("im2col: input must be contiguous"),
+        None => candle_core::bail!("{what} must be contiguous"),
     }
 }
 
@@ -196,7 +220,7 @@ impl CustomOp1 for Im2Col {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = self.0;
         let mut out = vec![0f32; g.rows() * g.cols()];
-        im2col_par_into(&g, slice(s, l)?, &mut out);
+        im2col_par_into(&g, contiguous_f32(s, l, "im2col: input")?, &mut out);
         Ok((CpuStorage::F32(out), Shape::from((g.rows(), g.cols()))))
     }
     fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
@@ -212,7 +236,7 @@ impl CustomOp1 for Col2Im {
     }
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = self.0;
-        let cols = slice(s, l)?;
+        let cols = contiguous_f32(s, l, "col2im: input")?;
         let img = g.c * g.h * g.w;
         let mut out = vec![0f32; g.b * img];
         let st = g.stride;
@@ -248,24 +272,8 @@ impl CustomOp1 for Col2Im {
 
 /// `x [B,C,H,W]` ∗ `w [C_out,C,k,k]` (square kernel, zero padding) → `[B,C_out,H_o,W_o]`.
 pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tensor> {
-    let (b, c, h, wd) = x.dims4()?;
-    let (co, ci, k, k2) = w.dims4()?;
-    if ci != c || k != k2 {
-        candle_core::bail!(
-            "conv2d: input {:?} does not fit kernel {:?}",
-            x.dims(),
-            w.dims()
-        );
-    }
-    let g = Geometry {
-        b,
-        c,
-        h,
-        w: wd,
-        k,
-        stride,
-        pad,
-    };
+    let g = Geometry::of(x, w, stride, pad)?;
+    let (co, b) = (w.dim(0)?, g.b);
     let (ho, wo) = g.out_hw();
     let cols = x.contiguous()?.apply_op1(Im2Col(g))?;
     let out = w.reshape((co, g.rows()))?.matmul(&cols)?;
@@ -283,24 +291,7 @@ pub(crate) fn conv2d_channels_first(
     stride: usize,
     pad: usize,
 ) -> Result<Tensor> {
-    let (b, c, h, wd) = x.dims4()?;
-    let (_, ci, k, k2) = w.dims4()?;
-    if ci != c || k != k2 {
-        candle_core::bail!(
-            "conv2d: input {:?} does not fit kernel {:?}",
-            x.dims(),
-            w.dims()
-        );
-    }
-    let g = Geometry {
-        b,
-        c,
-        h,
-        w: wd,
-        k,
-        stride,
-        pad,
-    };
+    let g = Geometry::of(x, w, stride, pad)?;
     let x = x.contiguous()?;
     let cols = x.apply_op1_no_bwd(&Im2Col(g))?;
     x.apply_op3(&w.contiguous()?, &cols, ConvTrain(g))
@@ -323,8 +314,8 @@ impl candle_core::CustomOp3 for ConvTrain {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let g = self.0;
-        let w = slice(s2, l2)?;
-        let cols = slice(s3, l3)?;
+        let w = contiguous_f32(s2, l2, "conv: weight")?;
+        let cols = contiguous_f32(s3, l3, "conv: column matrix")?;
         let co = w.len() / g.rows();
         let (ho, wo) = g.out_hw();
         let mut out = vec![0f32; co * g.cols()];
@@ -613,7 +604,7 @@ impl CustomOp1 for ConvOp<'_> {
                 this.c_in
             );
         }
-        let x = slice(s, l)?;
+        let x = contiguous_f32(s, l, "conv: input")?;
         let g = Geometry {
             b: 1,
             c,
