@@ -9,11 +9,13 @@
 //!
 //! Layout: channels first, `[C, B, H, W]`, as the training convolution writes it
 //! ([`crate::conv::conv2d_channels_first`]); the statistics are over each channel's row.
-//! The sums are in f64, one channel at a time in a fixed order, so the result does not
-//! depend on the thread count.
+//! The sums are in f64, one channel at a time, each by a fixed set of partial sums, so the
+//! result does not depend on the thread count.
 
 use crate::conv::contiguous_f32;
-use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Result, Shape, Tensor, Var};
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, Var,
+};
 use candle_nn::BatchNorm;
 use rayon::prelude::*;
 
@@ -25,18 +27,36 @@ fn rows_per_task(n: usize) -> usize {
     (MIN_ELEMS_PER_TASK / n.max(1)).max(1)
 }
 
+/// Partial sums per row: element i goes to lane `i % LANES`, and the lanes are added in
+/// order at the end. Independent lanes vectorise (f64 × 4 per AVX2 register) and hide the
+/// adder's latency; the order is fixed, so the sum does not depend on the thread count.
+const LANES: usize = 8;
+
+/// `Σᵢ f(i)` over `0..n` in f64, by [`LANES`] partial sums.
+#[inline(always)]
+fn lane_sum(n: usize, f: impl Fn(usize) -> f64) -> f64 {
+    let mut acc = [0f64; LANES];
+    let full = n - n % LANES;
+    for i in (0..full).step_by(LANES) {
+        for (l, a) in acc.iter_mut().enumerate() {
+            *a += f(i + l);
+        }
+    }
+    for (l, a) in acc.iter_mut().enumerate().take(n - full) {
+        *a += f(full + l);
+    }
+    acc.iter().sum()
+}
+
 /// Per channel: the mean and the biased variance (mean of squared deviations), f64 sums.
 fn stats(row: &[f32]) -> (f32, f32) {
-    let n = row.len() as f64;
-    let mean = row.iter().map(|&v| v as f64).sum::<f64>() / n;
-    let var = row
-        .iter()
-        .map(|&v| {
-            let d = v as f64 - mean;
-            d * d
-        })
-        .sum::<f64>()
-        / n;
+    let n = row.len();
+    let nf = n as f64;
+    let mean = lane_sum(n, |i| row[i] as f64) / nf;
+    let var = lane_sum(n, |i| {
+        let d = row[i] as f64 - mean;
+        d * d
+    }) / nf;
     (mean as f32, var as f32)
 }
 
@@ -67,17 +87,11 @@ struct Normalise {
     relu: bool,
 }
 
-impl Normalise {
-    /// The value of one element: the forward and the backward (for the ReLU's mask) share it.
-    #[inline]
-    fn y(&self, c: usize, g: f32, b: f32, v: f32) -> f32 {
-        let y = g * ((v - self.mean[c]) * self.inv[c]) + b;
-        if self.relu {
-            y.max(0.0)
-        } else {
-            y
-        }
-    }
+/// One element before the ReLU, `γ·(v − μ)·inv + β`: the forward and the backward (for the
+/// ReLU's mask) share it.
+#[inline(always)]
+fn affine(g: f32, b: f32, mean: f32, inv: f32, v: f32) -> f32 {
+    g * ((v - mean) * inv) + b
 }
 
 impl CustomOp3 for Normalise {
@@ -106,8 +120,15 @@ impl CustomOp3 for Normalise {
             .with_min_len(per)
             .for_each(|(ch, (o, xr))| {
                 let (g, b) = (gamma[ch], beta[ch]);
-                for (o, &v) in o.iter_mut().zip(xr) {
-                    *o = self.y(ch, g, b, v);
+                let (mean, inv) = (self.mean[ch], self.inv[ch]);
+                if self.relu {
+                    for (o, &v) in o.iter_mut().zip(xr) {
+                        *o = affine(g, b, mean, inv, v).max(0.0);
+                    }
+                } else {
+                    for (o, &v) in o.iter_mut().zip(xr) {
+                        *o = affine(g, b, mean, inv, v);
+                    }
                 }
             });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
@@ -168,19 +189,23 @@ impl CustomOp3 for Backward<'_> {
             .map(|(ch, (dxr, (xr, dyr)))| {
                 let (g, b) = (gamma[ch], beta[ch]);
                 let (mean, inv) = (op.mean[ch], op.inv[ch]);
-                // First pass: the upstream gradient through the ReLU (zero where the output
-                // was clipped) into `dxr`, and its two sums.
-                let (mut sb, mut sg) = (0f64, 0f64);
-                for (o, (&v, &d)) in dxr.iter_mut().zip(xr.iter().zip(dyr)) {
-                    let d = if op.relu && op.y(ch, g, b, v) <= 0.0 {
-                        0.0
-                    } else {
-                        d
-                    };
-                    *o = d;
-                    sb += d as f64;
-                    sg += d as f64 * ((v - mean) * inv) as f64;
+                // The upstream gradient through the ReLU (zero where the output was
+                // clipped) into `dxr`.
+                if op.relu {
+                    for (o, (&v, &d)) in dxr.iter_mut().zip(xr.iter().zip(dyr)) {
+                        *o = if affine(g, b, mean, inv, v) > 0.0 {
+                            d
+                        } else {
+                            0.0
+                        };
+                    }
+                } else {
+                    dxr.copy_from_slice(dyr);
                 }
+                // Its two sums, Σ d and Σ d·x̂.
+                let d: &[f32] = dxr;
+                let sb = lane_sum(n, |i| d[i] as f64);
+                let sg = lane_sum(n, |i| d[i] as f64 * ((xr[i] - mean) * inv) as f64);
                 let nf = n as f64;
                 let (mb, mg) = ((sb / nf) as f32, (sg / nf) as f32);
                 let k = g * inv;
@@ -245,6 +270,92 @@ pub(crate) fn batch_norm_train(x: &Tensor, bn: &BatchNorm, relu: bool) -> Result
     x.apply_op3(gamma, beta, op)
 }
 
+/// `relu(y + s)` of two tensors of one shape, contiguous (a residual block's output in
+/// training): one pass, where candle's add then relu are two, and a backward of one pass that
+/// hands the same gradient to both, where candle's is a mask, a product and two adds in its
+/// gradient store. The gradient passes where `y + s ≥ 0`, as candle's relu's does.
+pub(crate) fn add_relu(y: &Tensor, s: &Tensor) -> Result<Tensor> {
+    y.contiguous()?.apply_op2(&s.contiguous()?, AddRelu)
+}
+
+struct AddRelu;
+
+impl CustomOp2 for AddRelu {
+    fn name(&self) -> &'static str {
+        "tactile-add-relu"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let y = contiguous_f32(s1, l1, "add-relu: input")?;
+        let s = contiguous_f32(s2, l2, "add-relu: skip")?;
+        if l1.shape() != l2.shape() {
+            candle_core::bail!("add-relu: {:?} and {:?} differ", l1.shape(), l2.shape());
+        }
+        let mut out = vec![0f32; y.len()];
+        out.par_chunks_mut(MIN_ELEMS_PER_TASK)
+            .zip(
+                y.par_chunks(MIN_ELEMS_PER_TASK)
+                    .zip(s.par_chunks(MIN_ELEMS_PER_TASK)),
+            )
+            .for_each(|(o, (y, s))| {
+                for (o, (&a, &b)) in o.iter_mut().zip(y.iter().zip(s)) {
+                    *o = (a + b).max(0.0);
+                }
+            });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+    fn bwd(
+        &self,
+        y: &Tensor,
+        s: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let g = y.apply_op3_no_bwd(s, &grad.contiguous()?, &AddReluBackward)?;
+        Ok((Some(g.clone()), Some(g)))
+    }
+}
+
+/// (y, s, dy) → `dy` where `y + s ≥ 0`, else 0.
+struct AddReluBackward;
+
+impl CustomOp3 for AddReluBackward {
+    fn name(&self) -> &'static str {
+        "tactile-add-relu-backward"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let y = contiguous_f32(s1, l1, "add-relu: input")?;
+        let s = contiguous_f32(s2, l2, "add-relu: skip")?;
+        let dy = contiguous_f32(s3, l3, "add-relu: gradient")?;
+        let mut out = vec![0f32; y.len()];
+        out.par_chunks_mut(MIN_ELEMS_PER_TASK)
+            .zip(
+                y.par_chunks(MIN_ELEMS_PER_TASK)
+                    .zip(s.par_chunks(MIN_ELEMS_PER_TASK))
+                    .zip(dy.par_chunks(MIN_ELEMS_PER_TASK)),
+            )
+            .for_each(|(o, ((y, s), dy))| {
+                for (o, ((&a, &b), &d)) in o.iter_mut().zip(y.iter().zip(s).zip(dy)) {
+                    *o = if a + b >= 0.0 { d } else { 0.0 };
+                }
+            });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -307,6 +418,43 @@ mod tests {
                 let d = max_diff(a, b)?;
                 assert!(d < 1e-4, "grad {what}, relu {relu}: {d}");
             }
+        }
+        Ok(())
+    }
+
+    /// `add_relu` against candle's add then relu: the same bits forward, and the same
+    /// gradients of both inputs (zeros of the sum included, where candle's relu passes the
+    /// gradient).
+    #[test]
+    fn add_relu_matches_candle_add_then_relu() -> R {
+        let dev = Device::Cpu;
+        let n = 3 * MIN_ELEMS_PER_TASK + 17;
+        let y = Var::from_tensor(&Tensor::randn(0f32, 1.0, n, &dev)?)?;
+        // Some exact zeros of the sum: s = −y there.
+        let s0 = Tensor::randn(0f32, 1.0, n, &dev)?.to_vec1::<f32>()?;
+        let yv = y.as_tensor().to_vec1::<f32>()?;
+        let s0: Vec<f32> = s0
+            .iter()
+            .zip(&yv)
+            .enumerate()
+            .map(|(i, (&a, &b))| if i % 7 == 0 { -b } else { a })
+            .collect();
+        let s = Var::from_vec(s0, n, &dev)?;
+        let w = Tensor::randn(0f32, 1.0, n, &dev)?;
+        let theirs = (y.as_tensor() + s.as_tensor())?.relu()?;
+        let ours = add_relu(y.as_tensor(), s.as_tensor())?;
+        let bits = |t: &Tensor| -> Result<Vec<u32>> {
+            Ok(t.to_vec1::<f32>()?.iter().map(|v| v.to_bits()).collect())
+        };
+        assert!(bits(&ours)? == bits(&theirs)?);
+        let gt = (&theirs * &w)?.sum_all()?.backward()?;
+        let go = (&ours * &w)?.sum_all()?.backward()?;
+        for v in [&y, &s] {
+            let (a, b) = (
+                go.get(v.as_tensor()).unwrap(),
+                gt.get(v.as_tensor()).unwrap(),
+            );
+            assert_eq!(max_diff(a, b)?, 0.0);
         }
         Ok(())
     }

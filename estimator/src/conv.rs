@@ -18,6 +18,9 @@ struct Geometry {
     k: usize,
     stride: usize,
     pad: usize,
+    /// Whether the input is laid out `[C, B, H, W]` (the training layout) rather than
+    /// `[B, C, H, W]`. The column matrix is the same either way.
+    channels_first: bool,
 }
 
 impl Geometry {
@@ -40,7 +43,29 @@ impl Geometry {
             k,
             stride,
             pad,
+            channels_first: false,
         })
+    }
+
+    /// [`Self::of`] for `x [C, B, H, W]`, channels first.
+    fn of_channels_first(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Self> {
+        let (c, b, h, wd) = x.dims4()?;
+        let g = Self::of(&x.reshape((b, c, h, wd))?, w, stride, pad)?;
+        Ok(Geometry {
+            channels_first: true,
+            ..g
+        })
+    }
+
+    /// Where the plane of image `b`, input channel `ci` starts in the input.
+    #[inline]
+    fn plane(&self, b: usize, ci: usize) -> usize {
+        let i = if self.channels_first {
+            ci * self.b + b
+        } else {
+            b * self.c + ci
+        };
+        i * self.h * self.w
     }
 
     fn out_hw(&self) -> (usize, usize) {
@@ -78,29 +103,9 @@ impl Geometry {
     /// image call `f(dst_offset, src_offset, ox_lo, ox_hi)`: destination entries
     /// `dst_offset + ox` map to source entries `src_offset + ox·stride` for ox in lo..hi
     /// (`src_offset` may be "negative" by up to `pad`, so it is returned as `isize`). Only
-    /// the images `imgs`; the offsets are the whole column matrix's.
-    #[inline]
-    fn for_each_run_of(
-        &self,
-        imgs: std::ops::Range<usize>,
-        f: impl FnMut(usize, isize, usize, usize),
-    ) {
-        self.runs(0..self.c, 0..self.out_hw().0, imgs, f)
-    }
-
-    /// [`Self::for_each_run_of`] for all the images, the input channels `chans` (their rows
-    /// of the column matrix are `chans.start·k²..chans.end·k²`) and the output rows `oys`
-    /// only: the column matrix of that window has `B·|oys|·W_o` columns.
-    #[inline]
-    fn for_each_run_in(
-        &self,
-        chans: std::ops::Range<usize>,
-        oys: std::ops::Range<usize>,
-        f: impl FnMut(usize, isize, usize, usize),
-    ) {
-        self.runs(chans, oys, 0..self.b, f)
-    }
-
+    /// the input channels `chans` (their rows of the column matrix are
+    /// `chans.start·k²..chans.end·k²`), the output rows `oys` and the images `imgs`; the
+    /// column matrix of that window has `B·|oys|·W_o` columns, and the offsets are into it.
     #[inline]
     fn runs(
         &self,
@@ -121,7 +126,7 @@ impl Geometry {
                         continue;
                     }
                     for b in imgs.clone() {
-                        let img = (b * self.c + ci) * self.h * self.w;
+                        let img = self.plane(b, ci);
                         for oy in oys.clone() {
                             let iy = (oy * self.stride + ky) as isize - self.pad as isize;
                             if iy < 0 || iy >= self.h as isize {
@@ -198,7 +203,7 @@ fn im2col_into(
 ) {
     let st = g.stride;
     let base = chans.start * g.k * g.k * g.b * oys.len() * g.out_hw().1;
-    g.for_each_run_in(chans, oys, |d, s, lo, hi| {
+    g.runs(chans, oys, 0..g.b, |d, s, lo, hi| {
         let s0 = (s + (lo * st) as isize) as usize;
         let dst = &mut out[d - base + lo..d - base + hi];
         if st == 1 {
@@ -237,15 +242,18 @@ impl CustomOp1 for Col2Im {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = self.0;
         let cols = contiguous_f32(s, l, "col2im: input")?;
-        let img = g.c * g.h * g.w;
-        let mut out = vec![0f32; g.b * img];
-        let st = g.stride;
-        // Images `imgs` into `out` (which starts at the first of them). Each image's sums
-        // run in the same order however the images are split, so the values do not depend
-        // on the thread count.
-        let scatter = |imgs: std::ops::Range<usize>, out: &mut [f32]| {
-            let base = imgs.start * img;
-            g.for_each_run_of(imgs, |d, s, lo, hi| {
+        let plane = g.h * g.w;
+        let mut out = vec![0f32; g.b * g.c * plane];
+        let (st, ho) = (g.stride, g.out_hw().0);
+        // The images `imgs` and the channels `chans` into `out`, which starts at plane
+        // `start` of the output. Each element sums its kernel taps in the same order however
+        // the work is split, so the values do not depend on the thread count.
+        let scatter = |imgs: std::ops::Range<usize>,
+                       chans: std::ops::Range<usize>,
+                       start: usize,
+                       out: &mut [f32]| {
+            let base = start * plane;
+            g.runs(chans, 0..ho, imgs, |d, s, lo, hi| {
                 let s0 = (s + (lo * st) as isize) as usize - base;
                 let src = &cols[d + lo..d + hi];
                 if st == 1 {
@@ -259,14 +267,32 @@ impl CustomOp1 for Col2Im {
                 }
             })
         };
-        if g.b >= 2 && cols.len() >= 1 << 17 && rayon::current_num_threads() >= 2 {
+        let large = cols.len() >= 1 << 17 && rayon::current_num_threads() >= 2;
+        if g.channels_first && g.c >= 2 && large {
+            // Halves of the channels, each a contiguous block of planes.
+            let c1 = g.c / 2;
+            let (o1, o2) = out.split_at_mut(c1 * g.b * plane);
+            rayon::join(
+                || scatter(0..g.b, 0..c1, 0, o1),
+                || scatter(0..g.b, c1..g.c, c1 * g.b, o2),
+            );
+        } else if !g.channels_first && g.b >= 2 && large {
+            // Halves of the images.
             let b1 = g.b / 2;
-            let (o1, o2) = out.split_at_mut(b1 * img);
-            rayon::join(|| scatter(0..b1, o1), || scatter(b1..g.b, o2));
+            let (o1, o2) = out.split_at_mut(b1 * g.c * plane);
+            rayon::join(
+                || scatter(0..b1, 0..g.c, 0, o1),
+                || scatter(b1..g.b, 0..g.c, b1 * g.c, o2),
+            );
         } else {
-            scatter(0..g.b, &mut out);
+            scatter(0..g.b, 0..g.c, 0, &mut out);
         }
-        Ok((CpuStorage::F32(out), Shape::from((g.b, g.c, g.h, g.w))))
+        let shape = if g.channels_first {
+            (g.c, g.b, g.h, g.w)
+        } else {
+            (g.b, g.c, g.h, g.w)
+        };
+        Ok((CpuStorage::F32(out), Shape::from(shape)))
     }
 }
 
@@ -280,9 +306,10 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tenso
     out.reshape((co, b, ho, wo))?.transpose(0, 1)
 }
 
-/// [`conv2d`] with the output channels first: `[C_out, B, H_o, W_o]`, contiguous (what
-/// training-mode batch-norm reads, [`crate::bn`]), as one op whose backward does the two
-/// gemms and the col2im itself. Through candle's graph instead (im2col, reshape, matmul,
+/// [`conv2d`] with the input and the output channels first: `x [C, B, H, W]` →
+/// `[C_out, B, H_o, W_o]`, contiguous (the layout training keeps its activations in: what
+/// training-mode batch-norm reads, [`crate::bn`], and the next convolution's im2col, with no
+/// transpose between), as one op whose backward does the two gemms and the col2im itself. Through candle's graph instead (im2col, reshape, matmul,
 /// reshape), every edge's gradient, the column matrix's among them, is a zeroed tensor plus
 /// an add in candle's gradient store; here only `x`'s and `w`'s are.
 pub(crate) fn conv2d_channels_first(
@@ -291,7 +318,7 @@ pub(crate) fn conv2d_channels_first(
     stride: usize,
     pad: usize,
 ) -> Result<Tensor> {
-    let g = Geometry::of(x, w, stride, pad)?;
+    let g = Geometry::of_channels_first(x, w, stride, pad)?;
     let x = x.contiguous()?;
     let cols = x.apply_op1_no_bwd(&Im2Col(g))?;
     x.apply_op3(&w.contiguous()?, &cols, ConvTrain(g))
@@ -324,7 +351,7 @@ impl candle_core::CustomOp3 for ConvTrain {
     }
     fn bwd(
         &self,
-        _x: &Tensor,
+        x: &Tensor,
         w: &Tensor,
         cols: &Tensor,
         _res: &Tensor,
@@ -340,17 +367,129 @@ impl candle_core::CustomOp3 for ConvTrain {
             .t()?
             .contiguous()?
             .reshape(w.shape())?;
-        let dcols = w.reshape((co, g.rows()))?.t()?.matmul(&dy)?;
-        let dx = dcols.apply_op1_no_bwd(&Col2Im(g))?;
-        Ok((Some(dx), Some(dw), None))
+        // The input's gradient only where the input needs one (not the images into the
+        // stem).
+        let dx = if !x.track_op() {
+            None
+        } else if co <= INPUT_GRAD_MAX_C_OUT {
+            let wt = w.reshape((co, g.rows()))?.t()?.contiguous()?;
+            Some(wt.apply_op2_no_bwd(&dy, &InputGrad(g))?)
+        } else {
+            let dcols = w.reshape((co, g.rows()))?.t()?.matmul(&dy)?;
+            Some(dcols.apply_op1_no_bwd(&Col2Im(g))?)
+        };
+        Ok((dx, Some(dw), None))
+    }
+}
+
+/// (`Wᵀ [C·k², C_out]`, `dy [C_out, B·H_o·W_o]`) → `dx [C, B, H, W]`: the training
+/// convolution's input gradient, col2im of `Wᵀ·dy`, channels first, without that column
+/// matrix ever whole. For each input channel and image, its k² rows over that image's
+/// columns go into a small block reused from call to call (one sgemm), which is scattered
+/// into dx at once while it is in cache. Each element of dx sums its kernel taps in the same
+/// order however the channels are split between threads.
+struct InputGrad(Geometry);
+
+/// Output channels up to which the input gradient is [`InputGrad`]'s blocks; above, the
+/// column gradient is whole (candle's matmul, whose kernel does better than ours once the
+/// products' inner dimension, `C_out`, is long) and col2im'd.
+const INPUT_GRAD_MAX_C_OUT: usize = 32;
+
+/// Columns (output pixels) per block of the input gradient, about: whole images.
+const INPUT_GRAD_BLOCK_COLS: usize = 2048;
+
+impl candle_core::CustomOp2 for InputGrad {
+    fn name(&self) -> &'static str {
+        "tactile-conv-input-grad"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        use rayon::prelude::*;
+        let g = self.0;
+        if !g.channels_first {
+            candle_core::bail!("conv input gradient: the training layout is channels first");
+        }
+        let wt = contiguous_f32(s1, l1, "conv input gradient: weight")?;
+        let dy = contiguous_f32(s2, l2, "conv input gradient: output gradient")?;
+        let (ho, wo) = g.out_hw();
+        let (l, kk, plane, n) = (ho * wo, g.k * g.k, g.h * g.w, g.cols());
+        let co = wt.len() / g.rows();
+        if dy.len() != co * n {
+            candle_core::bail!(
+                "conv input gradient: {} values for {co} × {n} output gradients",
+                dy.len()
+            );
+        }
+        let (st, pad) = (g.stride, g.pad as isize);
+        let arch = pulp::Arch::new();
+        // Images per block: about `BLOCK_COLS` columns (a block of k² × that stays in
+        // cache), whole images.
+        let per = (INPUT_GRAD_BLOCK_COLS / l).clamp(1, g.b);
+        // Channel `ci` (its planes `[B, H, W]`, `dxc`).
+        let channel = |(ci, dxc): (usize, &mut [f32])| {
+            with_scratch(kk * per * l, |block| {
+                for (chunk, imgs) in dxc.chunks_mut(per * plane).enumerate() {
+                    let nb = imgs.len() / plane;
+                    let width = nb * l;
+                    arch.dispatch(Sgemm {
+                        a: &wt[ci * kk * co..(ci + 1) * kk * co],
+                        b: &dy[chunk * per * l..],
+                        out: block,
+                        m: kk,
+                        k: co,
+                        n: width,
+                        ldb: n,
+                        ldo: width,
+                    });
+                    for (bi, img) in imgs.chunks_exact_mut(plane).enumerate() {
+                        for ky in 0..g.k {
+                            for kx in 0..g.k {
+                                let (lo, hi) = g.valid_ox(kx, wo);
+                                if lo >= hi {
+                                    continue;
+                                }
+                                let row = (ky * g.k + kx) * width + bi * l;
+                                for oy in 0..ho {
+                                    let iy = (oy * st + ky) as isize - pad;
+                                    if iy < 0 || iy >= g.h as isize {
+                                        continue;
+                                    }
+                                    let s0 = (iy * g.w as isize + (lo * st + kx) as isize - pad)
+                                        as usize;
+                                    let src = &block[row + oy * wo + lo..row + oy * wo + hi];
+                                    if st == 1 {
+                                        for (o, v) in img[s0..s0 + (hi - lo)].iter_mut().zip(src) {
+                                            *o += *v;
+                                        }
+                                    } else {
+                                        for (o, v) in img[s0..].iter_mut().step_by(st).zip(src) {
+                                            *o += *v;
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            })
+        };
+        let mut dx = vec![0f32; g.c * g.b * plane];
+        dx.par_chunks_mut(g.b * plane).enumerate().for_each(channel);
+        Ok((CpuStorage::F32(dx), Shape::from((g.c, g.b, g.h, g.w))))
     }
 }
 
 /// `out [M, N] = a [M, K] · b [K, N]` (row-major). The kernel keeps a block of `out` in
 /// registers (8 rows × 32 columns with AVX-512, 4 × 16 with AVX2) while it walks `k`; the
 /// column strips of `b` are the outer loop, each copied contiguous first when more than one
-/// row block will read it, so it stays in cache for every row block. Products of at least [`SPLIT_MACS`] multiply-adds are split
-/// into two halves of rows (or of columns for one row) on the rayon pool.
+/// row block will read it, so it stays in cache for every row block. Products of at least
+/// [`SPLIT_MACS`] multiply-adds are split into two halves of rows (or of columns, for fewer
+/// than 16 rows) on the rayon pool.
 ///
 /// Every output element is one fused multiply-add chain over `k` in order, so the result
 /// does not depend on the blocking, the split or the instruction set (AVX-512, AVX2 + FMA,
@@ -404,7 +543,28 @@ fn sgemm_on(
         let (o1, o2) = out[..n].split_at_mut(j1);
         rayon::join(|| plain(a, o1, 1, 0, j1), || plain(a, o2, 1, j1, n - j1));
     } else {
-        plain(a, out, m, 0, n);
+        // A few rows (the narrow layers' output channels, in training): halves of columns,
+        // each into its own block, then interleaved into `out`.
+        let j1 = ((n / 2).div_ceil(32) * 32).min(n);
+        let half = |j0: usize, cols: usize| {
+            let mut o = vec![0f32; m * cols];
+            arch.dispatch(Sgemm {
+                a,
+                b: &b[j0..],
+                out: &mut o,
+                m,
+                k,
+                n: cols,
+                ldb: n,
+                ldo: cols,
+            });
+            o
+        };
+        let (left, right) = rayon::join(|| half(0, j1), || half(j1, n - j1));
+        for (r, row) in out[..m * n].chunks_exact_mut(n).enumerate() {
+            row[..j1].copy_from_slice(&left[r * j1..(r + 1) * j1]);
+            row[j1..].copy_from_slice(&right[r * (n - j1)..(r + 1) * (n - j1)]);
+        }
     }
 }
 
@@ -613,6 +773,7 @@ impl CustomOp1 for ConvOp<'_> {
             k: this.k,
             stride: this.stride,
             pad: this.pad,
+            channels_first: false,
         };
         let (ho, wo) = g.out_hw();
         let (img_in, img_out) = (c * h * w, this.c_out * ho * wo);
@@ -698,9 +859,11 @@ mod tests {
             (7, 4, 3),
             (5, 3, 2),
         ] {
+            // Output channels on both sides of `INPUT_GRAD_MAX_C_OUT`.
+            let co = if k == 3 { 4 } else { 20 };
             let w = candle_core::Var::from_tensor(&Tensor::from_vec(
-                randn(&mut rng, 4 * 3 * k * k, 0.5),
-                (4, 3, k, k),
+                randn(&mut rng, co * 3 * k * k, 0.5),
+                (co, 3, k, k),
                 &Device::Cpu,
             )?)?;
             let theirs = x.as_tensor().conv2d(w.as_tensor(), pad, stride, 1, 1)?;
@@ -708,7 +871,8 @@ mod tests {
             // The graph of im2col + matmul, and the one-op training convolution.
             for one_op in [false, true] {
                 let ours = if one_op {
-                    super::conv2d_channels_first(x.as_tensor(), w.as_tensor(), stride, pad)?
+                    let x_cbhw = x.as_tensor().transpose(0, 1)?;
+                    super::conv2d_channels_first(&x_cbhw, w.as_tensor(), stride, pad)?
                         .transpose(0, 1)?
                 } else {
                     crate::conv::conv2d(x.as_tensor(), w.as_tensor(), stride, pad)?
@@ -780,6 +944,8 @@ mod tests {
             (1, 4096, 600),
             (1, 1 << 19, 5),
             (3, 5, 2),
+            // A few rows, split by columns (the narrow layers in training).
+            (8, 72, 4096 + 40),
         ] {
             let a = randn(&mut rng, m * k, 1.0);
             let b = randn(&mut rng, k * n, 1.0);
@@ -810,6 +976,7 @@ mod tests {
         const {
             assert!(9 * 13 * 70 < crate::conv::SPLIT_MACS);
             assert!(64 * 576 * 256 >= crate::conv::SPLIT_MACS);
+            assert!(8 * 72 * 4096 >= crate::conv::SPLIT_MACS);
         }
         Ok(())
     }
@@ -826,6 +993,7 @@ mod tests {
                 k,
                 stride,
                 pad: k / 2,
+                channels_first: false,
             };
             let x = randn(&mut rng, c * h * h, 1.0);
             let mut par = vec![0f32; g.rows() * g.cols()];
@@ -838,12 +1006,11 @@ mod tests {
         Ok(())
     }
 
-    /// col2im split by image on two threads gives the bits of one thread, and it is the
-    /// adjoint of im2col: ⟨im2col(x), c⟩ = ⟨x, col2im(c)⟩.
+    /// The column matrix of a channels-first input is that of the batch-first one.
     #[test]
-    fn split_col2im_equals_the_serial_one_and_is_im2cols_adjoint() -> R {
-        let mut rng = ChaCha8Rng::seed_from_u64(26);
-        for (b, c, h, k, stride) in [(4, 8, 32, 3, 1), (5, 3, 65, 3, 2), (3, 1, 128, 7, 4)] {
+    fn channels_first_im2col_equals_the_batch_first_one() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(27);
+        for (b, c, h, k, stride) in [(3, 4, 9, 3, 1), (2, 5, 12, 3, 2), (4, 1, 16, 7, 4)] {
             let g = super::Geometry {
                 b,
                 c,
@@ -852,6 +1019,99 @@ mod tests {
                 k,
                 stride,
                 pad: k / 2,
+                channels_first: false,
+            };
+            let x = randn(&mut rng, b * c * h * h, 1.0);
+            let plane = h * h;
+            let mut x_cf = vec![0f32; x.len()];
+            for (i, p) in x.chunks_exact(plane).enumerate() {
+                let (bi, ci) = (i / c, i % c);
+                let dst = (ci * b + bi) * plane;
+                x_cf[dst..dst + plane].copy_from_slice(p);
+            }
+            let g_cf = super::Geometry {
+                channels_first: true,
+                ..g
+            };
+            assert!(super::im2col(&g_cf, &x_cf) == super::im2col(&g, &x));
+        }
+        Ok(())
+    }
+
+    /// The training convolution's input gradient: col2im of Wᵀ·dy (within rounding), and
+    /// the same bits on one thread and on two.
+    #[test]
+    fn input_gradient_is_col2im_of_the_column_gradient_on_any_thread_count() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(28);
+        for (b, c, h, co, k, stride) in [
+            (4, 8, 32, 16, 3, 1),
+            (3, 5, 17, 6, 3, 2),
+            (2, 3, 9, 4, 1, 2),
+        ] {
+            let g = super::Geometry {
+                b,
+                c,
+                h,
+                w: h,
+                k,
+                stride,
+                pad: k / 2,
+                channels_first: true,
+            };
+            let wt = Tensor::from_vec(
+                randn(&mut rng, g.rows() * co, 1.0),
+                (g.rows(), co),
+                &Device::Cpu,
+            )?;
+            let dy = Tensor::from_vec(
+                randn(&mut rng, co * g.cols(), 1.0),
+                (co, g.cols()),
+                &Device::Cpu,
+            )?;
+            let run = |threads: usize| -> candle_core::Result<Tensor> {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .map_err(candle_core::Error::wrap)?
+                    .install(|| wt.apply_op2_no_bwd(&dy, &super::InputGrad(g)))
+            };
+            let (one, two) = (run(1)?, run(2)?);
+            let bits = |t: &Tensor| -> candle_core::Result<Vec<u32>> {
+                Ok(t.flatten_all()?
+                    .to_vec1::<f32>()?
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect())
+            };
+            assert!(bits(&one)? == bits(&two)?, "b {b}, c {c}, k {k}/{stride}");
+            // The reference: the whole column gradient, col2im'd.
+            let want = wt.matmul(&dy)?.apply_op1_no_bwd(&super::Col2Im(g))?;
+            assert_eq!(one.dims(), want.dims());
+            let d = (&one - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(d < 1e-4, "b {b}, c {c}, k {k}/{stride}: {d}");
+        }
+        Ok(())
+    }
+
+    /// col2im split by image (by channel, channels first) on two threads gives the bits of
+    /// one thread, and it is the adjoint of im2col: ⟨im2col(x), c⟩ = ⟨x, col2im(c)⟩.
+    #[test]
+    fn split_col2im_equals_the_serial_one_and_is_im2cols_adjoint() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(26);
+        for ((b, c, h, k, stride), channels_first) in
+            [(4, 8, 32, 3, 1), (5, 3, 65, 3, 2), (3, 1, 128, 7, 4)]
+                .into_iter()
+                .flat_map(|s| [(s, false), (s, true)])
+        {
+            let g = super::Geometry {
+                b,
+                c,
+                h,
+                w: h,
+                k,
+                stride,
+                pad: k / 2,
+                channels_first,
             };
             assert!(g.rows() * g.cols() >= 1 << 17, "the split must be reached");
             let cols = Tensor::from_vec(
@@ -871,7 +1131,10 @@ mod tests {
                     })
             };
             let (one, two) = (run(1)?, run(2)?);
-            assert!(one == two, "b {b}, c {c}, h {h}, k {k}/{stride}");
+            assert!(
+                one == two,
+                "b {b}, c {c}, h {h}, k {k}/{stride}, channels first {channels_first}"
+            );
             let x = randn(&mut rng, b * c * h * h, 1.0);
             let lhs: f64 = super::im2col(&g, &x)
                 .iter()

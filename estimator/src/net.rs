@@ -93,15 +93,38 @@ impl DropoutCtx<'_> {
         Ok(x.mul(&mask)?)
     }
 
-    /// Channel dropout (Dropout2d) on `[B, C, H, W]`: one keep decision per image and channel.
+    /// Element dropout on training activations `[C, B, H, W]` (channels first, see
+    /// [`ResNet::hidden`]): the mask is drawn in `[B, C, H, W]` order, so a seed gives the
+    /// same mask as on the batch-first tensor.
+    fn apply_activations(&mut self, x: &Tensor) -> Result<Tensor> {
+        if self.p <= 0.0 {
+            return Ok(x.clone());
+        }
+        let (c, b, h, w) = x.dims4()?;
+        let plane = h * w;
+        let mut m = vec![0f32; x.elem_count()];
+        fill_keep_mask(self.rng, self.p, &mut m);
+        let mut t = vec![0f32; m.len()];
+        for (i, src) in m.chunks_exact(plane).enumerate() {
+            let (bi, ci) = (i / c, i % c);
+            let dst = (ci * b + bi) * plane;
+            t[dst..dst + plane].copy_from_slice(src);
+        }
+        let mask = Tensor::from_vec(t, x.shape(), x.device())?;
+        Ok(x.mul(&mask)?)
+    }
+
+    /// Channel dropout (Dropout2d) on training activations `[C, B, H, W]`: one keep
+    /// decision per image and channel, drawn in image-major order.
     fn apply_channels(&mut self, x: &Tensor) -> Result<Tensor> {
         if self.p <= 0.0 {
             return Ok(x.clone());
         }
-        let (b, c, _, _) = x.dims4()?;
+        let (c, b, _, _) = x.dims4()?;
         let mut m = vec![0f32; b * c];
         fill_keep_mask(self.rng, self.p, &mut m);
-        let mask = Tensor::from_vec(m, (b, c, 1, 1), x.device())?;
+        let t: Vec<f32> = (0..c * b).map(|i| m[(i % b) * c + i / b]).collect();
+        let mask = Tensor::from_vec(t, (c, b, 1, 1), x.device())?;
         Ok(x.broadcast_mul(&mask)?)
     }
 }
@@ -141,14 +164,16 @@ impl ConvBn {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         self.forward_relu(x, train, false)
     }
-    /// Conv, batch-norm, then a ReLU when `relu`. In training, batch-norm (with the ReLU) is
-    /// one op with its own backward ([`crate::bn`]); in eval, candle-nn's.
+    /// Conv, batch-norm, then a ReLU when `relu`. In training, on channels-first
+    /// activations `[C, B, H, W]` in and out, the convolution and batch-norm (with the ReLU)
+    /// are one op each with its own backward ([`crate::conv`], [`crate::bn`]); in eval,
+    /// `[B, C, H, W]`, candle-nn's batch-norm.
     fn forward_relu(&self, x: &Tensor, train: bool, relu: bool) -> Result<Tensor> {
         let c = self.conv.config();
         let w = self.conv.weight();
         if train {
             let y = crate::conv::conv2d_channels_first(x, w, c.stride, c.padding)?;
-            return Ok(crate::bn::batch_norm_train(&y, &self.bn, relu)?.transpose(0, 1)?);
+            return Ok(crate::bn::batch_norm_train(&y, &self.bn, relu)?);
         }
         let y = crate::conv::conv2d(x, w, c.stride, c.padding)?;
         let y = y.apply_t(&self.bn, false)?;
@@ -197,7 +222,11 @@ impl BasicBlock {
             Some(d) => d.forward_t(x, train)?,
             None => x.clone(),
         };
-        let out = (y + s)?.relu()?;
+        let out = if train {
+            crate::bn::add_relu(&y, &s)?
+        } else {
+            (y + s)?.relu()?
+        };
         match channels {
             Some(d) => d.apply_channels(&out),
             None => Ok(out),
@@ -313,7 +342,20 @@ impl ResNet {
     ) -> Result<Tensor> {
         let every = self.config.train_dropout == DropoutPlacement::EveryBlock;
         let framework = train && self.config.train_dropout == DropoutPlacement::Framework;
-        let mut h = self.stem.forward_relu(x, train, true)?;
+        // Training keeps the activations channels first, `[C, B, H, W]`: the layout the
+        // training convolution writes and batch-norm and the next im2col read, so no
+        // transpose or copy comes between. The input `[B, 1, H, W]` is already that.
+        let x = if train {
+            let (b, c, hh, ww) = x.dims4()?;
+            if c == 1 {
+                x.reshape((1, b, hh, ww))?
+            } else {
+                x.transpose(0, 1)?.contiguous()?
+            }
+        } else {
+            x.clone()
+        };
+        let mut h = self.stem.forward_relu(&x, train, true)?;
         if self.config.stem_pool {
             // A per-channel mask commutes with max-pooling, so the framework's dropout after
             // the stem can come after the pool.
@@ -333,12 +375,15 @@ impl ResNet {
                 };
                 if train && every {
                     if let Some(d) = dropout.as_deref_mut() {
-                        h = d.apply(&h)?;
+                        h = d.apply_activations(&h)?;
                     }
                 }
             }
         }
-        let h = h.flatten_from(2)?.mean(2)?;
+        let mut h = h.flatten_from(2)?.mean(2)?;
+        if train {
+            h = h.t()?.contiguous()?;
+        }
         Ok(self.fc1.forward(&h)?.relu()?)
     }
 }
