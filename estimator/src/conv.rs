@@ -5,7 +5,9 @@
 //! both gradients are gemms plus a scatter-add.
 //!
 //! Shapes: `x [B, C, H, W]`, `w [C_out, C, k, k]` → `[B, C_out, H_o, W_o]`, with
-//! `H_o = (H + 2·pad − k)/stride + 1`. The column matrix is `[C·k·k, B·H_o·W_o]`.
+//! `H_o = (H + 2·pad − k)/stride + 1`. The column matrix is `[C·k·k, B·H_o·W_o]`. Training
+//! uses `conv2d_channels_first` instead: the same convolution on `[C, B, H, W]` in and out,
+//! as one op whose backward is its own (the same column matrix, read from the other layout).
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 
@@ -429,7 +431,7 @@ impl candle_core::CustomOp2 for InputGrad {
         let arch = pulp::Arch::new();
         // Images per block: about `BLOCK_COLS` columns (a block of k² × that stays in
         // cache), whole images.
-        let per = (INPUT_GRAD_BLOCK_COLS / l).clamp(1, g.b);
+        let per = (INPUT_GRAD_BLOCK_COLS / l.max(1)).clamp(1, g.b.max(1));
         // Channel `ci` (its planes `[B, H, W]`, `dxc`).
         let channel = |(ci, dxc): (usize, &mut [f32])| {
             with_scratch(kk * per * l, |block| {
