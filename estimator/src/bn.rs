@@ -443,10 +443,7 @@ mod tests {
         let w = Tensor::randn(0f32, 1.0, n, &dev)?;
         let theirs = (y.as_tensor() + s.as_tensor())?.relu()?;
         let ours = add_relu(y.as_tensor(), s.as_tensor())?;
-        let bits = |t: &Tensor| -> Result<Vec<u32>> {
-            Ok(t.to_vec1::<f32>()?.iter().map(|v| v.to_bits()).collect())
-        };
-        assert!(bits(&ours)? == bits(&theirs)?);
+        assert!(crate::test_util::bits(&ours)? == crate::test_util::bits(&theirs)?);
         let gt = (&theirs * &w)?.sum_all()?.backward()?;
         let go = (&ours * &w)?.sum_all()?.backward()?;
         for v in [&y, &s] {

@@ -102,23 +102,23 @@ impl Geometry {
     }
 
     /// Walk the column matrix row by row; for every (row, image, output row) inside the
-    /// image call `f(dst_offset, src_offset, ox_lo, ox_hi)`: destination entries
-    /// `dst_offset + ox` map to source entries `src_offset + ox·stride` for ox in lo..hi
+    /// image call `f(row, col, src_offset, ox_lo, ox_hi)`: the entries `col + ox` of column
+    /// matrix row `row` map to input entries `src_offset + ox·stride` for ox in lo..hi
     /// (`src_offset` may be "negative" by up to `pad`, so it is returned as `isize`). Only
     /// the input channels `chans` (their rows of the column matrix are
-    /// `chans.start·k²..chans.end·k²`), the output rows `oys` and the images `imgs`; the
-    /// column matrix of that window has `B·|oys|·W_o` columns, and the offsets are into it.
+    /// `chans.start·k²..chans.end·k²`), the output rows `oys` and the images `imgs`; `col`
+    /// counts the columns of that window, `B·|oys|·W_o` of them (image `b`'s start at
+    /// `b·|oys|·W_o`).
     #[inline]
     fn runs(
         &self,
         chans: std::ops::Range<usize>,
         oys: std::ops::Range<usize>,
         imgs: std::ops::Range<usize>,
-        mut f: impl FnMut(usize, isize, usize, usize),
+        mut f: impl FnMut(usize, usize, isize, usize, usize),
     ) {
         let (_, wo) = self.out_hw();
         let l = oys.len() * wo;
-        let ncols = self.b * l;
         for ci in chans {
             for ky in 0..self.k {
                 for kx in 0..self.k {
@@ -136,7 +136,7 @@ impl Geometry {
                             }
                             let src = img as isize + iy * self.w as isize + kx as isize
                                 - self.pad as isize;
-                            f(row * ncols + b * l + (oy - oys.start) * wo, src, lo, hi);
+                            f(row, b * l + (oy - oys.start) * wo, src, lo, hi);
                         }
                     }
                 }
@@ -152,6 +152,32 @@ pub(crate) fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> R
     match l.contiguous_offsets() {
         Some((a, b)) => Ok(&data[a..b]),
         None => candle_core::bail!("{what} must be contiguous"),
+    }
+}
+
+/// `x [B, C, P]` (P values per image and channel: a plane, or 1) rearranged channels first,
+/// `[C, B, P]`: the training layout.
+pub(crate) fn to_channels_first(x: &[f32], b: usize, c: usize, plane: usize) -> Vec<f32> {
+    let mut t = vec![0f32; x.len()];
+    for (i, src) in x.chunks_exact(plane).enumerate() {
+        let (bi, ci) = (i / c, i % c);
+        let dst = (ci * b + bi) * plane;
+        t[dst..dst + plane].copy_from_slice(src);
+    }
+    t
+}
+
+/// `out[start + i·stride] += src[i]` for every i: one run of col2im's scatter-add.
+#[inline]
+fn add_run(out: &mut [f32], start: usize, stride: usize, src: &[f32]) {
+    if stride == 1 {
+        for (o, v) in out[start..start + src.len()].iter_mut().zip(src) {
+            *o += *v;
+        }
+    } else {
+        for (o, v) in out[start..].iter_mut().step_by(stride).zip(src) {
+            *o += *v;
+        }
     }
 }
 
@@ -204,10 +230,11 @@ fn im2col_into(
     out: &mut [f32],
 ) {
     let st = g.stride;
-    let base = chans.start * g.k * g.k * g.b * oys.len() * g.out_hw().1;
-    g.runs(chans, oys, 0..g.b, |d, s, lo, hi| {
+    let (row0, ncols) = (chans.start * g.k * g.k, g.b * oys.len() * g.out_hw().1);
+    g.runs(chans, oys, 0..g.b, |row, col, s, lo, hi| {
         let s0 = (s + (lo * st) as isize) as usize;
-        let dst = &mut out[d - base + lo..d - base + hi];
+        let d = (row - row0) * ncols + col;
+        let dst = &mut out[d + lo..d + hi];
         if st == 1 {
             dst.copy_from_slice(&x[s0..s0 + (hi - lo)]);
         } else {
@@ -246,7 +273,7 @@ impl CustomOp1 for Col2Im {
         let cols = contiguous_f32(s, l, "col2im: input")?;
         let plane = g.h * g.w;
         let mut out = vec![0f32; g.b * g.c * plane];
-        let (st, ho) = (g.stride, g.out_hw().0);
+        let (st, ho, ncols) = (g.stride, g.out_hw().0, g.cols());
         // The images `imgs` and the channels `chans` into `out`, which starts at plane
         // `start` of the output. Each element sums its kernel taps in the same order however
         // the work is split, so the values do not depend on the thread count.
@@ -255,18 +282,10 @@ impl CustomOp1 for Col2Im {
                        start: usize,
                        out: &mut [f32]| {
             let base = start * plane;
-            g.runs(chans, 0..ho, imgs, |d, s, lo, hi| {
+            g.runs(chans, 0..ho, imgs, |row, col, s, lo, hi| {
+                let d = row * ncols + col;
                 let s0 = (s + (lo * st) as isize) as usize - base;
-                let src = &cols[d + lo..d + hi];
-                if st == 1 {
-                    for (o, v) in out[s0..s0 + (hi - lo)].iter_mut().zip(src) {
-                        *o += *v;
-                    }
-                } else {
-                    for (o, v) in out[s0..].iter_mut().step_by(st).zip(src) {
-                        *o += *v;
-                    }
-                }
+                add_run(out, s0, st, &cols[d + lo..d + hi]);
             })
         };
         let large = cols.len() >= 1 << 17 && rayon::current_num_threads() >= 2;
@@ -427,20 +446,22 @@ impl candle_core::CustomOp2 for InputGrad {
                 dy.len()
             );
         }
-        let (st, pad) = (g.stride, g.pad as isize);
+        let st = g.stride;
         let arch = pulp::Arch::new();
-        // Images per block: about `BLOCK_COLS` columns (a block of k² × that stays in
-        // cache), whole images.
+        // Images per block: about `INPUT_GRAD_BLOCK_COLS` columns (a block of k² × that
+        // stays in cache), whole images.
         let per = (INPUT_GRAD_BLOCK_COLS / l.max(1)).clamp(1, g.b.max(1));
         // Channel `ci` (its planes `[B, H, W]`, `dxc`).
         let channel = |(ci, dxc): (usize, &mut [f32])| {
+            // Where channel ci's planes start in dx, and its rows in the column matrix.
+            let (base, row0) = (ci * g.b * plane, ci * kk);
             with_scratch(kk * per * l, |block| {
-                for (chunk, imgs) in dxc.chunks_mut(per * plane).enumerate() {
-                    let nb = imgs.len() / plane;
-                    let width = nb * l;
+                for b0 in (0..g.b).step_by(per) {
+                    let imgs = b0..(b0 + per).min(g.b);
+                    let width = imgs.len() * l;
                     arch.dispatch(Sgemm {
-                        a: &wt[ci * kk * co..(ci + 1) * kk * co],
-                        b: &dy[chunk * per * l..],
+                        a: &wt[row0 * co..(row0 + kk) * co],
+                        b: &dy[b0 * l..],
                         out: block,
                         m: kk,
                         k: co,
@@ -448,35 +469,11 @@ impl candle_core::CustomOp2 for InputGrad {
                         ldb: n,
                         ldo: width,
                     });
-                    for (bi, img) in imgs.chunks_exact_mut(plane).enumerate() {
-                        for ky in 0..g.k {
-                            for kx in 0..g.k {
-                                let (lo, hi) = g.valid_ox(kx, wo);
-                                if lo >= hi {
-                                    continue;
-                                }
-                                let row = (ky * g.k + kx) * width + bi * l;
-                                for oy in 0..ho {
-                                    let iy = (oy * st + ky) as isize - pad;
-                                    if iy < 0 || iy >= g.h as isize {
-                                        continue;
-                                    }
-                                    let s0 = (iy * g.w as isize + (lo * st + kx) as isize - pad)
-                                        as usize;
-                                    let src = &block[row + oy * wo + lo..row + oy * wo + hi];
-                                    if st == 1 {
-                                        for (o, v) in img[s0..s0 + (hi - lo)].iter_mut().zip(src) {
-                                            *o += *v;
-                                        }
-                                    } else {
-                                        for (o, v) in img[s0..].iter_mut().step_by(st).zip(src) {
-                                            *o += *v;
-                                        }
-                                    }
-                                }
-                            }
-                        }
-                    }
+                    g.runs(ci..ci + 1, 0..ho, imgs, |row, col, s, lo, hi| {
+                        let d = (row - row0) * width + col - b0 * l;
+                        let s0 = (s + (lo * st) as isize) as usize - base;
+                        add_run(dxc, s0, st, &block[d + lo..d + hi]);
+                    });
                 }
             })
         };
@@ -840,7 +837,7 @@ impl CustomOp1 for ConvOp<'_> {
 
 #[cfg(test)]
 mod tests {
-    use crate::test_util::{randn, R};
+    use crate::test_util::{bits, randn, R};
     use candle_core::{Device, Tensor};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -1024,13 +1021,7 @@ mod tests {
                 channels_first: false,
             };
             let x = randn(&mut rng, b * c * h * h, 1.0);
-            let plane = h * h;
-            let mut x_cf = vec![0f32; x.len()];
-            for (i, p) in x.chunks_exact(plane).enumerate() {
-                let (bi, ci) = (i / c, i % c);
-                let dst = (ci * b + bi) * plane;
-                x_cf[dst..dst + plane].copy_from_slice(p);
-            }
+            let x_cf = super::to_channels_first(&x, b, c, h * h);
             let g_cf = super::Geometry {
                 channels_first: true,
                 ..g
@@ -1078,13 +1069,6 @@ mod tests {
                     .install(|| wt.apply_op2_no_bwd(&dy, &super::InputGrad(g)))
             };
             let (one, two) = (run(1)?, run(2)?);
-            let bits = |t: &Tensor| -> candle_core::Result<Vec<u32>> {
-                Ok(t.flatten_all()?
-                    .to_vec1::<f32>()?
-                    .iter()
-                    .map(|v| v.to_bits())
-                    .collect())
-            };
             assert!(bits(&one)? == bits(&two)?, "b {b}, c {c}, k {k}/{stride}");
             // The reference: the whole column gradient, col2im'd.
             let want = wt.matmul(&dy)?.apply_op1_no_bwd(&super::Col2Im(g))?;
@@ -1190,13 +1174,6 @@ mod tests {
                 .num_threads(1)
                 .build()?
                 .install(|| conv.forward(&x))?;
-            let bits = |t: &Tensor| -> candle_core::Result<Vec<u32>> {
-                Ok(t.flatten_all()?
-                    .to_vec1::<f32>()?
-                    .iter()
-                    .map(|v| v.to_bits())
-                    .collect())
-            };
             assert!(bits(&got)? == bits(&serial)?, "split conv {b}×{c}×{h}×{w}");
             let fused = conv.forward_relu(&x)?;
             assert!(

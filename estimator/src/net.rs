@@ -101,15 +101,9 @@ impl DropoutCtx<'_> {
             return Ok(x.clone());
         }
         let (c, b, h, w) = x.dims4()?;
-        let plane = h * w;
         let mut m = vec![0f32; x.elem_count()];
         fill_keep_mask(self.rng, self.p, &mut m);
-        let mut t = vec![0f32; m.len()];
-        for (i, src) in m.chunks_exact(plane).enumerate() {
-            let (bi, ci) = (i / c, i % c);
-            let dst = (ci * b + bi) * plane;
-            t[dst..dst + plane].copy_from_slice(src);
-        }
+        let t = crate::conv::to_channels_first(&m, b, c, h * w);
         let mask = Tensor::from_vec(t, x.shape(), x.device())?;
         Ok(x.mul(&mask)?)
     }
@@ -123,7 +117,7 @@ impl DropoutCtx<'_> {
         let (c, b, _, _) = x.dims4()?;
         let mut m = vec![0f32; b * c];
         fill_keep_mask(self.rng, self.p, &mut m);
-        let t: Vec<f32> = (0..c * b).map(|i| m[(i % b) * c + i / b]).collect();
+        let t = crate::conv::to_channels_first(&m, b, c, 1);
         let mask = Tensor::from_vec(t, (c, b, 1, 1), x.device())?;
         Ok(x.broadcast_mul(&mask)?)
     }

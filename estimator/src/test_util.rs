@@ -165,3 +165,12 @@ pub(crate) fn instruction_sets() -> Vec<pulp::Arch> {
     }
     arches
 }
+
+/// The bit patterns of a tensor's values, flattened: for "the same bits" assertions.
+pub(crate) fn bits(t: &candle_core::Tensor) -> candle_core::Result<Vec<u32>> {
+    Ok(t.flatten_all()?
+        .to_vec1::<f32>()?
+        .iter()
+        .map(|v| v.to_bits())
+        .collect())
+}
