@@ -72,7 +72,9 @@ impl HeadTerms {
         self.a[0].len()
     }
 
-    fn output(&self, sums: [f32; 4], scale: f32) -> ([f64; 2], [f64; 2]) {
+    /// (mean, variance) from the masked sums `[Σ zᵢa₀ᵢ, Σ zᵢa₁ᵢ, Σ zᵢc₀ᵢ, Σ zᵢc₁ᵢ]` (as
+    /// [`masked_sums`] of [`Self::slices`]) and the keep scale.
+    pub(crate) fn output(&self, sums: [f32; 4], scale: f32) -> ([f64; 2], [f64; 2]) {
         let (s, s2) = (scale as f64, (scale as f64) * (scale as f64));
         (
             [
@@ -109,12 +111,13 @@ impl HeadTerms {
 
     /// One sample with the mask drawn from the uniforms `bits` (length [`Self::hidden`]).
     pub fn sample(&self, bits: &[u16], rule: KeepRule) -> ([f64; 2], [f64; 2]) {
-        let sums = pulp::Arch::new().dispatch(MaskedSums {
-            terms: self,
-            bits,
-            rule,
-        });
+        let sums = masked_sums(self.slices(), bits, rule);
         self.output(sums, rule.scale)
+    }
+
+    /// The four product vectors `[a₀, a₁, c₀, c₁]`, for [`masked_sums`].
+    pub(crate) fn slices(&self) -> [&[f32]; 4] {
+        [&self.a[0], &self.a[1], &self.c[0], &self.c[1]]
     }
 
     /// One sample with the mask drawn from the stream seeded by `seed` (`bits`: scratch of
@@ -152,41 +155,49 @@ pub fn sample_uniforms(seed: u64, bits: &mut [u16]) {
     ChaCha8Rng::seed_from_u64(seed).fill(bits);
 }
 
-struct MaskedSums<'a> {
-    terms: &'a HeadTerms,
+/// `Σᵢ zᵢ xₖᵢ` for each of the `K` vectors `xs[k]`, where zᵢ = 1 if the uniform `bits[i]`
+/// keeps unit i under `rule` and 0 otherwise (one pass over the mask for all `K` sums; the
+/// scale is not applied). Eight partial sums per vector, in a fixed order of additions, so
+/// the loop vectorises and the result does not depend on the instruction set.
+pub(crate) fn masked_sums<const K: usize>(
+    xs: [&[f32]; K],
+    bits: &[u16],
+    rule: KeepRule,
+) -> [f32; K] {
+    pulp::Arch::new().dispatch(MaskedSums { xs, bits, rule })
+}
+
+struct MaskedSums<'a, const K: usize> {
+    xs: [&'a [f32]; K],
     bits: &'a [u16],
     rule: KeepRule,
 }
 
-impl pulp::WithSimd for MaskedSums<'_> {
-    type Output = [f32; 4];
+impl<const K: usize> pulp::WithSimd for MaskedSums<'_, K> {
+    type Output = [f32; K];
     // inline(always) so the loop is compiled inside pulp's `#[target_feature]` wrapper.
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _simd: S) -> [f32; 4] {
-        masked_sums(self.terms, self.bits, self.rule)
+    fn with_simd<S: pulp::Simd>(self, _simd: S) -> [f32; K] {
+        masked_sums_impl(self.xs, self.bits, self.rule)
     }
 }
 
-/// `[Σ zᵢa₀ᵢ, Σ zᵢa₁ᵢ, Σ zᵢc₀ᵢ, Σ zᵢc₁ᵢ]` with eight partial sums per term (so the loop
-/// vectorises; the order of additions is fixed, so the result does not depend on the
-/// instruction set).
 #[inline(always)]
-fn masked_sums(t: &HeadTerms, bits: &[u16], rule: KeepRule) -> [f32; 4] {
-    let n = t.hidden().min(bits.len());
-    let (a0, a1, c0, c1) = (&t.a[0][..n], &t.a[1][..n], &t.c[0][..n], &t.c[1][..n]);
+fn masked_sums_impl<const K: usize>(xs: [&[f32]; K], bits: &[u16], rule: KeepRule) -> [f32; K] {
+    let n = xs.iter().map(|x| x.len()).fold(bits.len(), usize::min);
     let thr = rule.threshold;
-    let mut out = [0f32; 4];
+    let mut out = [0f32; K];
     // Blocks of 256 units: the 0/1 mask of a block in a small buffer (one simple loop that
-    // vectorises), then eight partial sums per term over the block.
+    // vectorises), then eight partial sums per vector over the block.
     let mut z = [0f32; 256];
-    let mut acc = [[0f32; 8]; 4];
+    let mut acc = [[0f32; 8]; K];
     for start in (0..n).step_by(256) {
         let end = (start + 256).min(n);
         let len = end - start;
         for (z, &b) in z[..len].iter_mut().zip(&bits[start..end]) {
             *z = if b as u32 >= thr { 1.0 } else { 0.0 };
         }
-        for (k, x) in [a0, a1, c0, c1].into_iter().enumerate() {
+        for (k, x) in xs.iter().enumerate() {
             let x = &x[start..end];
             let acc = &mut acc[k];
             let mut zc = z[..len].chunks_exact(8);
@@ -201,7 +212,7 @@ fn masked_sums(t: &HeadTerms, bits: &[u16], rule: KeepRule) -> [f32; 4] {
             }
         }
     }
-    for k in 0..4 {
+    for k in 0..K {
         out[k] += acc[k].iter().sum::<f32>();
     }
     out

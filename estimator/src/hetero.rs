@@ -17,7 +17,7 @@
 use crate::adf::{combine_mc, flush_subnormal};
 use crate::config::{NetConfig, LOG_VAR_RANGE};
 use crate::error::{EstimatorError, Result};
-use crate::head::{sample_uniforms, HeadTerms};
+use crate::head::{masked_sums, sample_uniforms, HeadTerms};
 use crate::net::KeepRule;
 use candle_core::Tensor;
 use rand::RngCore;
@@ -129,18 +129,15 @@ impl LogVarTerms {
         [variance_of(s(0)), variance_of(s(1))]
     }
 
-    /// Data variance of the sample whose uniforms are `bits` (the same uniforms as the
-    /// `fc2` sample, so both layers see one mask).
-    pub(crate) fn sample(&self, bits: &[u16], rule: KeepRule) -> [f64; 2] {
-        let s = |k: usize| {
-            let kept: f64 = self.a[k]
-                .iter()
-                .zip(bits)
-                .filter(|(_, &u)| rule.keeps(u))
-                .map(|(&v, _)| v as f64)
-                .sum();
-            self.b[k] as f64 + rule.scale as f64 * kept
-        };
+    /// The two product vectors `[a₀, a₁]`, for [`crate::head::masked_sums`].
+    pub(crate) fn slices(&self) -> [&[f32]; 2] {
+        [&self.a[0], &self.a[1]]
+    }
+
+    /// Data variance of a sample from its masked sums `[Σ zᵢa₀ᵢ, Σ zᵢa₁ᵢ]` (the same mask
+    /// as the `fc2` sample, so both layers see one mask) and the keep scale.
+    pub(crate) fn sample_output(&self, sums: [f32; 2], scale: f32) -> [f64; 2] {
+        let s = |k: usize| self.b[k] as f64 + scale as f64 * sums[k] as f64;
         [variance_of(s(0)), variance_of(s(1))]
     }
 }
@@ -167,8 +164,12 @@ pub(crate) fn head_mc(
             || vec![0u16; h],
             |bits, &seed| {
                 sample_uniforms(seed, bits);
-                let (m, v) = terms.sample(bits, rule);
-                let d = lv.sample(bits, rule);
+                // One pass over the mask for both layers' sums.
+                let [a0, a1, c0, c1] = terms.slices();
+                let [l0, l1] = lv.slices();
+                let s = masked_sums([a0, a1, c0, c1, l0, l1], bits, rule);
+                let (m, v) = terms.output([s[0], s[1], s[2], s[3]], rule.scale);
+                let d = lv.sample_output([s[4], s[5]], rule.scale);
                 (m, [v[0] + d[0], v[1] + d[1]])
             },
         )
