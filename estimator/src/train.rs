@@ -244,9 +244,42 @@ pub struct TrainReport {
 /// Adam with coupled L2 decay (see module docs).
 struct Adam {
     vars: Vec<(String, Var)>,
-    m: Vec<Tensor>,
-    v: Vec<Tensor>,
+    /// The first and second moments of each variable, flat, on the host.
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
     t: usize,
+}
+
+/// Adam's per-step constants, as f32 (the values candle's scalar ops would use).
+#[derive(Clone, Copy)]
+struct AdamStep {
+    beta1: f32,
+    one_minus_beta1: f32,
+    beta2: f32,
+    one_minus_beta2: f32,
+    inv_bc1: f32,
+    inv_bc2: f32,
+    eps: f32,
+    lr: f32,
+    weight_decay: Option<f32>,
+}
+
+impl AdamStep {
+    /// One element: (θ, g, m, v) → (θ', m', v'). The operations and roundings of candle's
+    /// tensor ops that this replaces, one by one (a tensor × scalar is `x·s + 0`, a tensor
+    /// ÷ scalar is `x·(1/s) + 0`), so the result is the same bits.
+    #[inline(always)]
+    fn apply(self, theta: f32, g: f32, m: f32, v: f32) -> (f32, f32, f32) {
+        let g = match self.weight_decay {
+            Some(wd) => g + (theta * wd + 0.0),
+            None => g,
+        };
+        let m = (m * self.beta1 + 0.0) + (g * self.one_minus_beta1 + 0.0);
+        let v = (v * self.beta2 + 0.0) + ((g * g) * self.one_minus_beta2 + 0.0);
+        let denom = (v * self.inv_bc2 + 0.0).sqrt() + self.eps;
+        let upd = ((m * self.inv_bc1 + 0.0) / denom) * self.lr + 0.0;
+        (theta - upd, m, v)
+    }
 }
 
 impl Adam {
@@ -258,12 +291,45 @@ impl Adam {
             .map(|(n, v)| (n.clone(), v.clone()))
             .collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
-        let m = vars
+        let m: Vec<Vec<f32>> = vars
             .iter()
-            .map(|(_, v)| v.as_tensor().zeros_like())
-            .collect::<candle_core::Result<Vec<_>>>()?;
+            .map(|(_, v)| vec![0f32; v.elem_count()])
+            .collect();
         let v = m.clone();
         Ok(Adam { vars, m, v, t: 0 })
+    }
+
+    /// Moment `i` (`m` or `v`) as a tensor of its variable's shape, for the checkpoint.
+    fn moment(&self, i: usize, second: bool) -> Result<Tensor> {
+        let data = if second { &self.v[i] } else { &self.m[i] };
+        let var = self.vars[i].1.as_tensor();
+        Ok(Tensor::from_slice(data, var.shape(), var.device())?)
+    }
+
+    /// Set moment `i` from a checkpoint tensor; an error when it does not fit the variable.
+    fn load_moment(&mut self, i: usize, second: bool, t: &Tensor, path: &Path) -> Result<()> {
+        let (name, var) = &self.vars[i];
+        if t.dims() != var.dims() {
+            return Err(EstimatorError::Checkpoint {
+                path: path.to_path_buf(),
+                message: format!(
+                    "adam.{}.{name} is {:?}, the variable is {:?}",
+                    if second { "v" } else { "m" },
+                    t.dims(),
+                    var.dims()
+                ),
+            });
+        }
+        let data = t
+            .to_dtype(candle_core::DType::F32)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        if second {
+            self.v[i] = data;
+        } else {
+            self.m[i] = data;
+        }
+        Ok(())
     }
 
     fn step(&mut self, grads: &GradStore, c: &TrainConfig, lr: f64) -> Result<()> {
@@ -279,22 +345,45 @@ impl Adam {
             } else {
                 lr
             };
-            // Detached: the gradients carry backprop history (they were computed from
-            // tracked tensors), and a moment that kept it would chain every step's graph.
-            let theta = var.as_detached_tensor();
-            let g = g.detach();
-            let g = if c.weight_decay > 0.0 {
-                (g + (&theta * c.weight_decay)?)?
-            } else {
-                g
+            let k = AdamStep {
+                beta1: c.beta1 as f32,
+                one_minus_beta1: (1.0 - c.beta1) as f32,
+                beta2: c.beta2 as f32,
+                one_minus_beta2: (1.0 - c.beta2) as f32,
+                inv_bc1: (1.0 / bc1) as f32,
+                inv_bc2: (1.0 / bc2) as f32,
+                eps: c.eps as f32,
+                lr: lr as f32,
+                weight_decay: (c.weight_decay > 0.0).then_some(c.weight_decay as f32),
             };
-            let m = ((&self.m[i] * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
-            let v = ((&self.v[i] * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
-            let denom = ((&v / bc2)?.sqrt()? + c.eps)?;
-            let upd = ((&m / bc1)?.div(&denom)? * lr)?;
-            var.set(&(&theta - upd)?)?;
-            self.m[i] = m;
-            self.v[i] = v;
+            // One pass over the host copies instead of a dozen tensor ops (each a fresh
+            // tensor, and for the large ones a hand-off to candle's own thread pool).
+            let theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+            let g = g.flatten_all()?.to_vec1::<f32>()?;
+            let (m, v) = (&mut self.m[i], &mut self.v[i]);
+            if theta.len() != m.len() || g.len() != m.len() {
+                return Err(EstimatorError::Numerical(format!(
+                    "adam: {name} has {} values, its gradient {}, its moments {}",
+                    theta.len(),
+                    g.len(),
+                    m.len()
+                )));
+            }
+            let mut new = vec![0f32; theta.len()];
+            use rayon::prelude::*;
+            const CHUNK: usize = 1 << 14;
+            new.par_chunks_mut(CHUNK)
+                .zip(m.par_chunks_mut(CHUNK))
+                .zip(v.par_chunks_mut(CHUNK))
+                .enumerate()
+                .for_each(|(c, ((nw, m), v))| {
+                    let (th, g) = (&theta[c * CHUNK..], &g[c * CHUNK..]);
+                    for j in 0..nw.len() {
+                        (nw[j], m[j], v[j]) = k.apply(th[j], g[j], m[j], v[j]);
+                    }
+                });
+            let t = var.as_tensor();
+            var.set(&Tensor::from_vec(new, t.shape(), t.device())?)?;
         }
         Ok(())
     }
@@ -475,7 +564,8 @@ pub fn train(
     if let Some(s) = &state {
         let map = candle_core::safetensors::load(&last_w, &Device::Cpu)?;
         load_weights(&varmap, &map, &last_w)?;
-        for (i, (name, _)) in adam.vars.iter().enumerate() {
+        let names: Vec<String> = adam.vars.iter().map(|(n, _)| n.clone()).collect();
+        for (i, name) in names.iter().enumerate() {
             let get = |k: String| {
                 map.get(&k)
                     .cloned()
@@ -484,8 +574,12 @@ pub fn train(
                         message: format!("tensor '{k}' is missing"),
                     })
             };
-            adam.m[i] = get(format!("adam.m.{name}"))?;
-            adam.v[i] = get(format!("adam.v.{name}"))?;
+            let (m, v) = (
+                get(format!("adam.m.{name}"))?,
+                get(format!("adam.v.{name}"))?,
+            );
+            adam.load_moment(i, false, &m, &last_w)?;
+            adam.load_moment(i, true, &v, &last_w)?;
         }
         adam.t = s.adam_t;
         log = s.log.clone();
@@ -572,8 +666,8 @@ pub fn train(
         // Last-epoch checkpoint with the optimiser state, for --resume.
         let mut full = weights;
         for (i, (name, _)) in adam.vars.iter().enumerate() {
-            full.insert(format!("adam.m.{name}"), adam.m[i].clone());
-            full.insert(format!("adam.v.{name}"), adam.v[i].clone());
+            full.insert(format!("adam.m.{name}"), adam.moment(i, false)?);
+            full.insert(format!("adam.v.{name}"), adam.moment(i, true)?);
         }
         save_tensors(&full, &last_w)?;
         write_atomic(&out.join("train_log.csv"), log_csv(&log).as_bytes())?;
