@@ -246,6 +246,18 @@ fn relu_slice(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) 
     }
 }
 
+/// ADF ReLU of the elementwise Gaussians (`m`, `v`) into (`om`, `ov`), on this thread:
+/// [`relu_moments_f32`] element for element.
+pub(crate) fn relu_into(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) {
+    pulp::Arch::new().dispatch(ReluSlice {
+        m,
+        v,
+        om,
+        ov,
+        floor,
+    })
+}
+
 struct ReluSlice<'a> {
     m: &'a [f32],
     v: &'a [f32],
@@ -323,15 +335,8 @@ impl candle_core::CustomOp2 for AdfRelu {
         let floor = self.0;
         let mut out = vec![0f32; 2 * n];
         let (om, ov) = out.split_at_mut(n);
-        let run = |m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32]| {
-            pulp::Arch::new().dispatch(ReluSlice {
-                m,
-                v,
-                om,
-                ov,
-                floor,
-            })
-        };
+        let run =
+            |m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32]| relu_into(m, v, om, ov, floor);
         // Two halves on the rayon pool when there is enough work to pay for the hand-off.
         if n >= 2048 {
             let h = n / 2;

@@ -1,13 +1,18 @@
-//! A convolution for training: im2col (a candle custom op whose backward is col2im) followed
-//! by one 2-D matmul. candle 0.11's own CPU conv2d backward uses a naive transposed
-//! convolution for the input gradient and a batch-as-channels convolution for the weight
-//! gradient, which made a training step of the small ResNet ~10× slower than forward; here
-//! both gradients are gemms plus a scatter-add.
+//! Convolutions as gemms. For training, `conv2d_channels_first`: one candle custom op whose
+//! forward multiplies the weights by the column matrix of its input without writing that
+//! matrix (`ConvCols`: the gemm reads it from a padded, phase-split copy of the input), and
+//! whose backward builds the column matrix for the weight gradient and scatters the input
+//! gradient. candle 0.11's own CPU conv2d backward uses a naive transposed convolution for
+//! the input gradient and a batch-as-channels convolution for the weight gradient, which made
+//! a training step of the small ResNet ~10× slower than forward; here both gradients are
+//! gemms plus a scatter-add. For inference, [`InferConv`]: the same column-free gemm per
+//! image, bias and ReLU in the same pass.
 //!
 //! Shapes: `x [B, C, H, W]`, `w [C_out, C, k, k]` → `[B, C_out, H_o, W_o]`, with
 //! `H_o = (H + 2·pad − k)/stride + 1`. The column matrix is `[C·k·k, B·H_o·W_o]`. Training
-//! uses `conv2d_channels_first` instead: the same convolution on `[C, B, H, W]` in and out,
-//! as one op whose backward is its own (the same column matrix, read from the other layout).
+//! keeps `[C, B, H, W]` in and out (the column matrix is the same, read from the other
+//! layout). `conv2d` (im2col, then candle's matmul, through candle's graph) is the reference
+//! the tests hold the others to.
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 
@@ -340,47 +345,50 @@ pub(crate) fn conv2d_channels_first(
     pad: usize,
 ) -> Result<Tensor> {
     let g = Geometry::of_channels_first(x, w, stride, pad)?;
-    let x = x.contiguous()?;
-    let cols = x.apply_op1_no_bwd(&Im2Col(g))?;
-    x.apply_op3(&w.contiguous()?, &cols, ConvTrain(g))
+    x.contiguous()?.apply_op2(&w.contiguous()?, ConvTrain(g))
 }
 
-/// (x, w, the column matrix of x) → `[C_out, B, H_o, W_o]`; the gradient goes to x and w.
+/// (x, w) → `[C_out, B, H_o, W_o]`; the gradient goes to x and w. The forward reads the
+/// column matrix from x as its gemm goes ([`ConvCols`]); the backward builds it whole, for
+/// the weight gradient, so it is not kept from the forward to the backward.
 struct ConvTrain(Geometry);
 
-impl candle_core::CustomOp3 for ConvTrain {
+impl candle_core::CustomOp2 for ConvTrain {
     fn name(&self) -> &'static str {
         "tactile-conv-train"
     }
     fn cpu_fwd(
         &self,
-        _s1: &CpuStorage,
-        _l1: &Layout,
+        s1: &CpuStorage,
+        l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let g = self.0;
+        let x = contiguous_f32(s1, l1, "conv: input")?;
         let w = contiguous_f32(s2, l2, "conv: weight")?;
-        let cols = contiguous_f32(s3, l3, "conv: column matrix")?;
+        if x.len() != g.b * g.c * g.h * g.w || w.len() % g.rows() != 0 {
+            candle_core::bail!("conv: input or weight does not fit the geometry {g:?}");
+        }
         let co = w.len() / g.rows();
         let (ho, wo) = g.out_hw();
         let mut out = vec![0f32; co * g.cols()];
-        sgemm(w, cols, &mut out, co, g.rows(), g.cols());
+        ConvCols::with(g, x, 0..ho, |cols| {
+            sgemm_cols(pulp::Arch::new(), w, cols, &mut out, co, true)
+        });
         Ok((CpuStorage::F32(out), Shape::from((co, g.b, ho, wo))))
     }
     fn bwd(
         &self,
         x: &Tensor,
         w: &Tensor,
-        cols: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let g = self.0;
         let co = w.dim(0)?;
         let dy = grad.contiguous()?.reshape((co, g.cols()))?;
+        let cols = x.contiguous()?.apply_op1_no_bwd(&Im2Col(g))?;
         // dwᵀ = cols · dyᵀ: gemm then packs the transposed operand dy, which is 9× (3×3) to
         // 49× (the stem) smaller than the column matrix it would pack for dy · colsᵀ.
         let dw = cols
@@ -399,7 +407,7 @@ impl candle_core::CustomOp3 for ConvTrain {
             let dcols = w.reshape((co, g.rows()))?.t()?.matmul(&dy)?;
             Some(dcols.apply_op1_no_bwd(&Col2Im(g))?)
         };
-        Ok((dx, Some(dw), None))
+        Ok((dx, Some(dw)))
     }
 }
 
@@ -461,12 +469,14 @@ impl candle_core::CustomOp2 for InputGrad {
                     let width = imgs.len() * l;
                     arch.dispatch(Sgemm {
                         a: &wt[row0 * co..(row0 + kk) * co],
-                        b: &dy[b0 * l..],
+                        b: Rhs::Matrix {
+                            b: &dy[b0 * l..],
+                            ldb: n,
+                        },
                         out: block,
                         m: kk,
                         k: co,
                         n: width,
-                        ldb: n,
                         ldo: width,
                     });
                     g.runs(ci..ci + 1, 0..ho, imgs, |row, col, s, lo, hi| {
@@ -486,7 +496,8 @@ impl candle_core::CustomOp2 for InputGrad {
 /// `out [M, N] = a [M, K] · b [K, N]` (row-major). The kernel keeps a block of `out` in
 /// registers (8 rows × 32 columns with AVX-512, 4 × 16 with AVX2) while it walks `k`; the
 /// column strips of `b` are the outer loop, each copied contiguous first when more than one
-/// row block will read it, so it stays in cache for every row block. Products of at least
+/// row block will read it, so it stays in cache for every row block (a convolution's column
+/// matrix, [`sgemm_cols`], is read from its input instead). Products of at least
 /// [`SPLIT_MACS`] multiply-adds are split into two halves of rows (or of columns, for fewer
 /// than 16 rows) on the rayon pool.
 ///
@@ -495,6 +506,7 @@ impl candle_core::CustomOp2 for InputGrad {
 /// or scalar, chosen at run time through `pulp`): the tests check this bit for bit.
 pub(crate) fn sgemm(a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n: usize) {
     assert!(a.len() >= m * k && b.len() >= k * n && out.len() >= m * n);
+    let b = Rhs::Matrix { b, ldb: n };
     sgemm_on(pulp::Arch::new(), a, b, out, m, k, n, true)
 }
 
@@ -507,7 +519,7 @@ pub(crate) const SPLIT_MACS: usize = 1 << 21;
 fn sgemm_on(
     arch: pulp::Arch,
     a: &[f32],
-    b: &[f32],
+    b: Rhs<'_>,
     out: &mut [f32],
     m: usize,
     k: usize,
@@ -519,12 +531,11 @@ fn sgemm_on(
     let plain = |a: &[f32], out: &mut [f32], m: usize, j0: usize, n_cols: usize| {
         arch.dispatch(Sgemm {
             a,
-            b: &b[j0..],
+            b: b.skip_cols(j0),
             out,
             m,
             k,
             n: n_cols,
-            ldb: n,
             ldo: if m == 1 { n_cols } else { n },
         })
     };
@@ -549,12 +560,11 @@ fn sgemm_on(
             let mut o = vec![0f32; m * cols];
             arch.dispatch(Sgemm {
                 a,
-                b: &b[j0..],
+                b: b.skip_cols(j0),
                 out: &mut o,
                 m,
                 k,
                 n: cols,
-                ldb: n,
                 ldo: cols,
             });
             o
@@ -567,16 +577,246 @@ fn sgemm_on(
     }
 }
 
-/// `out[r·ldo + j] = Σₖ a[r·k + kk]·b[kk·ldb + j]` for r < m, j < n.
+/// Rows of the left operand up to which a column matrix is read in place
+/// ([`gemm_indirect`]); with more row blocks, copying each strip once (its loads then
+/// contiguous) pays for itself.
+const INDIRECT_MAX_ROWS: usize = 16;
+
+/// `out[r·ldo + j] = Σₖ a[r·k + kk]·b[kk, j]` for r < m, j < n.
 struct Sgemm<'a> {
     a: &'a [f32],
-    b: &'a [f32],
+    b: Rhs<'a>,
     out: &'a mut [f32],
     m: usize,
     k: usize,
     n: usize,
-    ldb: usize,
     ldo: usize,
+}
+
+/// The right operand `b [K, N]` of [`Sgemm`].
+#[derive(Clone, Copy)]
+enum Rhs<'a> {
+    /// A matrix in memory, `b[kk·ldb + j]`.
+    Matrix { b: &'a [f32], ldb: usize },
+    /// Columns `j0..` of a convolution's column matrix, read from its input while the kernel
+    /// copies each strip into its contiguous buffer: the column matrix is never whole.
+    Cols { cols: &'a ConvCols<'a>, j0: usize },
+}
+
+impl<'a> Rhs<'a> {
+    /// The same operand from column `j0` on.
+    fn skip_cols(self, j0: usize) -> Rhs<'a> {
+        match self {
+            Rhs::Matrix { b, ldb } => Rhs::Matrix { b: &b[j0..], ldb },
+            Rhs::Cols { cols, j0: j } => Rhs::Cols { cols, j0: j + j0 },
+        }
+    }
+
+    /// Columns `j..j + width` of rows `0..k` into `dst [k, width]`.
+    #[inline(always)]
+    fn copy_strip(&self, k: usize, j: usize, width: usize, dst: &mut [f32]) {
+        match *self {
+            Rhs::Matrix { b, ldb } => {
+                for (kk, d) in dst.chunks_exact_mut(width).take(k).enumerate() {
+                    copy_run(d, &b[kk * ldb + j..kk * ldb + j + width]);
+                }
+            }
+            Rhs::Cols { cols, j0 } => cols.fill(j0 + j, width, dst),
+        }
+    }
+}
+
+/// `dst.copy_from_slice(src)`, without a call to `memcpy` for the strips' usual lengths
+/// (one or two vectors).
+#[inline(always)]
+fn copy_run(dst: &mut [f32], src: &[f32]) {
+    fn fixed<const L: usize>(dst: &mut [f32], src: &[f32]) -> bool {
+        match (<&mut [f32; L]>::try_from(dst), <&[f32; L]>::try_from(src)) {
+            (Ok(d), Ok(s)) => {
+                *d = *s;
+                true
+            }
+            _ => false,
+        }
+    }
+    if !(fixed::<32>(dst, src)
+        || fixed::<16>(dst, src)
+        || fixed::<8>(dst, src)
+        || fixed::<4>(dst, src))
+    {
+        dst.copy_from_slice(src);
+    }
+}
+
+/// The column matrix `[C·k·k, B·|oys|·W_o]` of a convolution's input (geometry `g`, the
+/// output rows `oys` of each image), as [`im2col_into`] would write it, read strip by strip
+/// from a zero-padded copy of the input split into its `stride²` phases (the pixels whose
+/// padded row and column are `(py, px)` modulo the stride): every run of a strip is then a
+/// contiguous copy, whatever the stride. A stride-1 convolution without padding reads the
+/// input as it is.
+pub(crate) struct ConvCols<'a> {
+    g: Geometry,
+    /// Per input plane (in the input's order of planes), `stride²` phases of `hq × wq`.
+    xq: &'a [f32],
+    hq: usize,
+    wq: usize,
+    oy0: usize,
+    rows: usize,
+}
+
+impl<'a> ConvCols<'a> {
+    /// Rows and columns of one phase plane.
+    fn phase_hw(g: &Geometry) -> (usize, usize) {
+        (
+            (g.h + 2 * g.pad).div_ceil(g.stride),
+            (g.w + 2 * g.pad).div_ceil(g.stride),
+        )
+    }
+
+    /// Whether the input is read as it is.
+    fn direct(g: &Geometry) -> bool {
+        g.pad == 0 && g.stride == 1
+    }
+
+    /// Write the padded phases of `x` into the zeroed `buf`.
+    fn split_into(g: &Geometry, x: &[f32], buf: &mut [f32]) {
+        let (st, pad) = (g.stride, g.pad);
+        let (hq, wq) = Self::phase_hw(g);
+        let plane_q = st * st * hq * wq;
+        for (src, dst) in x.chunks_exact(g.h * g.w).zip(buf.chunks_exact_mut(plane_q)) {
+            for (y, row) in src.chunks_exact(g.w).enumerate() {
+                let (py, qy) = ((y + pad) % st, (y + pad) / st);
+                if st == 1 {
+                    let d0 = qy * wq + pad;
+                    dst[d0..d0 + g.w].copy_from_slice(row);
+                    continue;
+                }
+                for px in 0..st {
+                    // The first column whose padded column is px modulo the stride.
+                    let x0 = (px + st - pad % st) % st;
+                    let d0 = (py * st + px) * hq * wq + qy * wq + (x0 + pad) / st;
+                    let run = row.iter().skip(x0).step_by(st);
+                    for (o, v) in dst[d0..].iter_mut().zip(run) {
+                        *o = *v;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Run `f` on the column matrix of `x` for the output rows `oys`.
+    fn with<T>(
+        g: Geometry,
+        x: &[f32],
+        oys: std::ops::Range<usize>,
+        f: impl FnOnce(&ConvCols<'_>) -> T,
+    ) -> T {
+        let (oy0, rows) = (oys.start, oys.len());
+        let (hq, wq) = Self::phase_hw(&g);
+        if Self::direct(&g) {
+            return f(&ConvCols {
+                g,
+                xq: x,
+                hq,
+                wq,
+                oy0,
+                rows,
+            });
+        }
+        let len = g.b * g.c * g.stride * g.stride * hq * wq;
+        with_scratch(len, |buf| {
+            Self::split_into(&g, x, buf);
+            f(&ConvCols {
+                g,
+                xq: buf,
+                hq,
+                wq,
+                oy0,
+                rows,
+            })
+        })
+    }
+
+    /// Where each row of the column matrix reads output pixel (0, 0, 0) in the phases.
+    fn offsets(&self) -> Vec<usize> {
+        let g = &self.g;
+        let (k, st) = (g.k, g.stride);
+        let (phase, plane_q) = (self.hq * self.wq, st * st * self.hq * self.wq);
+        let mut offs = Vec::with_capacity(g.rows());
+        for ci in 0..g.c {
+            let base = g.plane(0, ci) / (g.h * g.w) * plane_q;
+            for ky in 0..k {
+                let row = base + (ky % st) * st * phase + (ky / st) * self.wq;
+                offs.extend((0..k).map(|kx| row + (kx % st) * phase + kx / st));
+            }
+        }
+        offs
+    }
+
+    /// For column `c` (output pixel (b, oy, ox) of the window), its displacement from
+    /// [`Self::offsets`] and how many columns from `c` on, before `end`, lie in its output row.
+    #[inline(always)]
+    fn run(&self, c: usize, end: usize) -> (usize, usize) {
+        let g = &self.g;
+        let wo = g.out_hw().1;
+        let plane_q = g.stride * g.stride * self.hq * self.wq;
+        let per_img = self.rows * wo;
+        let (b, rem) = (c / per_img, c % per_img);
+        let (oy, ox) = (self.oy0 + rem / wo, rem % wo);
+        // Image b's planes start `b` planes on (channels first) or `b·C` on.
+        let image = if g.channels_first {
+            plane_q
+        } else {
+            g.c * plane_q
+        };
+        (b * image + oy * self.wq + ox, (wo - ox).min(end - c))
+    }
+
+    /// Columns `c0..c0 + width` into `dst [C·k·k, width]`.
+    #[inline(always)]
+    fn fill(&self, c0: usize, width: usize, dst: &mut [f32]) {
+        let g = &self.g;
+        let (wo, k, st) = (g.out_hw().1, g.k, g.stride);
+        let (hq, wq) = (self.hq, self.wq);
+        let (phase, plane_q) = (hq * wq, st * st * hq * wq);
+        let per_img = self.rows * wo;
+        let end = c0 + width;
+        let mut c = c0;
+        // One run of output pixels within one output row at a time.
+        while c < end {
+            let (b, rem) = (c / per_img, c % per_img);
+            let (oy, ox0) = (self.oy0 + rem / wo, rem % wo);
+            let len = (wo - ox0).min(end - c);
+            let mut d = c - c0;
+            for ci in 0..g.c {
+                let base = g.plane(b, ci) / (g.h * g.w) * plane_q;
+                for ky in 0..k {
+                    let row = base + (ky % st) * st * phase + (oy + ky / st) * wq + ox0;
+                    for kx in 0..k {
+                        let s0 = row + (kx % st) * phase + kx / st;
+                        copy_run(&mut dst[d..d + len], &self.xq[s0..s0 + len]);
+                        d += width;
+                    }
+                }
+            }
+            c += len;
+        }
+    }
+}
+
+/// `out [M, N] = a [M, K] · cols [K, N]` for the column matrix `cols` of a convolution,
+/// without writing it: the same values as [`sgemm`] of it.
+fn sgemm_cols(
+    arch: pulp::Arch,
+    a: &[f32],
+    cols: &ConvCols<'_>,
+    out: &mut [f32],
+    m: usize,
+    split: bool,
+) {
+    let (k, n) = (cols.g.rows(), cols.g.b * cols.rows * cols.g.out_hw().1);
+    assert!(a.len() >= m * k && out.len() >= m * n);
+    sgemm_on(arch, a, Rhs::Cols { cols, j0: 0 }, out, m, k, n, split)
 }
 
 /// One vector of `f32`s read from the front of `s` (an unaligned load).
@@ -596,10 +836,15 @@ impl pulp::WithSimd for Sgemm<'_> {
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, simd: S) {
         let lanes = S::F32_LANES;
-        if lanes >= 16 {
-            gemm_strips::<S, 8>(simd, self)
-        } else {
-            gemm_strips::<S, 4>(simd, self)
+        let indirect = match self.b {
+            Rhs::Cols { cols, .. } => lanes > 1 && cols.g.out_hw().1 >= lanes && self.m <= INDIRECT_MAX_ROWS,
+            Rhs::Matrix { .. } => false,
+        };
+        match (lanes >= 16, indirect) {
+            (true, true) => gemm_indirect::<S, 8>(simd, self),
+            (false, true) => gemm_indirect::<S, 4>(simd, self),
+            (true, false) => gemm_strips::<S, 8>(simd, self),
+            (false, false) => gemm_strips::<S, 4>(simd, self),
         }
     }
 }
@@ -613,14 +858,14 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
         m,
         k,
         n,
-        ldb,
         ldo,
     } = g;
     let lanes = S::F32_LANES;
     // With more than one row block, each strip of `b` is first copied into a contiguous
     // buffer: walking `k` down a strip in place strides by a whole row of `b` (4 KiB for
     // 1024 columns), so every load would fall in the same L1 set.
-    let pack = m > R && lanes > 1;
+    // A column matrix read from the convolution's input is always copied.
+    let pack = lanes > 1 && (m > R || matches!(b, Rhs::Cols { .. }));
     let mut packed = if pack {
         vec![0f32; k * 2 * lanes]
     } else {
@@ -630,13 +875,12 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     // Strips two vectors wide, then one vector wide, then scalar columns.
     for (width, vecs) in [(2 * lanes, 2), (lanes, 1)] {
         while lanes > 1 && j + width <= n {
-            let (bs, js, lds) = if pack {
-                for (kk, dst) in packed.chunks_exact_mut(width).take(k).enumerate() {
-                    dst.copy_from_slice(&b[kk * ldb + j..kk * ldb + j + width]);
+            let (bs, js, lds) = match b {
+                Rhs::Matrix { b, ldb } if !pack => (b, j, ldb),
+                _ => {
+                    b.copy_strip(k, j, width, &mut packed);
+                    (&packed[..], 0, width)
                 }
-                (&packed[..], 0, width)
-            } else {
-                (b, j, ldb)
             };
             let mut o = 0;
             while o + R <= m {
@@ -658,11 +902,24 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
             j += width;
         }
     }
+    if j == n {
+        return;
+    }
+    let tail;
+    let (bs, js, lds) = match b {
+        Rhs::Matrix { b, ldb } => (b, j, ldb),
+        Rhs::Cols { .. } => {
+            let mut t = vec![0f32; k * (n - j)];
+            b.copy_strip(k, j, n - j, &mut t);
+            tail = t;
+            (&tail[..], 0, n - j)
+        }
+    };
     for r in 0..m {
         for jj in j..n {
             let mut acc = 0f32;
             for kk in 0..k {
-                acc = a[r * k + kk].mul_add(b[kk * ldb + jj], acc);
+                acc = a[r * k + kk].mul_add(bs[kk * lds + js + jj - j], acc);
             }
             out[r * ldo + jj] = acc;
         }
@@ -708,8 +965,123 @@ fn gemm_block<S: pulp::Simd, const R: usize, const V: usize>(
     }
 }
 
+/// [`gemm_strips`] for a column matrix whose output rows are at least a vector wide: the
+/// kernel loads the column matrix's rows straight from the (padded, phase-split) input,
+/// with nothing copied. Row `kk` of the column matrix at output pixel (b, oy, ox) is
+/// `xq[offs[kk] + b·image + oy·wq + ox]`, so one offset per row and one displacement per
+/// vector of `lanes` pixels (within one output row) place every load; the vectors go to the
+/// kernel in pairs, which may span output rows. The same values as [`gemm_strips`]: each
+/// output element is the same chain over `k`.
+#[inline(always)]
+fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
+    let Sgemm {
+        a,
+        b,
+        out,
+        m,
+        k,
+        n,
+        ldo,
+    } = g;
+    let Rhs::Cols { cols, j0 } = b else {
+        return gemm_strips::<S, R>(
+            simd,
+            Sgemm {
+                a,
+                b,
+                out,
+                m,
+                k,
+                n,
+                ldo,
+            },
+        );
+    };
+    let lanes = S::F32_LANES;
+    let offs = cols.offsets();
+    // (output column, displacement) of each whole vector, and of each column left over.
+    let (mut vecs, mut rest) = (Vec::with_capacity(n / lanes), Vec::new());
+    let mut c = j0;
+    while c < j0 + n {
+        let (disp, len) = cols.run(c, j0 + n);
+        let mut t = 0;
+        while t + lanes <= len {
+            vecs.push((c - j0 + t, disp + t));
+            t += lanes;
+        }
+        rest.extend((t..len).map(|u| (c - j0 + u, disp + u)));
+        c += len;
+    }
+    let xq = cols.xq;
+    for pair in vecs.chunks(2) {
+        let mut o = 0;
+        while o + R <= m {
+            match *pair {
+                [p, q] => gemm_block_at::<S, R, 2>(simd, a, xq, &offs, [p, q], out, o, k, ldo),
+                [p] => gemm_block_at::<S, R, 1>(simd, a, xq, &offs, [p], out, o, k, ldo),
+                _ => {}
+            }
+            o += R;
+        }
+        while o < m {
+            match *pair {
+                [p, q] => gemm_block_at::<S, 1, 2>(simd, a, xq, &offs, [p, q], out, o, k, ldo),
+                [p] => gemm_block_at::<S, 1, 1>(simd, a, xq, &offs, [p], out, o, k, ldo),
+                _ => {}
+            }
+            o += 1;
+        }
+    }
+    for &(jo, disp) in &rest {
+        for r in 0..m {
+            let mut acc = 0f32;
+            for (kk, &off) in offs.iter().enumerate() {
+                acc = a[r * k + kk].mul_add(xq[off + disp], acc);
+            }
+            out[r * ldo + jo] = acc;
+        }
+    }
+}
+
+/// [`gemm_block`] for `V` vectors of columns, vector v at output column `at[v].0`, with row
+/// `kk` of the right operand at `xq[offs[kk] + at[v].1..]`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize>(
+    simd: S,
+    a: &[f32],
+    xq: &[f32],
+    offs: &[usize],
+    at: [(usize, usize); V],
+    out: &mut [f32],
+    o: usize,
+    k: usize,
+    ldo: usize,
+) {
+    let mut acc = [[simd.splat_f32s(0.0); V]; R];
+    let a = &a[o * k..(o + R) * k];
+    for (kk, &off) in offs[..k].iter().enumerate() {
+        let mut bv = [simd.splat_f32s(0.0); V];
+        for (bv, &(_, d)) in bv.iter_mut().zip(&at) {
+            *bv = load::<S>(&xq[off + d..]);
+        }
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let w = simd.splat_f32s(a[r * k + kk]);
+            for v in 0..V {
+                acc[v] = simd.mul_add_f32s(w, bv[v], acc[v]);
+            }
+        }
+    }
+    for (r, acc) in acc.iter().enumerate() {
+        for (acc, &(j, _)) in acc.iter().zip(&at) {
+            store::<S>(&mut out[(o + r) * ldo + j..], *acc);
+        }
+    }
+}
+
 /// A convolution for inference: weights `[C_out, C·k·k]` (row-major) and optional bias
-/// `[C_out]` on the host. Each image is one im2col and one `sgemm`; a batch runs its images
+/// `[C_out]` on the host. Each image is one gemm of the weights by its column matrix, read
+/// from the input as it goes (`ConvCols`); a batch runs its images
 /// in parallel on the rayon pool. At batch 1 the small layers (the default network's, ≤ 0.6 M
 /// multiply-adds) stay on one thread, where a split costs more than it saves; a layer of at
 /// least `SPLIT_MACS` (2²¹) runs as two tasks, by halves of the output rows when it has more
@@ -726,6 +1098,50 @@ pub struct InferConv {
 }
 
 impl InferConv {
+    /// The geometry of one `[C_in, h, w]` image.
+    fn geometry(&self, h: usize, w: usize) -> Geometry {
+        Geometry {
+            b: 1,
+            c: self.c_in,
+            h,
+            w,
+            k: self.k,
+            stride: self.stride,
+            pad: self.pad,
+            channels_first: false,
+        }
+    }
+
+    /// The output size `(H_o, W_o)` of an `h × w` input.
+    pub(crate) fn out_hw(&self, h: usize, w: usize) -> (usize, usize) {
+        self.geometry(h, w).out_hw()
+    }
+
+    /// The output rows `oys` of the output channels `chans` of one image `x [C_in, h, w]`,
+    /// as `[|chans|, |oys|, W_o]` into `out`, bias added, on this thread: the same values as
+    /// those of [`Self::forward`].
+    pub(crate) fn rows_into(
+        &self,
+        x: &[f32],
+        (h, w): (usize, usize),
+        oys: std::ops::Range<usize>,
+        chans: std::ops::Range<usize>,
+        out: &mut [f32],
+    ) {
+        let g = self.geometry(h, w);
+        let n = oys.len() * g.out_hw().1;
+        let weights = &self.w[chans.start * g.rows()..chans.end * g.rows()];
+        ConvCols::with(g, x, oys, |cols| {
+            sgemm_cols(pulp::Arch::new(), weights, cols, out, chans.len(), false)
+        });
+        if let Some(bias) = &self.bias {
+            let out = &mut out[..chans.len() * n];
+            for (o, bv) in out.chunks_exact_mut(n).zip(&bias[chans]) {
+                o.iter_mut().for_each(|v| *v += bv);
+            }
+        }
+    }
+
     /// `x [B, C_in, H, W]` → `[B, C_out, H_o, W_o]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         x.contiguous()?.apply_op1_no_bwd(&ConvOp {
@@ -764,16 +1180,7 @@ impl CustomOp1 for ConvOp<'_> {
             );
         }
         let x = contiguous_f32(s, l, "conv: input")?;
-        let g = Geometry {
-            b: 1,
-            c,
-            h,
-            w,
-            k: this.k,
-            stride: this.stride,
-            pad: this.pad,
-            channels_first: false,
-        };
+        let g = this.geometry(h, w);
         let (ho, wo) = g.out_hw();
         let (img_in, img_out) = (c * h * w, this.c_out * ho * wo);
         let mut out = vec![0f32; b * img_out];
@@ -789,13 +1196,8 @@ impl CustomOp1 for ConvOp<'_> {
             }
         };
         let one = |(xi, oi): (&[f32], &mut [f32])| {
-            with_scratch(g.rows() * g.cols(), |cols| {
-                if b == 1 {
-                    im2col_par_into(&g, xi, cols)
-                } else {
-                    im2col_into(&g, xi, 0..c, 0..ho, cols)
-                }
-                sgemm(&this.w, cols, oi, this.c_out, g.rows(), ho * wo);
+            ConvCols::with(g, xi, 0..ho, |cols| {
+                sgemm_cols(pulp::Arch::new(), &this.w, cols, oi, this.c_out, true)
             });
             add_bias(oi, ho * wo);
         };
@@ -806,14 +1208,11 @@ impl CustomOp1 for ConvOp<'_> {
             // builds its own column matrix and multiplies all the weights by it (each reads
             // half the columns; a split of the weight rows would read all of them twice).
             let half = |oys: std::ops::Range<usize>| {
-                let n = oys.len() * wo;
-                let mut o = vec![0f32; this.c_out * n];
-                with_scratch(g.rows() * n, |cols| {
-                    im2col_into(&g, x, 0..c, oys, cols);
-                    let arch = pulp::Arch::new();
-                    sgemm_on(arch, &this.w, cols, &mut o, this.c_out, g.rows(), n, false);
-                });
-                add_bias(&mut o, n);
+                let mut o = vec![0f32; this.c_out * oys.len() * wo];
+                this.rows_into(x, (h, w), oys, 0..this.c_out, &mut o);
+                if relu {
+                    o.iter_mut().for_each(|v| *v = v.max(0.0));
+                }
                 o
             };
             let h1 = ho / 2;
@@ -948,13 +1347,14 @@ mod tests {
         ] {
             let a = randn(&mut rng, m * k, 1.0);
             let b = randn(&mut rng, k * n, 1.0);
+            let rhs = crate::conv::Rhs::Matrix { b: &b, ldb: n };
             let mut want = vec![f32::NAN; m * n];
             // The reference: one thread (no split), scalar.
             rayon::ThreadPoolBuilder::new()
                 .num_threads(1)
                 .build()?
                 .install(|| {
-                    crate::conv::sgemm_on(pulp::Arch::Scalar, &a, &b, &mut want, m, k, n, false)
+                    crate::conv::sgemm_on(pulp::Arch::Scalar, &a, rhs, &mut want, m, k, n, false)
                 });
             for &arch in &arches {
                 for threads in [1, 2] {
@@ -962,7 +1362,7 @@ mod tests {
                     rayon::ThreadPoolBuilder::new()
                         .num_threads(threads)
                         .build()?
-                        .install(|| crate::conv::sgemm_on(arch, &a, &b, &mut got, m, k, n, true));
+                        .install(|| crate::conv::sgemm_on(arch, &a, rhs, &mut got, m, k, n, true));
                     let same = got
                         .iter()
                         .zip(&want)
@@ -978,6 +1378,74 @@ mod tests {
             assert!(8 * 72 * 4096 >= crate::conv::SPLIT_MACS);
         }
         Ok(())
+    }
+
+    /// The gemm that reads the column matrix from the input (padded, phase-split; the
+    /// indirect kernel where output rows are a vector wide, strips copied where not) gives
+    /// the bits of `sgemm` of `im2col`, on every instruction set and thread count, for both
+    /// layouts, a window of output rows, and row and column tails.
+    #[test]
+    fn column_free_gemm_gives_the_bits_of_gemm_of_im2col() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(26);
+        let arches = crate::test_util::instruction_sets();
+        // (B, C, H, W, k, stride, pad, C_out, output rows)
+        for (b, c, h, w, k, stride, pad, m, oys) in [
+            (1, 3, 13, 13, 3, 1, 1, 5, 0..13),
+            (2, 8, 32, 32, 3, 1, 1, 8, 0..32),
+            (1, 8, 32, 32, 3, 1, 1, 8, 5..19),
+            (3, 4, 9, 11, 3, 2, 1, 20, 0..5),
+            (2, 6, 16, 16, 1, 2, 0, 16, 0..8),
+            (1, 1, 128, 128, 7, 4, 3, 8, 0..32),
+            (1, 3, 40, 36, 7, 2, 3, 9, 3..20),
+            (2, 2, 17, 23, 5, 3, 2, 4, 0..6),
+            (1, 2, 6, 6, 3, 1, 0, 3, 0..4),
+            // Above the split size: halves of columns (8 rows) and of rows (24 rows).
+            (4, 8, 32, 32, 3, 1, 1, 8, 0..32),
+            (2, 16, 32, 32, 3, 1, 1, 24, 0..32),
+        ] {
+            for channels_first in [false, true] {
+                let g = super::Geometry {
+                    b,
+                    c,
+                    h,
+                    w,
+                    k,
+                    stride,
+                    pad,
+                    channels_first,
+                };
+                let x = randn(&mut rng, b * c * h * w, 1.0);
+                let a = randn(&mut rng, m * g.rows(), 1.0);
+                let (kr, n) = (g.rows(), b * oys.len() * g.out_hw().1);
+                let mut cols = vec![0f32; kr * n];
+                super::im2col_into(&g, &x, 0..c, oys.clone(), &mut cols);
+                let mut want = vec![0f32; m * n];
+                super::sgemm(&a, &cols, &mut want, m, kr, n);
+                for &arch in &arches {
+                    for threads in [1, 2] {
+                        let mut got = vec![f32::NAN; m * n];
+                        rayon::ThreadPoolBuilder::new()
+                            .num_threads(threads)
+                            .build()?
+                            .install(|| {
+                                super::ConvCols::with(g, &x, oys.clone(), |cc| {
+                                    super::sgemm_cols(arch, &a, cc, &mut got, m, true)
+                                })
+                            });
+                        assert!(
+                            bits_of(&got) == bits_of(&want),
+                            "{g:?} rows {oys:?}, {m} out on {arch:?}, {threads} thread(s)"
+                        );
+                    }
+                }
+            }
+        }
+        const { assert!(8 * 72 * 4 * 1024 >= crate::conv::SPLIT_MACS) };
+        Ok(())
+    }
+
+    fn bits_of(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|f| f.to_bits()).collect()
     }
 
     #[test]

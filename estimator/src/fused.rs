@@ -69,6 +69,155 @@ impl FConv {
     }
 }
 
+impl FConv {
+    /// `relu(adf(g) + residual)`, the residual optional, in one pass: each task convolves the
+    /// mean and the variance of its part of the output, adds the residual and rectifies it
+    /// while it is in cache. A batch splits by image; one image splits by halves of its
+    /// output rows, or of its output channels where it has fewer pixels than channels (one
+    /// hand-off per layer).
+    /// The same values as [`FConv::adf`], [`adf::add`] and [`adf::relu`] in turn.
+    fn adf_relu(&self, g: &Gaussian, residual: Option<&Gaussian>, floor: f64) -> Result<Gaussian> {
+        let (b, c, h, w) = g.mean.dims4()?;
+        if c != self.mean.c_in || g.var.dims4()? != (b, c, h, w) {
+            return Err(candle_core::Error::Msg(format!(
+                "adf conv: input {:?} / {:?} does not fit {} input channels",
+                g.mean.dims(),
+                g.var.dims(),
+                self.mean.c_in
+            ))
+            .into());
+        }
+        let (ho, wo) = self.mean.out_hw(h, w);
+        let shape = (b, self.mean.c_out, ho, wo);
+        if let Some(r) = residual {
+            if r.mean.dims4()? != shape || r.var.dims4()? != shape {
+                return Err(candle_core::Error::Msg(format!(
+                    "adf conv: residual {:?} does not fit the output {shape:?}",
+                    r.mean.dims()
+                ))
+                .into());
+            }
+        }
+        let n = b * self.mean.c_out * ho * wo;
+        let mut out = vec![0f32; 2 * n];
+        let (om, ov) = out.split_at_mut(n);
+        with_host(&g.mean, |xm| {
+            with_host(&g.var, |xv| match residual {
+                Some(r) => with_host(&r.mean, |rm| {
+                    with_host(&r.var, |rv| {
+                        self.adf_relu_into(xm, xv, Some((rm, rv)), (b, h, w), floor, om, ov);
+                        Ok(())
+                    })
+                }),
+                None => {
+                    self.adf_relu_into(xm, xv, None, (b, h, w), floor, om, ov);
+                    Ok(())
+                }
+            })
+        })?;
+        let out = Tensor::from_vec(out, (2, n), g.mean.device())?;
+        Ok(Gaussian {
+            mean: out.narrow(0, 0, 1)?.reshape(shape)?,
+            var: out.narrow(0, 1, 1)?.reshape(shape)?,
+        })
+    }
+
+    /// [`FConv::adf_relu`] on host slices: inputs `[B, C_in, h, w]`, residual and outputs
+    /// `[B, C_out, H_o, W_o]`.
+    #[allow(clippy::too_many_arguments)]
+    fn adf_relu_into(
+        &self,
+        xm: &[f32],
+        xv: &[f32],
+        residual: Option<(&[f32], &[f32])>,
+        (b, h, w): (usize, usize, usize),
+        floor: f64,
+        om: &mut [f32],
+        ov: &mut [f32],
+    ) {
+        use rayon::prelude::*;
+        let (co, img_in) = (self.mean.c_out, self.mean.c_in * h * w);
+        let (ho, wo) = self.mean.out_hw(h, w);
+        let plane = ho * wo;
+        let floor = floor as f32;
+        // Output rows `oys` of the channels `chans` of image `i`: `[|chans|, |oys|·W_o]`
+        // mean and variance.
+        let part = |i: usize, oys: std::ops::Range<usize>, chans: std::ops::Range<usize>| {
+            let (y0, nr, nc) = (oys.start * wo, oys.len() * wo, chans.len());
+            let (mut m, mut v) = (vec![0f32; nc * nr], vec![0f32; nc * nr]);
+            let (xm, xv) = (
+                &xm[i * img_in..(i + 1) * img_in],
+                &xv[i * img_in..(i + 1) * img_in],
+            );
+            self.mean.rows_into(xm, (h, w), oys.clone(), chans.clone(), &mut m);
+            self.var.rows_into(xv, (h, w), oys, chans.clone(), &mut v);
+            if let Some((rm, rv)) = residual {
+                let base = (i * co + chans.start) * plane + y0;
+                for (k, (m, v)) in m
+                    .chunks_exact_mut(nr)
+                    .zip(v.chunks_exact_mut(nr))
+                    .enumerate()
+                {
+                    let r = base + k * plane..base + k * plane + nr;
+                    m.iter_mut().zip(&rm[r.clone()]).for_each(|(a, b)| *a += b);
+                    v.iter_mut().zip(&rv[r]).for_each(|(a, b)| *a += b);
+                }
+            }
+            let (mut rm, mut rv) = (vec![0f32; nc * nr], vec![0f32; nc * nr]);
+            adf::relu_into(&m, &v, &mut rm, &mut rv, floor);
+            (rm, rv)
+        };
+        // Copy rows `y0..y0 + nr` (flattened) of every channel of one image into its planes.
+        let place = |src: &[f32], dst: &mut [f32], y0: usize, nr: usize| {
+            for (s, d) in src.chunks_exact(nr).zip(dst.chunks_exact_mut(plane)) {
+                d[y0..y0 + nr].copy_from_slice(s);
+            }
+        };
+        let two = b == 1 && rayon::current_num_threads() >= 2;
+        if two && plane >= co && ho >= 2 {
+            // More pixels than channels: halves of the output rows.
+            let h1 = ho / 2;
+            let ((m1, v1), (m2, v2)) =
+                rayon::join(|| part(0, 0..h1, 0..co), || part(0, h1..ho, 0..co));
+            let (n1, n2) = (h1 * wo, (ho - h1) * wo);
+            place(&m1, om, 0, n1);
+            place(&v1, ov, 0, n1);
+            place(&m2, om, n1, n2);
+            place(&v2, ov, n1, n2);
+        } else if two && co >= 16 {
+            // More channels than pixels: halves of the channels (multiples of 8, the
+            // kernel's block height), each over the whole image, so every gemm keeps its
+            // full width of columns.
+            let c1 = (co / 2).div_ceil(8) * 8;
+            let ((m1, v1), (m2, v2)) =
+                rayon::join(|| part(0, 0..ho, 0..c1), || part(0, 0..ho, c1..co));
+            om[..c1 * plane].copy_from_slice(&m1);
+            ov[..c1 * plane].copy_from_slice(&v1);
+            om[c1 * plane..].copy_from_slice(&m2);
+            ov[c1 * plane..].copy_from_slice(&v2);
+        } else {
+            om.par_chunks_mut(co * plane)
+                .zip(ov.par_chunks_mut(co * plane))
+                .enumerate()
+                .for_each(|(i, (om, ov))| {
+                    let (m, v) = part(i, 0..ho, 0..co);
+                    om.copy_from_slice(&m);
+                    ov.copy_from_slice(&v);
+                });
+        }
+    }
+}
+
+/// `f` on the f32 values of a contiguous CPU tensor, read in place.
+fn with_host<T>(t: &Tensor, f: impl FnOnce(&[f32]) -> Result<T>) -> Result<T> {
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    match &*storage {
+        candle_core::Storage::Cpu(cpu) => f(crate::conv::contiguous_f32(cpu, layout, "adf conv")?),
+        _ => Err(candle_core::Error::Msg("adf conv: the tensor is not on the CPU".into()).into()),
+    }
+}
+
 #[derive(Debug, Clone)]
 struct FBlock {
     c1: FConv,
@@ -528,13 +677,12 @@ impl FusedNet {
         let floor = self.adf_cfg.var_floor;
         let mut g = self.adf_stem(x)?;
         for (i, b) in self.blocks.iter().enumerate() {
-            let y = adf::relu(&b.c1.adf(&g)?, floor)?;
-            let y = b.c2.adf(&y)?;
+            let y = b.c1.adf_relu(&g, None, floor)?;
             let s = match &b.down {
                 Some(d) => d.adf(&g)?,
                 None => g.clone(),
             };
-            g = adf::relu(&adf::add(&y, &s)?, floor)?;
+            g = b.c2.adf_relu(&y, Some(&s), floor)?;
             if let Some((rng, n, p)) = block_dropout.as_mut() {
                 if i == 0 {
                     g = repeat(&g, *n)?;
@@ -682,13 +830,12 @@ impl FusedNet {
         };
         g = drop(&repeat(&g, n)?)?;
         for b in &self.blocks {
-            let y = drop(&adf::relu(&b.c1.adf(&g)?, floor)?)?;
-            let y = b.c2.adf(&y)?;
+            let y = drop(&b.c1.adf_relu(&g, None, floor)?)?;
             let s = match &b.down {
                 Some(d) => d.adf(&g)?,
                 None => g.clone(),
             };
-            g = drop(&adf::relu(&adf::add(&y, &s)?, floor)?)?;
+            g = drop(&b.c2.adf_relu(&y, Some(&s), floor)?)?;
         }
         let f = adf::global_avg_pool(&g)?;
         adf::relu(&self.fc1.adf(&f)?, floor)
@@ -890,6 +1037,72 @@ mod tests {
         };
         assert_eq!(got.mean.dims(), &[n, cfg.hidden]);
         assert!(bits(&got)? == bits(&want)?, "every-block samples differ");
+        Ok(())
+    }
+
+    /// The one-pass ADF convolution + residual + ReLU gives the bits of the three steps one
+    /// after the other, for one image (split by rows) and a batch (split by image), on one
+    /// thread and two, with a strided convolution and without a residual.
+    #[test]
+    fn adf_relu_equals_conv_add_relu_bit_for_bit() -> R {
+        use crate::adf::{self, Gaussian};
+        use crate::test_util::{bits, randn};
+        use candle_core::{Device, Tensor};
+        use rand::SeedableRng;
+        use rand_chacha::ChaCha8Rng;
+        let cfg = tiny_net();
+        let (varmap, _) = init_network(&cfg, 11)?;
+        perturb_bn(&varmap, 12)?;
+        let fused = FusedNet::from_varmap(&cfg, AdfConfig::default(), &varmap)?;
+        type Res<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let mut gauss = |shape: (usize, usize, usize, usize)| -> Res<Gaussian> {
+            let n = shape.0 * shape.1 * shape.2 * shape.3;
+            let v: Vec<f32> = randn(&mut rng, n, 0.3).iter().map(|z| z * z).collect();
+            Ok(Gaussian {
+                mean: Tensor::from_vec(randn(&mut rng, n, 1.0), shape, &Device::Cpu)?,
+                var: Tensor::from_vec(v, shape, &Device::Cpu)?,
+            })
+        };
+        let floor = 1e-6;
+        // Block 2 of stage 2: conv1 has stride 2; its conv2 takes a residual.
+        let blk = &fused.blocks[2];
+        let (c, w) = (blk.c1.mean.c_in, blk.c1.mean.c_out);
+        for b in [1, 3] {
+            let x = gauss((b, c, 9, 11))?;
+            let (ho, wo) = blk.c1.mean.out_hw(9, 11);
+            let y = gauss((b, w, ho, wo))?;
+            let s = gauss((b, w, ho, wo))?;
+            let want1 = adf::relu(&blk.c1.adf(&x)?, floor)?;
+            let want2 = adf::relu(&adf::add(&blk.c2.adf(&y)?, &s)?, floor)?;
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()?;
+                let (got1, got2) =
+                    pool.install(|| -> crate::error::Result<(Gaussian, Gaussian)> {
+                        Ok((
+                            blk.c1.adf_relu(&x, None, floor)?,
+                            blk.c2.adf_relu(&y, Some(&s), floor)?,
+                        ))
+                    })?;
+                for (got, want) in [(&got1, &want1), (&got2, &want2)] {
+                    assert_eq!(got.mean.dims(), want.mean.dims());
+                    assert_eq!(
+                        bits(&got.mean)?,
+                        bits(&want.mean)?,
+                        "mean, b {b}, {threads} t"
+                    );
+                    assert_eq!(bits(&got.var)?, bits(&want.var)?, "var, b {b}, {threads} t");
+                }
+            }
+        }
+        // A residual of the wrong shape is an error, not a panic.
+        let x = gauss((1, w, 4, 4))?;
+        assert!(blk
+            .c2
+            .adf_relu(&x, Some(&gauss((1, w, 3, 4))?), floor)
+            .is_err());
         Ok(())
     }
 
