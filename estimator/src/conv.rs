@@ -837,7 +837,9 @@ impl pulp::WithSimd for Sgemm<'_> {
     fn with_simd<S: pulp::Simd>(self, simd: S) {
         let lanes = S::F32_LANES;
         let indirect = match self.b {
-            Rhs::Cols { cols, .. } => lanes > 1 && cols.g.out_hw().1 >= lanes && self.m <= INDIRECT_MAX_ROWS,
+            Rhs::Cols { cols, .. } => {
+                lanes > 1 && cols.g.out_hw().1 >= lanes && self.m <= INDIRECT_MAX_ROWS
+            }
             Rhs::Matrix { .. } => false,
         };
         match (lanes >= 16, indirect) {
@@ -871,33 +873,28 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     } else {
         Vec::new()
     };
+    // Where row kk of a strip starts: kk·ldb in place, kk·width in the packed buffer.
+    let rows_at = |ld: usize| -> Vec<usize> { (0..k).map(|kk| kk * ld).collect() };
+    let offs = match b {
+        Rhs::Matrix { ldb, .. } if !pack => [rows_at(ldb), rows_at(ldb)],
+        _ => [rows_at(2 * lanes), rows_at(lanes)],
+    };
     let mut j = 0;
     // Strips two vectors wide, then one vector wide, then scalar columns.
     for (width, vecs) in [(2 * lanes, 2), (lanes, 1)] {
         while lanes > 1 && j + width <= n {
-            let (bs, js, lds) = match b {
-                Rhs::Matrix { b, ldb } if !pack => (b, j, ldb),
+            let (bs, js) = match b {
+                Rhs::Matrix { b, .. } if !pack => (b, j),
                 _ => {
                     b.copy_strip(k, j, width, &mut packed);
-                    (&packed[..], 0, width)
+                    (&packed[..], 0)
                 }
             };
-            let mut o = 0;
-            while o + R <= m {
-                if vecs == 2 {
-                    gemm_block::<S, R, 2>(simd, a, bs, out, o, js, j, k, lds, ldo);
-                } else {
-                    gemm_block::<S, R, 1>(simd, a, bs, out, o, js, j, k, lds, ldo);
-                }
-                o += R;
-            }
-            while o < m {
-                if vecs == 2 {
-                    gemm_block::<S, 1, 2>(simd, a, bs, out, o, js, j, k, lds, ldo);
-                } else {
-                    gemm_block::<S, 1, 1>(simd, a, bs, out, o, js, j, k, lds, ldo);
-                }
-                o += 1;
+            if vecs == 2 {
+                let at = [(j, js), (j + lanes, js + lanes)];
+                row_blocks::<S, R, 2>(simd, a, bs, &offs[0], at, out, m, k, ldo);
+            } else {
+                row_blocks::<S, R, 1>(simd, a, bs, &offs[1], [(j, js)], out, m, k, ldo);
             }
             j += width;
         }
@@ -922,45 +919,6 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
                 acc = a[r * k + kk].mul_add(bs[kk * lds + js + jj - j], acc);
             }
             out[r * ldo + jj] = acc;
-        }
-    }
-}
-
-/// Rows `o..o+R`, columns `j..j + V·lanes` of `out` from columns `jb..jb + V·lanes` of `b`.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn gemm_block<S: pulp::Simd, const R: usize, const V: usize>(
-    simd: S,
-    a: &[f32],
-    b: &[f32],
-    out: &mut [f32],
-    o: usize,
-    jb: usize,
-    j: usize,
-    k: usize,
-    ldb: usize,
-    ldo: usize,
-) {
-    let lanes = S::F32_LANES;
-    let mut acc = [[simd.splat_f32s(0.0); V]; R];
-    let a = &a[o * k..(o + R) * k];
-    for kk in 0..k {
-        let brow = &b[kk * ldb + jb..kk * ldb + jb + V * lanes];
-        let mut bv = [simd.splat_f32s(0.0); V];
-        for (v, bv) in bv.iter_mut().enumerate() {
-            *bv = load::<S>(&brow[v * lanes..]);
-        }
-        for (r, acc) in acc.iter_mut().enumerate() {
-            let w = simd.splat_f32s(a[r * k + kk]);
-            for v in 0..V {
-                acc[v] = simd.mul_add_f32s(w, bv[v], acc[v]);
-            }
-        }
-    }
-    for (r, acc) in acc.iter().enumerate() {
-        let row = &mut out[(o + r) * ldo + j..(o + r) * ldo + j + V * lanes];
-        for (v, acc) in acc.iter().enumerate() {
-            store::<S>(&mut row[v * lanes..], *acc);
         }
     }
 }
@@ -1014,22 +972,10 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     }
     let xq = cols.xq;
     for pair in vecs.chunks(2) {
-        let mut o = 0;
-        while o + R <= m {
-            match *pair {
-                [p, q] => gemm_block_at::<S, R, 2>(simd, a, xq, &offs, [p, q], out, o, k, ldo),
-                [p] => gemm_block_at::<S, R, 1>(simd, a, xq, &offs, [p], out, o, k, ldo),
-                _ => {}
-            }
-            o += R;
-        }
-        while o < m {
-            match *pair {
-                [p, q] => gemm_block_at::<S, 1, 2>(simd, a, xq, &offs, [p, q], out, o, k, ldo),
-                [p] => gemm_block_at::<S, 1, 1>(simd, a, xq, &offs, [p], out, o, k, ldo),
-                _ => {}
-            }
-            o += 1;
+        match *pair {
+            [p, q] => row_blocks::<S, R, 2>(simd, a, xq, &offs, [p, q], out, m, k, ldo),
+            [p] => row_blocks::<S, R, 1>(simd, a, xq, &offs, [p], out, m, k, ldo),
+            _ => {}
         }
     }
     for &(jo, disp) in &rest {
@@ -1043,8 +989,34 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     }
 }
 
-/// [`gemm_block`] for `V` vectors of columns, vector v at output column `at[v].0`, with row
-/// `kk` of the right operand at `xq[offs[kk] + at[v].1..]`.
+/// Every row of `out` for `V` vectors of columns: blocks of `R` rows, then single rows.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn row_blocks<S: pulp::Simd, const R: usize, const V: usize>(
+    simd: S,
+    a: &[f32],
+    xq: &[f32],
+    offs: &[usize],
+    at: [(usize, usize); V],
+    out: &mut [f32],
+    m: usize,
+    k: usize,
+    ldo: usize,
+) {
+    let mut o = 0;
+    while o + R <= m {
+        gemm_block_at::<S, R, V>(simd, a, xq, offs, at, out, o, k, ldo);
+        o += R;
+    }
+    while o < m {
+        gemm_block_at::<S, 1, V>(simd, a, xq, offs, at, out, o, k, ldo);
+        o += 1;
+    }
+}
+
+/// Rows `o..o + R` of `out` for `V` vectors of columns, vector v at output column
+/// `at[v].0`, with row `kk` of the right operand at `xq[offs[kk] + at[v].1..]`. The block
+/// stays in registers while the kernel walks `k`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize>(
