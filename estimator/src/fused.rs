@@ -149,7 +149,8 @@ impl FConv {
                 &xm[i * img_in..(i + 1) * img_in],
                 &xv[i * img_in..(i + 1) * img_in],
             );
-            self.mean.rows_into(xm, (h, w), oys.clone(), chans.clone(), &mut m);
+            self.mean
+                .rows_into(xm, (h, w), oys.clone(), chans.clone(), &mut m);
             self.var.rows_into(xv, (h, w), oys, chans.clone(), &mut v);
             if let Some((rm, rv)) = residual {
                 let base = (i * co + chans.start) * plane + y0;
