@@ -1,8 +1,8 @@
 //! Convolutions as gemms. For training, `conv2d_channels_first`: one candle custom op whose
 //! forward multiplies the weights by the column matrix of its input without writing that
 //! matrix (`ConvCols`: the gemm reads it from a padded, phase-split copy of the input), and
-//! whose backward builds the column matrix for the weight gradient and scatters the input
-//! gradient. candle 0.11's own CPU conv2d backward uses a naive transposed convolution for
+//! whose backward reads the same copy for the weight gradient (`WeightGrad`) and scatters the
+//! input gradient. candle 0.11's own CPU conv2d backward uses a naive transposed convolution for
 //! the input gradient and a batch-as-channels convolution for the weight gradient, which made
 //! a training step of the small ResNet ~10× slower than forward; here both gradients are
 //! gemms plus a scatter-add. For inference, [`InferConv`]: the same column-free gemm per
@@ -348,9 +348,9 @@ pub(crate) fn conv2d_channels_first(
     x.contiguous()?.apply_op2(&w.contiguous()?, ConvTrain(g))
 }
 
-/// (x, w) → `[C_out, B, H_o, W_o]`; the gradient goes to x and w. The forward reads the
-/// column matrix from x as its gemm goes ([`ConvCols`]); the backward builds it whole, for
-/// the weight gradient, so it is not kept from the forward to the backward.
+/// (x, w) → `[C_out, B, H_o, W_o]`; the gradient goes to x and w. The forward and the weight
+/// gradient ([`WeightGrad`]) read the column matrix from x as they go ([`ConvCols`]): it is
+/// never written whole.
 struct ConvTrain(Geometry);
 
 impl candle_core::CustomOp2 for ConvTrain {
@@ -388,13 +388,9 @@ impl candle_core::CustomOp2 for ConvTrain {
         let g = self.0;
         let co = w.dim(0)?;
         let dy = grad.contiguous()?.reshape((co, g.cols()))?;
-        let cols = x.contiguous()?.apply_op1_no_bwd(&Im2Col(g))?;
-        // dwᵀ = cols · dyᵀ: gemm then packs the transposed operand dy, which is 9× (3×3) to
-        // 49× (the stem) smaller than the column matrix it would pack for dy · colsᵀ.
-        let dw = cols
-            .matmul(&dy.t()?)?
-            .t()?
+        let dw = x
             .contiguous()?
+            .apply_op2_no_bwd(&dy, &WeightGrad(g))?
             .reshape(w.shape())?;
         // The input's gradient only where the input needs one (not the images into the
         // stem).
@@ -490,6 +486,235 @@ impl candle_core::CustomOp2 for InputGrad {
         let mut dx = vec![0f32; g.c * g.b * plane];
         dx.par_chunks_mut(g.b * plane).enumerate().for_each(channel);
         Ok((CpuStorage::F32(dx), Shape::from((g.c, g.b, g.h, g.w))))
+    }
+}
+
+/// (x `[C, B, H, W]`, dy `[C_out, B·H_o·W_o]`) → `dw [C_out, C·k²]`: the training
+/// convolution's weight gradient, `dy · colsᵀ`, with the column matrix read from the
+/// (padded, phase-split) input as the kernel goes instead of written whole. The kernel keeps
+/// a block of `dwᵀ` (8 rows × 32 output channels on AVX-512, 4 × 16 on AVX2) in registers and
+/// walks the output pixels in blocks, the block's partial sums stored and reloaded between
+/// pixel blocks: every element is one fused multiply-add chain over the pixels in order, so
+/// the result depends neither on the blocking, the split into two tasks (by rows of `dwᵀ`)
+/// nor the instruction set (tested).
+struct WeightGrad(Geometry);
+
+/// Pixels per block of [`WeightGrad`]: a block of `dyᵀ` of up to 64 output channels stays
+/// in L2 while every row block walks it.
+const WEIGHT_GRAD_BLOCK: usize = 1024;
+
+impl candle_core::CustomOp2 for WeightGrad {
+    fn name(&self) -> &'static str {
+        "tactile-conv-weight-grad"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let g = self.0;
+        let x = contiguous_f32(s1, l1, "conv weight gradient: input")?;
+        let dy = contiguous_f32(s2, l2, "conv weight gradient: output gradient")?;
+        let n = g.cols();
+        if x.len() != g.b * g.c * g.h * g.w || n == 0 || dy.len() % n != 0 {
+            candle_core::bail!("conv weight gradient: input or gradient does not fit {g:?}");
+        }
+        let co = dy.len() / n;
+        let dw = weight_grad(pulp::Arch::new(), g, x, dy, co, WEIGHT_GRAD_BLOCK, true);
+        Ok((CpuStorage::F32(dw), Shape::from((co, g.rows()))))
+    }
+}
+
+/// [`WeightGrad`] on `arch`, `block` pixels at a time; `split`: whether a large product may
+/// run as two tasks.
+fn weight_grad(
+    arch: pulp::Arch,
+    g: Geometry,
+    x: &[f32],
+    dy: &[f32],
+    co: usize,
+    block: usize,
+    split: bool,
+) -> Vec<f32> {
+    struct Lanes;
+    impl pulp::WithSimd for Lanes {
+        type Output = usize;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
+            S::F32_LANES
+        }
+    }
+    let lanes = arch.dispatch(Lanes);
+    let (m, n) = (g.rows(), g.cols());
+    // dyᵀ [N, cop], the output channels padded with zeros to whole vectors.
+    let cop = co.div_ceil(lanes) * lanes;
+    // In tiles of 64 pixels, so the rows of dyᵀ being written stay in L1.
+    let mut dyt = vec![0f32; n * cop];
+    for (t, tile) in dyt.chunks_mut(64 * cop).enumerate() {
+        let j0 = t * 64;
+        for (c, row) in dy.chunks_exact(n).enumerate() {
+            for (d, &v) in tile.chunks_exact_mut(cop).zip(&row[j0..]) {
+                d[c] = v;
+            }
+        }
+    }
+    let mut dwt = vec![0f32; m * cop];
+    ConvCols::with(g, x, 0..g.out_hw().0, |cols| {
+        // The runs of pixels within one output row: (first pixel, its displacement from the
+        // rows' offsets, length); the displacement grows by one along a run.
+        let mut runs = Vec::new();
+        let mut c = 0;
+        while c < n {
+            let (d, len) = cols.run(c, n);
+            runs.push((c, d, len));
+            c += len;
+        }
+        let offs = cols.offsets();
+        let rows = |r0: usize, out: &mut [f32]| {
+            arch.dispatch(WeightGradRows {
+                xq: cols.xq,
+                offs: &offs[r0..r0 + out.len() / cop],
+                runs: &runs,
+                dyt: &dyt,
+                cop,
+                block,
+                out,
+            })
+        };
+        if split && m >= 16 && m * n * co >= SPLIT_MACS && rayon::current_num_threads() >= 2 {
+            let m1 = (m / 2).div_ceil(8) * 8;
+            let (o1, o2) = dwt.split_at_mut(m1 * cop);
+            rayon::join(|| rows(0, o1), || rows(m1, o2));
+        } else {
+            rows(0, &mut dwt);
+        }
+    });
+    let mut dw = vec![0f32; co * m];
+    for (r, row) in dwt.chunks_exact(cop).enumerate() {
+        for (c, &v) in row[..co].iter().enumerate() {
+            dw[c * m + r] = v;
+        }
+    }
+    dw
+}
+
+/// Rows `offs.len()` of `dwᵀ` into `out [rows, cop]`: `out[r, c] = Σ_j x_r(j) · dyt[j, c]`
+/// over the pixels `j` in order, where a run `(j0, d0, len)` reads `x_r(j0 + t) =
+/// xq[offs[r] + d0 + t]`; about `block` pixels (whole runs) at a time.
+struct WeightGradRows<'a> {
+    xq: &'a [f32],
+    offs: &'a [usize],
+    runs: &'a [(usize, usize, usize)],
+    dyt: &'a [f32],
+    cop: usize,
+    block: usize,
+    out: &'a mut [f32],
+}
+
+impl pulp::WithSimd for WeightGradRows<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        if S::F32_LANES >= 16 {
+            weight_grad_rows::<S, 8>(simd, self)
+        } else {
+            weight_grad_rows::<S, 4>(simd, self)
+        }
+    }
+}
+
+#[inline(always)]
+fn weight_grad_rows<S: pulp::Simd, const R: usize>(simd: S, w: WeightGradRows<'_>) {
+    let WeightGradRows {
+        xq,
+        offs,
+        runs,
+        dyt,
+        cop,
+        block,
+        out,
+    } = w;
+    let m = offs.len();
+    let mut r0 = 0;
+    while r0 < runs.len() {
+        // Whole runs, about `block` pixels (at least one run).
+        let mut r1 = r0 + 1;
+        let mut pixels = runs[r0].2;
+        while r1 < runs.len() && pixels + runs[r1].2 <= block {
+            pixels += runs[r1].2;
+            r1 += 1;
+        }
+        let (rs, first) = (&runs[r0..r1], r0 == 0);
+        let mut o = 0;
+        while o + R <= m {
+            let at = &mut out[o * cop..];
+            weight_grad_block::<S, R>(simd, xq, &offs[o..o + R], rs, dyt, cop, first, at);
+            o += R;
+        }
+        while o < m {
+            let at = &mut out[o * cop..];
+            weight_grad_block::<S, 1>(simd, xq, &offs[o..o + 1], rs, dyt, cop, first, at);
+            o += 1;
+        }
+        r0 = r1;
+    }
+}
+
+/// Rows `offs` (`R` of them) of `dwᵀ`, every output channel, over the pixels of `runs`:
+/// the partial sums start from zero at the first block and from `out` after it.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn weight_grad_block<S: pulp::Simd, const R: usize>(
+    simd: S,
+    xq: &[f32],
+    offs: &[usize],
+    runs: &[(usize, usize, usize)],
+    dyt: &[f32],
+    cop: usize,
+    first: bool,
+    out: &mut [f32],
+) {
+    let lanes = S::F32_LANES;
+    let offs: [usize; R] = std::array::from_fn(|i| offs[i]);
+    let mut c = 0;
+    // Two vectors of output channels at a time, then one.
+    while c < cop {
+        let vecs = if c + 2 * lanes <= cop { 2 } else { 1 };
+        let mut acc = [[simd.splat_f32s(0.0); 2]; R];
+        if !first {
+            for (i, acc) in acc.iter_mut().enumerate() {
+                for (v, acc) in acc.iter_mut().enumerate().take(vecs) {
+                    *acc = load::<S>(&out[i * cop + c + v * lanes..]);
+                }
+            }
+        }
+        for &(j0, d0, len) in runs {
+            let xs: [&[f32]; R] = std::array::from_fn(|i| &xq[offs[i] + d0..offs[i] + d0 + len]);
+            let bs = &dyt[j0 * cop..(j0 + len) * cop];
+            for (t, b) in bs.chunks_exact(cop).enumerate() {
+                let b0 = load::<S>(&b[c..]);
+                if vecs == 2 {
+                    let b1 = load::<S>(&b[c + lanes..]);
+                    for (acc, x) in acc.iter_mut().zip(&xs) {
+                        let a = simd.splat_f32s(x[t]);
+                        acc[0] = simd.mul_add_f32s(a, b0, acc[0]);
+                        acc[1] = simd.mul_add_f32s(a, b1, acc[1]);
+                    }
+                } else {
+                    for (acc, x) in acc.iter_mut().zip(&xs) {
+                        acc[0] = simd.mul_add_f32s(simd.splat_f32s(x[t]), b0, acc[0]);
+                    }
+                }
+            }
+        }
+        for (i, acc) in acc.iter().enumerate() {
+            for (v, acc) in acc.iter().enumerate().take(vecs) {
+                store::<S>(&mut out[i * cop + c + v * lanes..], *acc);
+            }
+        }
+        c += vecs * lanes;
     }
 }
 
@@ -1408,6 +1633,67 @@ mod tests {
                             bits_of(&got) == bits_of(&want),
                             "{g:?} rows {oys:?}, {m} out on {arch:?}, {threads} thread(s)"
                         );
+                    }
+                }
+            }
+        }
+        const { assert!(8 * 72 * 4 * 1024 >= crate::conv::SPLIT_MACS) };
+        Ok(())
+    }
+
+    #[test]
+    fn weight_gradient_is_one_chain_per_weight_on_every_path() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(27);
+        let arches = crate::test_util::instruction_sets();
+        // (B, C, H, W, k, stride, pad, C_out)
+        for (b, c, h, w, k, stride, pad, co) in [
+            (2, 3, 13, 13, 3, 1, 1, 5),
+            (3, 4, 9, 11, 3, 2, 1, 20),
+            (2, 6, 16, 16, 1, 2, 0, 16),
+            (1, 1, 64, 64, 7, 4, 3, 8),
+            (2, 2, 17, 23, 5, 3, 2, 33),
+            (1, 2, 6, 6, 3, 1, 0, 3),
+            // Above the split size: two tasks by rows of dwᵀ.
+            (4, 8, 32, 32, 3, 1, 1, 8),
+        ] {
+            for channels_first in [false, true] {
+                let g = super::Geometry {
+                    b,
+                    c,
+                    h,
+                    w,
+                    k,
+                    stride,
+                    pad,
+                    channels_first,
+                };
+                let (rows, n) = (g.rows(), g.cols());
+                let x = randn(&mut rng, b * c * h * w, 1.0);
+                let dy = randn(&mut rng, co * n, 1.0);
+                let mut cols = vec![0f32; rows * n];
+                super::im2col_into(&g, &x, 0..c, 0..g.out_hw().0, &mut cols);
+                let mut want = vec![0f32; co * rows];
+                for o in 0..co {
+                    for r in 0..rows {
+                        let mut acc = 0f32;
+                        for j in 0..n {
+                            acc = cols[r * n + j].mul_add(dy[o * n + j], acc);
+                        }
+                        want[o * rows + r] = acc;
+                    }
+                }
+                for &arch in &arches {
+                    for block in [1, 7, 64, super::WEIGHT_GRAD_BLOCK, usize::MAX] {
+                        for threads in [1, 2] {
+                            let got = rayon::ThreadPoolBuilder::new()
+                                .num_threads(threads)
+                                .build()?
+                                .install(|| super::weight_grad(arch, g, &x, &dy, co, block, true));
+                            assert!(
+                                bits_of(&got) == bits_of(&want),
+                                "{g:?}, {co} out on {arch:?}, blocks of {block}, {threads} thread(s)"
+                            );
+                        }
                     }
                 }
             }

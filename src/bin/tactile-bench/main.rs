@@ -10,6 +10,23 @@ mod commands;
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// mimalloc's `purge_delay` option: its index in the `mi_option_t` enum of the mimalloc v3
+/// that libmimalloc-sys 0.1.49 bundles (`mimalloc.h`), for which the crate names no constant.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Keep the memory mimalloc frees mapped instead of returning it to the kernel a second later.
+/// A training step frees and reallocates buffers of several MiB (column matrices, gradients);
+/// once returned, each comes back through page faults on zeroed transparent huge pages
+/// (≈ 8 % of a default-net training run in a perf profile; 45 854 page faults over two epochs
+/// on 3000 images, 649 with this). The peak resident memory is the same: what is kept is
+/// what the process already used.
+#[allow(unsafe_code)]
+fn keep_freed_memory() {
+    // SAFETY: `mi_option_set` takes an option index and a value, no pointers; mimalloc
+    // reads the option on each purge decision, so setting it after start-up is allowed.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) }
+}
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -130,6 +147,7 @@ fn main() -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
+    keep_freed_memory();
     // Before any tensor exists: one candle worker per op (matmuls still use rayon), and a
     // fixed rayon size so candle does not re-read /proc/cpuinfo on every matmul.
     tactile_bench::train::quiet_candle_threads();
@@ -169,4 +187,25 @@ fn one_line(e: &anyhow::Error) -> String {
         line.push_str(text);
     }
     line
+}
+
+#[cfg(test)]
+mod tests {
+    /// `MI_OPTION_PURGE_DELAY` is the option it names: the bundled mimalloc's default purge
+    /// delay is 1000 ms (the options beside it in the enum default to 1 and 0), and after
+    /// `keep_freed_memory` it is -1 (never purge).
+    #[test]
+    #[allow(unsafe_code)]
+    fn the_purge_delay_option_index_names_the_purge_delay() {
+        // SAFETY: `mi_option_get` takes an option index, no pointers.
+        let get = || unsafe { libmimalloc_sys::mi_option_get(super::MI_OPTION_PURGE_DELAY) };
+        let env_set = ["MIMALLOC_PURGE_DELAY", "MIMALLOC_RESET_DELAY"]
+            .iter()
+            .any(|v| std::env::var_os(v).is_some());
+        if !env_set {
+            assert_eq!(get(), 1000, "mimalloc's purge_delay default");
+        }
+        super::keep_freed_memory();
+        assert_eq!(get(), -1);
+    }
 }
