@@ -583,8 +583,8 @@ fn weight_grad(
                 out,
             })
         };
-        if split && m >= 16 && m * n * co >= SPLIT_MACS && rayon::current_num_threads() >= 2 {
-            let m1 = (m / 2).div_ceil(8) * 8;
+        if split && m >= 16 && worth_two_tasks(m * n * co) {
+            let m1 = first_half_rows(m);
             let (o1, o2) = dwt.split_at_mut(m1 * cop);
             rayon::join(|| rows(0, o1), || rows(m1, o2));
         } else {
@@ -739,6 +739,17 @@ pub(crate) fn sgemm(a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n
 /// costs more than it saves (the default network's convolutions are ≤ 0.6 M).
 pub(crate) const SPLIT_MACS: usize = 1 << 21;
 
+/// Whether a product of `macs` multiply-adds runs as two tasks ([`SPLIT_MACS`], and a pool
+/// of at least two threads).
+fn worth_two_tasks(macs: usize) -> bool {
+    macs >= SPLIT_MACS && rayon::current_num_threads() >= 2
+}
+
+/// The first of two halves of `m` rows, a multiple of 8 (the AVX-512 kernels' block height).
+pub(crate) fn first_half_rows(m: usize) -> usize {
+    (m / 2).div_ceil(8) * 8
+}
+
 /// [`sgemm`] on `arch`; `split`: whether a large product may run as two tasks.
 #[allow(clippy::too_many_arguments)]
 fn sgemm_on(
@@ -764,11 +775,11 @@ fn sgemm_on(
             ldo: if m == 1 { n_cols } else { n },
         })
     };
-    if !split || m * k * n < SPLIT_MACS || rayon::current_num_threads() < 2 {
+    if !split || !worth_two_tasks(m * k * n) {
         plain(a, out, m, 0, n);
     } else if m >= 16 {
         // Halves of rows, each a multiple of 8 (the AVX-512 block height).
-        let m1 = (m / 2).div_ceil(8) * 8;
+        let m1 = first_half_rows(m);
         let (o1, o2) = out[..m * n].split_at_mut(m1 * n);
         let (a1, a2) = a[..m * k].split_at(m1 * k);
         rayon::join(|| plain(a1, o1, m1, 0, n), || plain(a2, o2, m - m1, 0, n));
@@ -1399,7 +1410,7 @@ impl CustomOp1 for ConvOp<'_> {
             add_bias(oi, ho * wo);
         };
         let macs = this.c_out * g.rows() * ho * wo;
-        let split = macs >= SPLIT_MACS && rayon::current_num_threads() >= 2;
+        let split = worth_two_tasks(macs);
         if b == 1 && split && ho * wo >= this.c_out && ho >= 2 {
             // More pixels than output channels: each of two tasks takes half the output rows,
             // builds its own column matrix and multiplies all the weights by it (each reads

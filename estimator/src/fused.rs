@@ -189,7 +189,7 @@ impl FConv {
             // More channels than pixels: halves of the channels (multiples of 8, the
             // kernel's block height), each over the whole image, so every gemm keeps its
             // full width of columns.
-            let c1 = (co / 2).div_ceil(8) * 8;
+            let c1 = crate::conv::first_half_rows(co);
             let ((m1, v1), (m2, v2)) =
                 rayon::join(|| part(0, 0..ho, 0..c1), || part(0, 0..ho, c1..co));
             om[..c1 * plane].copy_from_slice(&m1);
