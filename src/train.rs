@@ -236,11 +236,11 @@ pub fn train(args: &TrainOptions) -> Result<TrainReport> {
 
 /// candle 0.11 runs element-wise ops on its own spin-waiting thread pool (sized by
 /// `CANDLE_NUM_THREADS`); on the shared 2-core machine the spinning cost more than it saved
-/// (training 2–3× slower under load). Unless the user set `CANDLE_NUM_THREADS`, use 1; the
-/// matmuls still run on the rayon pool. Call before the first tensor operation.
+/// (training 2–3× slower under load). Unless the user set `CANDLE_NUM_THREADS`, use 1; our
+/// kernels run on the rayon pool. Call before the first tensor operation.
 ///
 /// Also pins `RAYON_NUM_THREADS` (to the available parallelism) when unset: candle asks for
-/// its thread count on every matmul and, without the variable, re-reads /proc/cpuinfo each
+/// its thread count in its parallel loops and, without the variable, re-reads /proc/cpuinfo each
 /// time (≈ 18 % of a batch-1 forward pass in a profile).
 pub fn quiet_candle_threads() {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {

@@ -249,7 +249,7 @@ fn relu_slice(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) 
 /// ADF ReLU of the elementwise Gaussians (`m`, `v`) into (`om`, `ov`), on this thread:
 /// [`relu_moments_f32`] element for element.
 pub(crate) fn relu_into(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) {
-    pulp::Arch::new().dispatch(ReluSlice {
+    crate::simd::arch().dispatch(ReluSlice {
         m,
         v,
         om,

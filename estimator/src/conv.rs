@@ -332,6 +332,48 @@ pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tenso
     out.reshape((co, b, ho, wo))?.transpose(0, 1)
 }
 
+/// [`conv2d`] for eval mode: the training convolution's column-free product
+/// ([`ConvCols`], [`sgemm`]'s kernel) on `[B, C, H, W]`, instead of im2col and candle's
+/// matmul, whose summation order depends on the CPU. Gradients flow as in training.
+pub(crate) fn conv2d_eval(x: &Tensor, w: &Tensor, stride: usize, pad: usize) -> Result<Tensor> {
+    let g = Geometry::of(x, w, stride, pad)?;
+    x.contiguous()?
+        .apply_op2(&w.contiguous()?, ConvTrain(g))?
+        .transpose(0, 1)
+}
+
+/// (a `[M, K]`, b `[K, N]`) → a·b ([`sgemm`]), both contiguous; no gradient.
+struct MatMul;
+
+impl candle_core::CustomOp2 for MatMul {
+    fn name(&self) -> &'static str {
+        "tactile-matmul"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (m, k) = l1.shape().dims2()?;
+        let (k2, n) = l2.shape().dims2()?;
+        if k != k2 {
+            candle_core::bail!("matmul: [{m}, {k}] does not fit [{k2}, {n}]");
+        }
+        let a = contiguous_f32(s1, l1, "matmul: left")?;
+        let b = contiguous_f32(s2, l2, "matmul: right")?;
+        let mut out = vec![0f32; m * n];
+        sgemm(a, b, &mut out, m, k, n);
+        Ok((CpuStorage::F32(out), Shape::from((m, n))))
+    }
+}
+
+/// `a [M, K] · b [K, N]` with [`sgemm`], no gradient (the backward passes' products).
+pub(crate) fn matmul_no_bwd(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    a.contiguous()?.apply_op2_no_bwd(&b.contiguous()?, &MatMul)
+}
+
 /// [`conv2d`] with the input and the output channels first: `x [C, B, H, W]` →
 /// `[C_out, B, H_o, W_o]`, contiguous (the layout training keeps its activations in: what
 /// training-mode batch-norm reads, [`crate::bn`], and the next convolution's im2col, with no
@@ -374,7 +416,7 @@ impl candle_core::CustomOp2 for ConvTrain {
         let (ho, wo) = g.out_hw();
         let mut out = vec![0f32; co * g.cols()];
         ConvCols::with(g, x, 0..ho, |cols| {
-            sgemm_cols(pulp::Arch::new(), w, cols, &mut out, co, true)
+            sgemm_cols(crate::simd::arch(), w, cols, &mut out, co, true)
         });
         Ok((CpuStorage::F32(out), Shape::from((co, g.b, ho, wo))))
     }
@@ -396,11 +438,12 @@ impl candle_core::CustomOp2 for ConvTrain {
         // stem).
         let dx = if !x.track_op() {
             None
-        } else if co <= INPUT_GRAD_MAX_C_OUT {
+        } else if co <= INPUT_GRAD_MAX_C_OUT && g.channels_first {
             let wt = w.reshape((co, g.rows()))?.t()?.contiguous()?;
             Some(wt.apply_op2_no_bwd(&dy, &InputGrad(g))?)
         } else {
-            let dcols = w.reshape((co, g.rows()))?.t()?.matmul(&dy)?;
+            let wt = w.reshape((co, g.rows()))?.t()?.contiguous()?;
+            let dcols = wt.apply_op2_no_bwd(&dy, &MatMul)?;
             Some(dcols.apply_op1_no_bwd(&Col2Im(g))?)
         };
         Ok((dx, Some(dw)))
@@ -416,8 +459,8 @@ impl candle_core::CustomOp2 for ConvTrain {
 struct InputGrad(Geometry);
 
 /// Output channels up to which the input gradient is [`InputGrad`]'s blocks; above, the
-/// column gradient is whole (candle's matmul, whose kernel does better than ours once the
-/// products' inner dimension, `C_out`, is long) and col2im'd.
+/// column gradient is whole (one [`sgemm`], whose row blocks reuse each strip of `dy` better
+/// once the products' inner dimension, `C_out`, is long) and col2im'd.
 const INPUT_GRAD_MAX_C_OUT: usize = 32;
 
 /// Columns (output pixels) per block of the input gradient, about: whole images.
@@ -451,7 +494,7 @@ impl candle_core::CustomOp2 for InputGrad {
             );
         }
         let st = g.stride;
-        let arch = pulp::Arch::new();
+        let arch = crate::simd::arch();
         // Images per block: about `INPUT_GRAD_BLOCK_COLS` columns (a block of k² × that
         // stays in cache), whole images.
         let per = (INPUT_GRAD_BLOCK_COLS / l.max(1)).clamp(1, g.b.max(1));
@@ -492,7 +535,7 @@ impl candle_core::CustomOp2 for InputGrad {
 /// (x `[C, B, H, W]`, dy `[C_out, B·H_o·W_o]`) → `dw [C_out, C·k²]`: the training
 /// convolution's weight gradient, `dy · colsᵀ`, with the column matrix read from the
 /// (padded, phase-split) input as the kernel goes instead of written whole. The kernel keeps
-/// a block of `dwᵀ` (8 rows × 32 output channels on AVX-512, 4 × 16 on AVX2) in registers and
+/// a block of `dwᵀ` (8 rows × 32 output channels on AVX-512, 6 × 16 on AVX2) in registers and
 /// walks the output pixels in blocks, the block's partial sums stored and reloaded between
 /// pixel blocks: every element is one fused multiply-add chain over the pixels in order, so
 /// the result depends neither on the blocking, the split into two tasks (by rows of `dwᵀ`)
@@ -522,7 +565,7 @@ impl candle_core::CustomOp2 for WeightGrad {
             candle_core::bail!("conv weight gradient: input or gradient does not fit {g:?}");
         }
         let co = dy.len() / n;
-        let dw = weight_grad(pulp::Arch::new(), g, x, dy, co, WEIGHT_GRAD_BLOCK, true);
+        let dw = weight_grad(crate::simd::arch(), g, x, dy, co, WEIGHT_GRAD_BLOCK, true);
         Ok((CpuStorage::F32(dw), Shape::from((co, g.rows()))))
     }
 }
@@ -620,7 +663,7 @@ impl pulp::WithSimd for WeightGradRows<'_> {
         if S::F32_LANES >= 16 {
             weight_grad_rows::<S, 8>(simd, self)
         } else {
-            weight_grad_rows::<S, 4>(simd, self)
+            weight_grad_rows::<S, 6>(simd, self)
         }
     }
 }
@@ -647,11 +690,22 @@ fn weight_grad_rows<S: pulp::Simd, const R: usize>(simd: S, w: WeightGradRows<'_
             r1 += 1;
         }
         let (rs, first) = (&runs[r0..r1], r0 == 0);
+        // Blocks of R rows, then of 4, 2 and 1.
         let mut o = 0;
         while o + R <= m {
             let at = &mut out[o * cop..];
             weight_grad_block::<S, R>(simd, xq, &offs[o..o + R], rs, dyt, cop, first, at);
             o += R;
+        }
+        if R > 4 && o + 4 <= m {
+            let at = &mut out[o * cop..];
+            weight_grad_block::<S, 4>(simd, xq, &offs[o..o + 4], rs, dyt, cop, first, at);
+            o += 4;
+        }
+        if o + 2 <= m {
+            let at = &mut out[o * cop..];
+            weight_grad_block::<S, 2>(simd, xq, &offs[o..o + 2], rs, dyt, cop, first, at);
+            o += 2;
         }
         while o < m {
             let at = &mut out[o * cop..];
@@ -693,7 +747,8 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
         for &(j0, d0, len) in runs {
             let xs: [&[f32]; R] = std::array::from_fn(|i| &xq[offs[i] + d0..offs[i] + d0 + len]);
             let bs = &dyt[j0 * cop..(j0 + len) * cop];
-            for (t, b) in bs.chunks_exact(cop).enumerate() {
+            for t in 0..len {
+                let b = &bs[t * cop..];
                 let b0 = load::<S>(&b[c..]);
                 if vecs == 2 {
                     let b1 = load::<S>(&b[c + lanes..]);
@@ -719,7 +774,9 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
 }
 
 /// `out [M, N] = a [M, K] · b [K, N]` (row-major). The kernel keeps a block of `out` in
-/// registers (8 rows × 32 columns with AVX-512, 4 × 16 with AVX2) while it walks `k`; the
+/// registers (8 rows × 32 columns with AVX-512, 6 × 16 with AVX2: 12 of the 16 vector
+/// registers) while it walks `k`, its rows of `a` packed k-major once per product
+/// ([`RowPanels`]); the
 /// column strips of `b` are the outer loop, each copied contiguous first when more than one
 /// row block will read it, so it stays in cache for every row block (a convolution's column
 /// matrix, [`sgemm_cols`], is read from its input instead). Products of at least
@@ -732,7 +789,7 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
 pub(crate) fn sgemm(a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n: usize) {
     assert!(a.len() >= m * k && b.len() >= k * n && out.len() >= m * n);
     let b = Rhs::Matrix { b, ldb: n };
-    sgemm_on(pulp::Arch::new(), a, b, out, m, k, n, true)
+    sgemm_on(crate::simd::arch(), a, b, out, m, k, n, true)
 }
 
 /// Products at least this large (multiply-adds) run as two tasks: below it the hand-off
@@ -1080,9 +1137,9 @@ impl pulp::WithSimd for Sgemm<'_> {
         };
         match (lanes >= 16, indirect) {
             (true, true) => gemm_indirect::<S, 8>(simd, self),
-            (false, true) => gemm_indirect::<S, 4>(simd, self),
+            (false, true) => gemm_indirect::<S, 6>(simd, self),
             (true, false) => gemm_strips::<S, 8>(simd, self),
-            (false, false) => gemm_strips::<S, 4>(simd, self),
+            (false, false) => gemm_strips::<S, 6>(simd, self),
         }
     }
 }
@@ -1115,6 +1172,7 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
         Rhs::Matrix { ldb, .. } if !pack => [rows_at(ldb), rows_at(ldb)],
         _ => [rows_at(2 * lanes), rows_at(lanes)],
     };
+    let ap = RowPanels::new::<R>(a, m, k, lanes > 1 && n > 2 * lanes);
     let mut j = 0;
     // Strips two vectors wide, then one vector wide, then scalar columns.
     for (width, vecs) in [(2 * lanes, 2), (lanes, 1)] {
@@ -1128,9 +1186,9 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
             };
             if vecs == 2 {
                 let at = [(j, js), (j + lanes, js + lanes)];
-                row_blocks::<S, R, 2>(simd, a, bs, &offs[0], at, out, m, k, ldo);
+                row_blocks::<S, R, 2>(simd, &ap, bs, &offs[0], at, out, k, ldo);
             } else {
-                row_blocks::<S, R, 1>(simd, a, bs, &offs[1], [(j, js)], out, m, k, ldo);
+                row_blocks::<S, R, 1>(simd, &ap, bs, &offs[1], [(j, js)], out, k, ldo);
             }
             j += width;
         }
@@ -1207,10 +1265,11 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
         c += len;
     }
     let xq = cols.xq;
+    let ap = RowPanels::new::<R>(a, m, k, n > 2 * lanes);
     for pair in vecs.chunks(2) {
         match *pair {
-            [p, q] => row_blocks::<S, R, 2>(simd, a, xq, &offs, [p, q], out, m, k, ldo),
-            [p] => row_blocks::<S, R, 1>(simd, a, xq, &offs, [p], out, m, k, ldo),
+            [p, q] => row_blocks::<S, R, 2>(simd, &ap, xq, &offs, [p, q], out, k, ldo),
+            [p] => row_blocks::<S, R, 1>(simd, &ap, xq, &offs, [p], out, k, ldo),
             _ => {}
         }
     }
@@ -1225,37 +1284,99 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     }
 }
 
-/// Every row of `out` for `V` vectors of columns: blocks of `R` rows, then single rows.
+/// The left operand `a [M, K]` in blocks of rows: blocks of `R` rows, then what is left in
+/// blocks of 4, 2 and 1. When `a` will be read by more than one strip of columns, each block
+/// is stored k-major (`[K][height]`, packed once per product), so that one step of the
+/// kernel's walk down `k` reads its `height` broadcasts from adjacent addresses (row-major
+/// they are `K` apart); read once (one strip: a batch-1 layer of at most two vectors of
+/// pixels), it stays where it is, as copying it would cost as much as reading it.
+struct RowPanels<'a> {
+    data: std::borrow::Cow<'a, [f32]>,
+    packed: bool,
+    /// (first row, height) of each block; block i starts at `Σ heights before i · K`.
+    blocks: Vec<(usize, usize)>,
+}
+
+impl<'a> RowPanels<'a> {
+    fn new<const R: usize>(a: &'a [f32], m: usize, k: usize, pack: bool) -> Self {
+        let mut blocks = Vec::new();
+        let mut o = 0;
+        for h in [R, 4, 2, 1] {
+            while h <= R && o + h <= m {
+                blocks.push((o, h));
+                o += h;
+            }
+        }
+        if !pack {
+            return RowPanels {
+                data: std::borrow::Cow::Borrowed(&a[..m * k]),
+                packed: false,
+                blocks,
+            };
+        }
+        let mut data = vec![0f32; m * k];
+        for &(o, h) in &blocks {
+            let dst = &mut data[o * k..(o + h) * k];
+            for (r, row) in a[o * k..(o + h) * k].chunks_exact(k).enumerate() {
+                for (kk, &v) in row.iter().enumerate() {
+                    dst[kk * h + r] = v;
+                }
+            }
+        }
+        RowPanels {
+            data: std::borrow::Cow::Owned(data),
+            packed: true,
+            blocks,
+        }
+    }
+}
+
+/// Every row of `out` for `V` vectors of columns, block by block of `ap`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn row_blocks<S: pulp::Simd, const R: usize, const V: usize>(
     simd: S,
-    a: &[f32],
+    ap: &RowPanels,
     xq: &[f32],
     offs: &[usize],
     at: [(usize, usize); V],
     out: &mut [f32],
-    m: usize,
     k: usize,
     ldo: usize,
 ) {
-    let mut o = 0;
-    while o + R <= m {
-        gemm_block_at::<S, R, V>(simd, a, xq, offs, at, out, o, k, ldo);
-        o += R;
-    }
-    while o < m {
-        gemm_block_at::<S, 1, V>(simd, a, xq, offs, at, out, o, k, ldo);
-        o += 1;
+    for &(o, h) in &ap.blocks {
+        let a = &ap.data[o * k..(o + h) * k];
+        // Each arm names its block height and layout as constants, so the kernel is
+        // compiled for each; all inline(always), inside pulp's `#[target_feature]` wrapper
+        // (outside it the vector ops are calls, ~20× slower).
+        macro_rules! block {
+            ($h:expr) => {
+                if ap.packed {
+                    gemm_block_at::<S, { $h }, V, true>(simd, a, xq, offs, at, out, o, k, ldo)
+                } else {
+                    gemm_block_at::<S, { $h }, V, false>(simd, a, xq, offs, at, out, o, k, ldo)
+                }
+            };
+        }
+        if h == R {
+            block!(R)
+        } else if h == 4 {
+            block!(4)
+        } else if h == 2 {
+            block!(2)
+        } else {
+            block!(1)
+        }
     }
 }
 
 /// Rows `o..o + R` of `out` for `V` vectors of columns, vector v at output column
-/// `at[v].0`, with row `kk` of the right operand at `xq[offs[kk] + at[v].1..]`. The block
-/// stays in registers while the kernel walks `k`.
+/// `at[v].0`, with row `kk` of the right operand at `xq[offs[kk] + at[v].1..]`; `a`: the
+/// block's rows, k-major when `P` ([`RowPanels`]), else row-major. The block stays in
+/// registers while the kernel walks `k`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize>(
+fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize, const P: bool>(
     simd: S,
     a: &[f32],
     xq: &[f32],
@@ -1267,16 +1388,31 @@ fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize>(
     ldo: usize,
 ) {
     let mut acc = [[simd.splat_f32s(0.0); V]; R];
-    let a = &a[o * k..(o + R) * k];
-    for (kk, &off) in offs[..k].iter().enumerate() {
-        let mut bv = [simd.splat_f32s(0.0); V];
-        for (bv, &(_, d)) in bv.iter_mut().zip(&at) {
-            *bv = load::<S>(&xq[off + d..]);
+    if P {
+        for (ak, &off) in a.chunks_exact(R).zip(&offs[..k]) {
+            let mut bv = [simd.splat_f32s(0.0); V];
+            for (bv, &(_, d)) in bv.iter_mut().zip(&at) {
+                *bv = load::<S>(&xq[off + d..]);
+            }
+            for (acc, &ar) in acc.iter_mut().zip(ak) {
+                let w = simd.splat_f32s(ar);
+                for v in 0..V {
+                    acc[v] = simd.mul_add_f32s(w, bv[v], acc[v]);
+                }
+            }
         }
-        for (r, acc) in acc.iter_mut().enumerate() {
-            let w = simd.splat_f32s(a[r * k + kk]);
-            for v in 0..V {
-                acc[v] = simd.mul_add_f32s(w, bv[v], acc[v]);
+    } else {
+        let rows: [&[f32]; R] = std::array::from_fn(|r| &a[r * k..(r + 1) * k]);
+        for (kk, &off) in offs[..k].iter().enumerate() {
+            let mut bv = [simd.splat_f32s(0.0); V];
+            for (bv, &(_, d)) in bv.iter_mut().zip(&at) {
+                *bv = load::<S>(&xq[off + d..]);
+            }
+            for (acc, row) in acc.iter_mut().zip(&rows) {
+                let w = simd.splat_f32s(row[kk]);
+                for v in 0..V {
+                    acc[v] = simd.mul_add_f32s(w, bv[v], acc[v]);
+                }
             }
         }
     }
@@ -1340,7 +1476,7 @@ impl InferConv {
         let n = oys.len() * g.out_hw().1;
         let weights = &self.w[chans.start * g.rows()..chans.end * g.rows()];
         ConvCols::with(g, x, oys, |cols| {
-            sgemm_cols(pulp::Arch::new(), weights, cols, out, chans.len(), false)
+            sgemm_cols(crate::simd::arch(), weights, cols, out, chans.len(), false)
         });
         if let Some(bias) = &self.bias {
             let out = &mut out[..chans.len() * n];
@@ -1405,7 +1541,7 @@ impl CustomOp1 for ConvOp<'_> {
         };
         let one = |(xi, oi): (&[f32], &mut [f32])| {
             ConvCols::with(g, xi, 0..ho, |cols| {
-                sgemm_cols(pulp::Arch::new(), &this.w, cols, oi, this.c_out, true)
+                sgemm_cols(crate::simd::arch(), &this.w, cols, oi, this.c_out, true)
             });
             add_bias(oi, ho * wo);
         };
@@ -1544,6 +1680,8 @@ mod tests {
         // Shapes below and above the split size, with row and column tails, and one row.
         for &(m, k, n) in &[
             (9, 13, 70),
+            // One strip of columns: the rows of `a` read in place, not packed.
+            (13, 40, 16),
             (64, 576, 256),
             (1, 64, 8192 + 7),
             (20, 300, 400),

@@ -374,7 +374,7 @@ fn adf_linear_rows(
     om: &mut [f32],
     ov: &mut [f32],
 ) {
-    adf_linear_rows_on(pulp::Arch::new(), xm, xv, wp, wp2, n_in, om, ov)
+    adf_linear_rows_on(crate::simd::arch(), xm, xv, wp, wp2, n_in, om, ov)
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -164,7 +164,7 @@ pub(crate) fn masked_sums<const K: usize>(
     bits: &[u16],
     rule: KeepRule,
 ) -> [f32; K] {
-    pulp::Arch::new().dispatch(MaskedSums { xs, bits, rule })
+    crate::simd::arch().dispatch(MaskedSums { xs, bits, rule })
 }
 
 struct MaskedSums<'a, const K: usize> {

@@ -11,8 +11,9 @@
 
 use crate::config::{DropoutPlacement, NetConfig};
 use crate::error::Result;
+use crate::linear::Linear;
 use candle_core::{DType, Device, Tensor, Var};
-use candle_nn::{BatchNorm, Conv2d, Conv2dConfig, Linear, Module, VarBuilder, VarMap};
+use candle_nn::{BatchNorm, Conv2d, Conv2dConfig, VarBuilder, VarMap};
 use rand::RngCore;
 use rand_chacha::ChaCha8Rng;
 
@@ -169,7 +170,7 @@ impl ConvBn {
             let y = crate::conv::conv2d_channels_first(x, w, c.stride, c.padding)?;
             return Ok(crate::bn::batch_norm_train(&y, &self.bn, relu)?);
         }
-        let y = crate::conv::conv2d(x, w, c.stride, c.padding)?;
+        let y = crate::conv::conv2d_eval(x, w, c.stride, c.padding)?;
         let y = y.apply_t(&self.bn, false)?;
         Ok(if relu { y.relu()? } else { y })
     }
@@ -269,10 +270,10 @@ impl ResNet {
             ]);
             c_in = c_out;
         }
-        let fc1 = candle_nn::linear(config.features(), config.hidden, vb.pp("fc1"))?;
-        let fc2 = candle_nn::linear(config.hidden, 2, vb.pp("fc2"))?;
+        let fc1 = Linear::new(config.features(), config.hidden, vb.pp("fc1"))?;
+        let fc2 = Linear::new(config.hidden, 2, vb.pp("fc2"))?;
         let fc2_logvar = if config.log_var {
-            Some(candle_nn::linear(config.hidden, 2, vb.pp("fc2_logvar"))?)
+            Some(Linear::new(config.hidden, 2, vb.pp("fc2_logvar"))?)
         } else {
             None
         };

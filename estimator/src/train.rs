@@ -22,7 +22,7 @@ use crate::fused::images_to_tensor;
 use crate::model::{read_json, ModelInfo, MODEL_FORMAT};
 use crate::net::{init_network, is_trainable, DropoutCtx, ResNet};
 use candle_core::{backprop::GradStore, Device, Tensor, Var};
-use candle_nn::{Module, VarMap};
+use candle_nn::VarMap;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -774,8 +774,7 @@ pub fn refit_log_var(
             let ix = Tensor::from_slice(chunk, chunk.len(), &Device::Cpu)?;
             let h = h_all.index_select(&ix, 0)?;
             let e2 = e2_all.index_select(&ix, 0)?;
-            let s = h
-                .matmul(&w.as_tensor().t()?)?
+            let s = crate::linear::linear(&h, w.as_tensor())?
                 .broadcast_add(b.as_tensor())?
                 .clamp(lo, hi)?;
             let nll = ((&s + e2.mul(&s.neg()?.exp()?)?)? * 0.5)?;
@@ -962,7 +961,6 @@ mod tests {
     /// mean(e² / σ²) = 1 for each label.
     #[test]
     fn the_variance_refit_reaches_the_nll_stationary_point() -> R {
-        use candle_nn::Module;
         let (_d, ds) = synth(60, 14)?;
         let out = tempfile::tempdir()?;
         let mut cfg = tiny_train_config(2);

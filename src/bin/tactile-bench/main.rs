@@ -79,6 +79,8 @@ enum BenchCommand {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
+    // A bad TACTILE_BENCH_SIMD is an error before any work starts.
+    estimator::simd::from_env()?;
     match cli.command {
         Command::Metrics(a) => commands::metrics::run(a),
         Command::Shapes(a) => commands::shapes::run(a),

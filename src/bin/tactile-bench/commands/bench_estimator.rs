@@ -41,7 +41,7 @@ pub struct Args {
     /// `every_block_ms`, `train_images_per_s`, the network and the thread count).
     #[arg(long, value_name = "OUT.json")]
     pub json: Option<PathBuf>,
-    /// Threads (rayon pool used by candle's matmuls).
+    /// Threads (the rayon pool the kernels run on).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
     /// Timed repetitions per latency row.
@@ -66,7 +66,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    // candle's matmuls size themselves from RAYON_NUM_THREADS, not from the current pool.
+    // candle sizes its own parallel loops from RAYON_NUM_THREADS, not from the current pool.
     std::env::set_var("RAYON_NUM_THREADS", args.threads.max(1).to_string());
     tactile_bench::train::quiet_candle_threads();
     let pool = rayon::ThreadPoolBuilder::new()
@@ -150,7 +150,7 @@ fn bench(args: &Args) -> Result<()> {
     }
     let eb = median(t);
     println!(
-        "estimator bench: width {}, stem {}×{}/{}{}, hidden {}, {} thread(s), batch 1, median of {} runs ({})",
+        "estimator bench: width {}, stem {}×{}/{}{}, hidden {}, {} thread(s), {} kernels, batch 1, median of {} runs ({})",
         c.width,
         c.stem_kernel,
         c.stem_kernel,
@@ -158,6 +158,7 @@ fn bench(args: &Args) -> Result<()> {
         if c.stem_pool { " + pool" } else { "" },
         c.hidden,
         args.threads,
+        estimator::simd::active(),
         iters,
         match &args.image {
             Some(p) => p.display().to_string(),
@@ -193,6 +194,7 @@ fn bench(args: &Args) -> Result<()> {
         let report = serde_json::json!({
             "net": c,
             "threads": args.threads,
+            "simd": estimator::simd::active(),
             "mc_samples": args.samples,
             "iters": iters,
             "deterministic_ms": det,
