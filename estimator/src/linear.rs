@@ -1,5 +1,5 @@
 //! The training network's fully-connected layers, `y = x·Wᵀ + b`, on this crate's own
-//! matrix product ([`crate::conv::sgemm`]) forward and backward, instead of candle's
+//! matrix product (`conv::sgemm`) forward and backward, instead of candle's
 //! `matmul`. candle's product (the `gemm` crate) picks its kernel and its order of
 //! summation by the CPU it runs on, so the same seed trained different bits on an AVX2 and
 //! an AVX-512 machine; every output of `sgemm` is one fused multiply-add chain in order on
