@@ -4,9 +4,9 @@
 //! another machine, not only on the one that wrote it.
 
 mod common;
-use common::{assert_one_line_error, s};
+use common::{assert_one_line_error, bench_with_env, s};
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 type R = Result<(), Box<dyn std::error::Error>>;
 
@@ -28,12 +28,10 @@ log_var = true
 "#;
 
 fn bench_with(simd: &str, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
-        .env("TACTILE_BENCH_SIMD", simd)
-        .env("RAYON_NUM_THREADS", "2")
-        .args(args)
-        .output()
-        .expect("running tactile-bench")
+    bench_with_env(
+        &[("TACTILE_BENCH_SIMD", simd), ("RAYON_NUM_THREADS", "2")],
+        args,
+    )
 }
 
 fn ok(out: Output, what: &str) -> Output {

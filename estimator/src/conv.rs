@@ -438,13 +438,13 @@ impl candle_core::CustomOp2 for ConvTrain {
         // stem).
         let dx = if !x.track_op() {
             None
-        } else if co <= INPUT_GRAD_MAX_C_OUT && g.channels_first {
-            let wt = w.reshape((co, g.rows()))?.t()?.contiguous()?;
-            Some(wt.apply_op2_no_bwd(&dy, &InputGrad(g))?)
         } else {
             let wt = w.reshape((co, g.rows()))?.t()?.contiguous()?;
-            let dcols = wt.apply_op2_no_bwd(&dy, &MatMul)?;
-            Some(dcols.apply_op1_no_bwd(&Col2Im(g))?)
+            Some(if co <= INPUT_GRAD_MAX_C_OUT && g.channels_first {
+                wt.apply_op2_no_bwd(&dy, &InputGrad(g))?
+            } else {
+                matmul_no_bwd(&wt, &dy)?.apply_op1_no_bwd(&Col2Im(g))?
+            })
         };
         Ok((dx, Some(dw)))
     }
@@ -679,7 +679,7 @@ fn weight_grad_rows<S: pulp::Simd, const R: usize>(simd: S, w: WeightGradRows<'_
         block,
         out,
     } = w;
-    let m = offs.len();
+    let blocks = row_block_heights::<R>(offs.len());
     let mut r0 = 0;
     while r0 < runs.len() {
         // Whole runs, about `block` pixels (at least one run).
@@ -690,27 +690,17 @@ fn weight_grad_rows<S: pulp::Simd, const R: usize>(simd: S, w: WeightGradRows<'_
             r1 += 1;
         }
         let (rs, first) = (&runs[r0..r1], r0 == 0);
-        // Blocks of R rows, then of 4, 2 and 1.
-        let mut o = 0;
-        while o + R <= m {
-            let at = &mut out[o * cop..];
-            weight_grad_block::<S, R>(simd, xq, &offs[o..o + R], rs, dyt, cop, first, at);
-            o += R;
-        }
-        if R > 4 && o + 4 <= m {
-            let at = &mut out[o * cop..];
-            weight_grad_block::<S, 4>(simd, xq, &offs[o..o + 4], rs, dyt, cop, first, at);
-            o += 4;
-        }
-        if o + 2 <= m {
-            let at = &mut out[o * cop..];
-            weight_grad_block::<S, 2>(simd, xq, &offs[o..o + 2], rs, dyt, cop, first, at);
-            o += 2;
-        }
-        while o < m {
-            let at = &mut out[o * cop..];
-            weight_grad_block::<S, 1>(simd, xq, &offs[o..o + 1], rs, dyt, cop, first, at);
-            o += 1;
+        for &(o, h) in &blocks {
+            let (offs, at) = (&offs[o..o + h], &mut out[o * cop..]);
+            if h == R {
+                weight_grad_block::<S, R>(simd, xq, offs, rs, dyt, cop, first, at);
+            } else if h == 4 {
+                weight_grad_block::<S, 4>(simd, xq, offs, rs, dyt, cop, first, at);
+            } else if h == 2 {
+                weight_grad_block::<S, 2>(simd, xq, offs, rs, dyt, cop, first, at);
+            } else {
+                weight_grad_block::<S, 1>(simd, xq, offs, rs, dyt, cop, first, at);
+            }
         }
         r0 = r1;
     }
@@ -1291,26 +1281,33 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
 /// they are `K` apart); read once (one strip: a batch-1 layer of at most two vectors of
 /// pixels), it stays where it is, as copying it would cost as much as reading it.
 struct RowPanels<'a> {
+    /// Owned when packed, the caller's `a` when read in place.
     data: std::borrow::Cow<'a, [f32]>,
-    packed: bool,
-    /// (first row, height) of each block; block i starts at `Σ heights before i · K`.
+    /// (first row, height) of each block ([`row_block_heights`]); block i starts at
+    /// `Σ heights before i · K`.
     blocks: Vec<(usize, usize)>,
+}
+
+/// `m` rows as (first row, height) blocks for a kernel whose block is `R` rows: blocks of
+/// `R`, then what is left in blocks of 4, 2 and 1 (each height a kernel compiled for it).
+fn row_block_heights<const R: usize>(m: usize) -> Vec<(usize, usize)> {
+    let mut blocks = Vec::new();
+    let mut o = 0;
+    for h in [R, 4, 2, 1] {
+        while h <= R && o + h <= m {
+            blocks.push((o, h));
+            o += h;
+        }
+    }
+    blocks
 }
 
 impl<'a> RowPanels<'a> {
     fn new<const R: usize>(a: &'a [f32], m: usize, k: usize, pack: bool) -> Self {
-        let mut blocks = Vec::new();
-        let mut o = 0;
-        for h in [R, 4, 2, 1] {
-            while h <= R && o + h <= m {
-                blocks.push((o, h));
-                o += h;
-            }
-        }
+        let blocks = row_block_heights::<R>(m);
         if !pack {
             return RowPanels {
                 data: std::borrow::Cow::Borrowed(&a[..m * k]),
-                packed: false,
                 blocks,
             };
         }
@@ -1325,9 +1322,13 @@ impl<'a> RowPanels<'a> {
         }
         RowPanels {
             data: std::borrow::Cow::Owned(data),
-            packed: true,
             blocks,
         }
+    }
+
+    /// Whether the blocks are stored k-major (a copy) rather than read in place.
+    fn packed(&self) -> bool {
+        matches!(self.data, std::borrow::Cow::Owned(_))
     }
 }
 
@@ -1344,6 +1345,7 @@ fn row_blocks<S: pulp::Simd, const R: usize, const V: usize>(
     k: usize,
     ldo: usize,
 ) {
+    let packed = ap.packed();
     for &(o, h) in &ap.blocks {
         let a = &ap.data[o * k..(o + h) * k];
         // Each arm names its block height and layout as constants, so the kernel is
@@ -1351,7 +1353,7 @@ fn row_blocks<S: pulp::Simd, const R: usize, const V: usize>(
         // (outside it the vector ops are calls, ~20× slower).
         macro_rules! block {
             ($h:expr) => {
-                if ap.packed {
+                if packed {
                     gemm_block_at::<S, { $h }, V, true>(simd, a, xq, offs, at, out, o, k, ldo)
                 } else {
                     gemm_block_at::<S, { $h }, V, false>(simd, a, xq, offs, at, out, o, k, ldo)

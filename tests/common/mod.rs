@@ -7,7 +7,13 @@ use std::process::{Command, Output};
 
 /// Run the built `tactile-bench` with `args` and collect its output.
 pub fn bench(args: &[&str]) -> Output {
+    bench_with_env(&[], args)
+}
+
+/// [`bench`] with these environment variables set.
+pub fn bench_with_env(env: &[(&str, &str)], args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
+        .envs(env.iter().copied())
         .args(args)
         .output()
         .expect("running tactile-bench")
