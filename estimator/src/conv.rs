@@ -416,7 +416,7 @@ impl candle_core::CustomOp2 for ConvTrain {
         let (ho, wo) = g.out_hw();
         let mut out = vec![0f32; co * g.cols()];
         ConvCols::with(g, x, 0..ho, |cols| {
-            sgemm_cols(crate::simd::arch(), w, cols, &mut out, co, true)
+            sgemm_cols(crate::simd::arch(), w, None, cols, &mut out, co, true)
         });
         Ok((CpuStorage::F32(out), Shape::from((co, g.b, ho, wo))))
     }
@@ -508,6 +508,7 @@ impl candle_core::CustomOp2 for InputGrad {
                     let width = imgs.len() * l;
                     arch.dispatch(Sgemm {
                         a: &wt[row0 * co..(row0 + kk) * co],
+                        pre: None,
                         b: Rhs::Matrix {
                             b: &dy[b0 * l..],
                             ldb: n,
@@ -627,7 +628,7 @@ fn weight_grad(
             })
         };
         if split && m >= 16 && worth_two_tasks(m * n * co) {
-            let m1 = first_half_rows(m);
+            let m1 = first_half_rows(arch, m);
             let (o1, o2) = dwt.split_at_mut(m1 * cop);
             rayon::join(|| rows(0, o1), || rows(m1, o2));
         } else {
@@ -779,7 +780,7 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
 pub(crate) fn sgemm(a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n: usize) {
     assert!(a.len() >= m * k && b.len() >= k * n && out.len() >= m * n);
     let b = Rhs::Matrix { b, ldb: n };
-    sgemm_on(crate::simd::arch(), a, b, out, m, k, n, true)
+    sgemm_on(crate::simd::arch(), a, None, b, out, m, k, n, true)
 }
 
 /// Products at least this large (multiply-adds) run as two tasks: below it the hand-off
@@ -792,16 +793,27 @@ fn worth_two_tasks(macs: usize) -> bool {
     macs >= SPLIT_MACS && rayon::current_num_threads() >= 2
 }
 
-/// The first of two halves of `m` rows, a multiple of 8 (the AVX-512 kernels' block height).
-pub(crate) fn first_half_rows(m: usize) -> usize {
-    (m / 2).div_ceil(8) * 8
+/// The first of two halves of `m` rows. From 64 rows on, the multiple of the kernels' block
+/// height on `arch` ([`block_rows`]) nearest to `m / 2`, so both halves are whole blocks of
+/// a [`PackedRows`] and within half a block of even; below, a multiple of 8 (AVX2's 6 would
+/// split 16 rows 12 / 4).
+pub(crate) fn first_half_rows(arch: pulp::Arch, m: usize) -> usize {
+    let r = block_rows(arch);
+    let m1 = if m >= 64 {
+        (m + r) / (2 * r) * r
+    } else {
+        (m / 2).div_ceil(8) * 8
+    };
+    m1.min(m)
 }
 
-/// [`sgemm`] on `arch`; `split`: whether a large product may run as two tasks.
+/// [`sgemm`] on `arch`; `pre`: `a` packed ahead (rows `row0..` of a [`PackedRows`]);
+/// `split`: whether a large product may run as two tasks.
 #[allow(clippy::too_many_arguments)]
 fn sgemm_on(
     arch: pulp::Arch,
     a: &[f32],
+    pre: Option<(&PackedRows, usize)>,
     b: Rhs<'_>,
     out: &mut [f32],
     m: usize,
@@ -811,9 +823,10 @@ fn sgemm_on(
 ) {
     // Rows of `out` are `n` apart except in the one-row column split, where each half is
     // its own slice.
-    let plain = |a: &[f32], out: &mut [f32], m: usize, j0: usize, n_cols: usize| {
+    let plain = |a: &[f32], r0: usize, out: &mut [f32], m: usize, j0: usize, n_cols: usize| {
         arch.dispatch(Sgemm {
             a,
+            pre: pre.map(|(p, row0)| (p, row0 + r0)),
             b: b.skip_cols(j0),
             out,
             m,
@@ -823,18 +836,24 @@ fn sgemm_on(
         })
     };
     if !split || !worth_two_tasks(m * k * n) {
-        plain(a, out, m, 0, n);
+        plain(a, 0, out, m, 0, n);
     } else if m >= 16 {
-        // Halves of rows, each a multiple of 8 (the AVX-512 block height).
-        let m1 = first_half_rows(m);
+        // Halves of rows, each whole blocks of the kernel.
+        let m1 = first_half_rows(arch, m);
         let (o1, o2) = out[..m * n].split_at_mut(m1 * n);
         let (a1, a2) = a[..m * k].split_at(m1 * k);
-        rayon::join(|| plain(a1, o1, m1, 0, n), || plain(a2, o2, m - m1, 0, n));
+        rayon::join(
+            || plain(a1, 0, o1, m1, 0, n),
+            || plain(a2, m1, o2, m - m1, 0, n),
+        );
     } else if m == 1 {
         // One row: halves of columns, each a multiple of 32.
         let j1 = ((n / 2).div_ceil(32) * 32).min(n);
         let (o1, o2) = out[..n].split_at_mut(j1);
-        rayon::join(|| plain(a, o1, 1, 0, j1), || plain(a, o2, 1, j1, n - j1));
+        rayon::join(
+            || plain(a, 0, o1, 1, 0, j1),
+            || plain(a, 0, o2, 1, j1, n - j1),
+        );
     } else {
         // A few rows (the narrow layers' output channels, in training): halves of columns,
         // each into its own block, then interleaved into `out`.
@@ -843,6 +862,7 @@ fn sgemm_on(
             let mut o = vec![0f32; m * cols];
             arch.dispatch(Sgemm {
                 a,
+                pre,
                 b: b.skip_cols(j0),
                 out: &mut o,
                 m,
@@ -865,9 +885,15 @@ fn sgemm_on(
 /// contiguous) pays for itself.
 const INDIRECT_MAX_ROWS: usize = 16;
 
-/// `out[r·ldo + j] = Σₖ a[r·k + kk]·b[kk, j]` for r < m, j < n.
+/// Floats of a right operand (`K·N`) up to which [`gemm_strips`] copies all of it first and
+/// walks the row blocks of the left operand outermost (512 KiB: half an L2).
+const WHOLE_RHS_MAX: usize = 1 << 17;
+
+/// `out[r·ldo + j] = Σₖ a[r·k + kk]·b[kk, j]` for r < m, j < n; `pre`: `a` packed ahead,
+/// as rows `row0..` of a [`PackedRows`].
 struct Sgemm<'a> {
     a: &'a [f32],
+    pre: Option<(&'a PackedRows, usize)>,
     b: Rhs<'a>,
     out: &'a mut [f32],
     m: usize,
@@ -1092,6 +1118,7 @@ impl<'a> ConvCols<'a> {
 fn sgemm_cols(
     arch: pulp::Arch,
     a: &[f32],
+    pre: Option<(&PackedRows, usize)>,
     cols: &ConvCols<'_>,
     out: &mut [f32],
     m: usize,
@@ -1099,7 +1126,7 @@ fn sgemm_cols(
 ) {
     let (k, n) = (cols.g.rows(), cols.g.b * cols.rows * cols.g.out_hw().1);
     assert!(a.len() >= m * k && out.len() >= m * n);
-    sgemm_on(arch, a, Rhs::Cols { cols, j0: 0 }, out, m, k, n, split)
+    sgemm_on(arch, a, pre, Rhs::Cols { cols, j0: 0 }, out, m, k, n, split)
 }
 
 /// One vector of `f32`s read from the front of `s` (an unaligned load).
@@ -1138,6 +1165,7 @@ impl pulp::WithSimd for Sgemm<'_> {
 fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     let Sgemm {
         a,
+        pre,
         b,
         out,
         m,
@@ -1162,8 +1190,39 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
         Rhs::Matrix { ldb, .. } if !pack => [rows_at(ldb), rows_at(ldb)],
         _ => [rows_at(2 * lanes), rows_at(lanes)],
     };
-    let ap = RowPanels::new::<R>(a, m, k, lanes > 1 && n > 2 * lanes);
     let mut j = 0;
+    if pack && m > R && k * n <= WHOLE_RHS_MAX {
+        // Small enough to stay in L2 whole: every strip copied once, then each row block of
+        // `a` read once, in place, against all of them (packing `a` k-major would cost a
+        // read and a write of it, as much as the product reads: stage 3 and 4's weights at
+        // batch 1).
+        let mut strips = Vec::new();
+        let mut len = 0;
+        for (width, vecs) in [(2 * lanes, 2), (lanes, 1)] {
+            while j + width <= n {
+                strips.push((j, vecs, len));
+                len += k * width;
+                j += width;
+            }
+        }
+        let mut whole = vec![0f32; len];
+        for &(jj, vecs, at) in &strips {
+            let width = vecs * lanes;
+            b.copy_strip(k, jj, width, &mut whole[at..at + k * width]);
+        }
+        let ap = RowPanels::new::<R>(a, m, k, false, pre);
+        for &block in &ap.blocks {
+            for &(jj, vecs, at) in &strips {
+                let bs = &whole[at..];
+                if vecs == 2 {
+                    strip_block::<S, R, 2>(simd, &ap, block, bs, jj, out, k, ldo)
+                } else {
+                    strip_block::<S, R, 1>(simd, &ap, block, bs, jj, out, k, ldo)
+                }
+            }
+        }
+    }
+    let ap = RowPanels::new::<R>(a, m, k, lanes > 1 && n > 2 * lanes && j < n, pre);
     // Strips two vectors wide, then one vector wide, then scalar columns.
     for (width, vecs) in [(2 * lanes, 2), (lanes, 1)] {
         while lanes > 1 && j + width <= n {
@@ -1174,11 +1233,16 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
                     (&packed[..], 0)
                 }
             };
-            if vecs == 2 {
-                let at = [(j, js), (j + lanes, js + lanes)];
-                row_blocks::<S, R, 2>(simd, &ap, bs, &offs[0], at, out, k, ldo);
-            } else {
-                row_blocks::<S, R, 1>(simd, &ap, bs, &offs[1], [(j, js)], out, k, ldo);
+            match (pack, vecs) {
+                (true, 2) => strip_blocks::<S, R, 2>(simd, &ap, &packed, j, out, k, ldo),
+                (true, _) => strip_blocks::<S, R, 1>(simd, &ap, &packed, j, out, k, ldo),
+                (false, 2) => {
+                    let at = [(j, js), (j + lanes, js + lanes)];
+                    row_blocks::<S, R, 2>(simd, &ap, bs, &offs[0], at, out, k, ldo)
+                }
+                (false, _) => {
+                    row_blocks::<S, R, 1>(simd, &ap, bs, &offs[1], [(j, js)], out, k, ldo)
+                }
             }
             j += width;
         }
@@ -1218,6 +1282,7 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
 fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     let Sgemm {
         a,
+        pre,
         b,
         out,
         m,
@@ -1230,6 +1295,7 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
             simd,
             Sgemm {
                 a,
+                pre,
                 b,
                 out,
                 m,
@@ -1255,7 +1321,7 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
         c += len;
     }
     let xq = cols.xq;
-    let ap = RowPanels::new::<R>(a, m, k, n > 2 * lanes);
+    let ap = RowPanels::new::<R>(a, m, k, n > 2 * lanes, pre);
     for pair in vecs.chunks(2) {
         match *pair {
             [p, q] => row_blocks::<S, R, 2>(simd, &ap, xq, &offs, [p, q], out, k, ldo),
@@ -1281,20 +1347,27 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
 /// they are `K` apart); read once (one strip: a batch-1 layer of at most two vectors of
 /// pixels), it stays where it is, as copying it would cost as much as reading it.
 struct RowPanels<'a> {
-    /// Owned when packed, the caller's `a` when read in place.
+    /// Owned when packed here, the caller's `a` when read in place, or a [`PackedRows`].
     data: std::borrow::Cow<'a, [f32]>,
     /// (first row, height) of each block ([`row_block_heights`]); block i starts at
     /// `Σ heights before i · K`.
     blocks: Vec<(usize, usize)>,
+    /// Whether the blocks are stored k-major.
+    packed: bool,
 }
 
 /// `m` rows as (first row, height) blocks for a kernel whose block is `R` rows: blocks of
 /// `R`, then what is left in blocks of 4, 2 and 1 (each height a kernel compiled for it).
 fn row_block_heights<const R: usize>(m: usize) -> Vec<(usize, usize)> {
+    block_heights(R, m)
+}
+
+/// [`row_block_heights`] for a block height `r` known at run time.
+fn block_heights(r: usize, m: usize) -> Vec<(usize, usize)> {
     let mut blocks = Vec::new();
     let mut o = 0;
-    for h in [R, 4, 2, 1] {
-        while h <= R && o + h <= m {
+    for h in [r, 4, 2, 1] {
+        while h <= r && o + h <= m {
             blocks.push((o, h));
             o += h;
         }
@@ -1302,34 +1375,127 @@ fn row_block_heights<const R: usize>(m: usize) -> Vec<(usize, usize)> {
     blocks
 }
 
+/// `a [M, K]`'s blocks `blocks`, each stored k-major (`[K][height]`), in order.
+fn pack_blocks(a: &[f32], k: usize, blocks: &[(usize, usize)]) -> Vec<f32> {
+    let m = blocks.last().map_or(0, |&(o, h)| o + h);
+    let mut data = vec![0f32; m * k];
+    for &(o, h) in blocks {
+        let dst = &mut data[o * k..(o + h) * k];
+        for (r, row) in a[o * k..(o + h) * k].chunks_exact(k).enumerate() {
+            for (kk, &v) in row.iter().enumerate() {
+                dst[kk * h + r] = v;
+            }
+        }
+    }
+    data
+}
+
+/// Rows per register block of the gemm kernels on `arch`: 8 with 16-lane vectors (AVX-512),
+/// else 6.
+pub(crate) fn block_rows(arch: pulp::Arch) -> usize {
+    struct Rows;
+    impl pulp::WithSimd for Rows {
+        type Output = usize;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
+            if S::F32_LANES >= 16 {
+                8
+            } else {
+                6
+            }
+        }
+    }
+    arch.dispatch(Rows)
+}
+
+/// A left operand `[M, K]` (a convolution's weights) packed once, as [`RowPanels`] packs it
+/// per product, for the kernels of the active instruction set: inference then reads the
+/// packed copy instead of packing (reading and writing) the weights on every call.
+#[derive(Debug, Clone)]
+pub(crate) struct PackedRows {
+    r: usize,
+    m: usize,
+    k: usize,
+    data: Vec<f32>,
+}
+
+impl PackedRows {
+    pub(crate) fn new(a: &[f32], m: usize, k: usize) -> Self {
+        let r = block_rows(crate::simd::arch());
+        PackedRows {
+            r,
+            m,
+            k,
+            data: pack_blocks(a, k, &block_heights(r, m)),
+        }
+    }
+
+    /// Rows `row0..row0 + m` packed for kernels of block height `r`, when those rows are
+    /// whole blocks of the packing (they start at a multiple of `r` and end at one, or at the
+    /// last row).
+    fn rows(&self, r: usize, row0: usize, m: usize, k: usize) -> Option<&[f32]> {
+        let end = row0 + m;
+        let whole = row0.is_multiple_of(r) && (end == self.m || m.is_multiple_of(r));
+        (self.r == r && self.k == k && end <= self.m && whole)
+            .then(|| &self.data[row0 * k..end * k])
+    }
+}
+
 impl<'a> RowPanels<'a> {
-    fn new<const R: usize>(a: &'a [f32], m: usize, k: usize, pack: bool) -> Self {
+    /// `a`'s rows in blocks, packed here when `pack`; taken from `pre` (rows `row0..` of a
+    /// [`PackedRows`]) instead whenever that fits, pack or not.
+    fn new<const R: usize>(
+        a: &'a [f32],
+        m: usize,
+        k: usize,
+        pack: bool,
+        pre: Option<(&'a PackedRows, usize)>,
+    ) -> Self {
         let blocks = row_block_heights::<R>(m);
+        if let Some(data) = pre.and_then(|(p, row0)| p.rows(R, row0, m, k)) {
+            return RowPanels {
+                data: std::borrow::Cow::Borrowed(data),
+                blocks,
+                packed: true,
+            };
+        }
         if !pack {
             return RowPanels {
                 data: std::borrow::Cow::Borrowed(&a[..m * k]),
                 blocks,
+                packed: false,
             };
         }
-        let mut data = vec![0f32; m * k];
-        for &(o, h) in &blocks {
-            let dst = &mut data[o * k..(o + h) * k];
-            for (r, row) in a[o * k..(o + h) * k].chunks_exact(k).enumerate() {
-                for (kk, &v) in row.iter().enumerate() {
-                    dst[kk * h + r] = v;
-                }
-            }
-        }
         RowPanels {
-            data: std::borrow::Cow::Owned(data),
+            data: std::borrow::Cow::Owned(pack_blocks(a, k, &blocks)),
             blocks,
+            packed: true,
         }
     }
 
-    /// Whether the blocks are stored k-major (a copy) rather than read in place.
+    /// Whether the blocks are stored k-major rather than read in place.
     fn packed(&self) -> bool {
-        matches!(self.data, std::borrow::Cow::Owned(_))
+        self.packed
     }
+}
+
+/// `kernel::<S, H, V, P>(args)` for a block of height `h` (`R`, 4, 2 or 1) and layout
+/// `packed`: each arm names its height and layout as constants, so the kernel is compiled
+/// for each; all inline(always), inside pulp's `#[target_feature]` wrapper (outside it the
+/// vector ops are calls, ~20× slower).
+macro_rules! by_height {
+    ($f:ident::<$S:ident, $R:ident | $h:ident, $V:ident, $p:ident>($($arg:expr),*)) => {
+        match ($h, $p) {
+            (h, true) if h == $R => $f::<$S, $R, $V, true>($($arg),*),
+            (h, false) if h == $R => $f::<$S, $R, $V, false>($($arg),*),
+            (4, true) => $f::<$S, 4, $V, true>($($arg),*),
+            (4, false) => $f::<$S, 4, $V, false>($($arg),*),
+            (2, true) => $f::<$S, 2, $V, true>($($arg),*),
+            (2, false) => $f::<$S, 2, $V, false>($($arg),*),
+            (_, true) => $f::<$S, 1, $V, true>($($arg),*),
+            (_, false) => $f::<$S, 1, $V, false>($($arg),*),
+        }
+    };
 }
 
 /// Every row of `out` for `V` vectors of columns, block by block of `ap`.
@@ -1348,26 +1514,89 @@ fn row_blocks<S: pulp::Simd, const R: usize, const V: usize>(
     let packed = ap.packed();
     for &(o, h) in &ap.blocks {
         let a = &ap.data[o * k..(o + h) * k];
-        // Each arm names its block height and layout as constants, so the kernel is
-        // compiled for each; all inline(always), inside pulp's `#[target_feature]` wrapper
-        // (outside it the vector ops are calls, ~20× slower).
-        macro_rules! block {
-            ($h:expr) => {
-                if packed {
-                    gemm_block_at::<S, { $h }, V, true>(simd, a, xq, offs, at, out, o, k, ldo)
-                } else {
-                    gemm_block_at::<S, { $h }, V, false>(simd, a, xq, offs, at, out, o, k, ldo)
+        by_height!(gemm_block_at::<S, R|h, V, packed>(simd, a, xq, offs, at, out, o, k, ldo));
+    }
+}
+
+/// Every row of `out` for the `V` vectors of columns `j..` whose rows of the right operand
+/// are the contiguous strip `bs [K, V·lanes]` (packed), block by block of `ap`: the same
+/// chains as [`row_blocks`] over the same strip, with the strip walked as whole vectors
+/// (no per-row offset table and no bounds check per load).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn strip_blocks<S: pulp::Simd, const R: usize, const V: usize>(
+    simd: S,
+    ap: &RowPanels,
+    bs: &[f32],
+    j: usize,
+    out: &mut [f32],
+    k: usize,
+    ldo: usize,
+) {
+    for &block in &ap.blocks {
+        strip_block::<S, R, V>(simd, ap, block, bs, j, out, k, ldo)
+    }
+}
+
+/// [`strip_blocks`] for the one block of `ap` whose (first row, height) is `(o, h)`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn strip_block<S: pulp::Simd, const R: usize, const V: usize>(
+    simd: S,
+    ap: &RowPanels,
+    (o, h): (usize, usize),
+    bs: &[f32],
+    j: usize,
+    out: &mut [f32],
+    k: usize,
+    ldo: usize,
+) {
+    let bv: &[S::f32s] = pulp::bytemuck::cast_slice(&bs[..k * V * S::F32_LANES]);
+    let packed = ap.packed();
+    let a = &ap.data[o * k..(o + h) * k];
+    by_height!(gemm_block_strip::<S, R|h, V, packed>(simd, a, bv, j, out, o, k, ldo));
+}
+
+/// Rows `o..o + R` of `out`, columns `j..j + V·lanes`, from the packed strip `bv` (`K` rows
+/// of `V` vectors); `a` as in [`gemm_block_at`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gemm_block_strip<S: pulp::Simd, const R: usize, const V: usize, const P: bool>(
+    simd: S,
+    a: &[f32],
+    bv: &[S::f32s],
+    j: usize,
+    out: &mut [f32],
+    o: usize,
+    k: usize,
+    ldo: usize,
+) {
+    let mut acc = [[simd.splat_f32s(0.0); V]; R];
+    let rows = bv.chunks_exact(V).take(k);
+    if P {
+        for (b, ak) in rows.zip(a.chunks_exact(R)) {
+            for (acc, &ar) in acc.iter_mut().zip(ak) {
+                let w = simd.splat_f32s(ar);
+                for v in 0..V {
+                    acc[v] = simd.mul_add_f32s(w, b[v], acc[v]);
                 }
-            };
+            }
         }
-        if h == R {
-            block!(R)
-        } else if h == 4 {
-            block!(4)
-        } else if h == 2 {
-            block!(2)
-        } else {
-            block!(1)
+    } else {
+        let ra: [&[f32]; R] = std::array::from_fn(|r| &a[r * k..(r + 1) * k]);
+        for (kk, b) in rows.enumerate() {
+            for (acc, row) in acc.iter_mut().zip(&ra) {
+                let w = simd.splat_f32s(row[kk]);
+                for v in 0..V {
+                    acc[v] = simd.mul_add_f32s(w, b[v], acc[v]);
+                }
+            }
+        }
+    }
+    let lanes = S::F32_LANES;
+    for (r, acc) in acc.iter().enumerate() {
+        for (v, acc) in acc.iter().enumerate() {
+            store::<S>(&mut out[(o + r) * ldo + j + v * lanes..], *acc);
         }
     }
 }
@@ -1441,9 +1670,32 @@ pub struct InferConv {
     pub(crate) k: usize,
     pub(crate) stride: usize,
     pub(crate) pad: usize,
+    /// `w` packed for the kernels once, at construction.
+    pre: PackedRows,
 }
 
 impl InferConv {
+    /// Weights `w [C_out, C_in·k·k]` (row-major), optional bias `[C_out]`, zero padding `pad`.
+    pub(crate) fn new(
+        w: Vec<f32>,
+        bias: Option<Vec<f32>>,
+        (c_out, c_in, k): (usize, usize, usize),
+        stride: usize,
+        pad: usize,
+    ) -> Self {
+        let pre = PackedRows::new(&w, c_out, c_in * k * k);
+        InferConv {
+            w,
+            bias,
+            c_out,
+            c_in,
+            k,
+            stride,
+            pad,
+            pre,
+        }
+    }
+
     /// The geometry of one `[C_in, h, w]` image.
     fn geometry(&self, h: usize, w: usize) -> Geometry {
         Geometry {
@@ -1478,7 +1730,16 @@ impl InferConv {
         let n = oys.len() * g.out_hw().1;
         let weights = &self.w[chans.start * g.rows()..chans.end * g.rows()];
         ConvCols::with(g, x, oys, |cols| {
-            sgemm_cols(crate::simd::arch(), weights, cols, out, chans.len(), false)
+            let pre = Some((&self.pre, chans.start));
+            sgemm_cols(
+                crate::simd::arch(),
+                weights,
+                pre,
+                cols,
+                out,
+                chans.len(),
+                false,
+            )
         });
         if let Some(bias) = &self.bias {
             let out = &mut out[..chans.len() * n];
@@ -1543,7 +1804,16 @@ impl CustomOp1 for ConvOp<'_> {
         };
         let one = |(xi, oi): (&[f32], &mut [f32])| {
             ConvCols::with(g, xi, 0..ho, |cols| {
-                sgemm_cols(crate::simd::arch(), &this.w, cols, oi, this.c_out, true)
+                let pre = Some((&this.pre, 0));
+                sgemm_cols(
+                    crate::simd::arch(),
+                    &this.w,
+                    pre,
+                    cols,
+                    oi,
+                    this.c_out,
+                    true,
+                )
             });
             add_bias(oi, ho * wo);
         };
@@ -1642,6 +1912,36 @@ mod tests {
         Ok(())
     }
 
+    /// Weights packed ahead give the same bits as packing per product, for row ranges that
+    /// are whole blocks of the packing and, by falling back, for those that are not, on
+    /// every instruction set (whose block heights may differ from the packing's).
+    #[test]
+    fn prepacked_rows_equal_packing_per_product() {
+        let mut rng = ChaCha8Rng::seed_from_u64(33);
+        let (m, k, n) = (29, 13, 70);
+        let a = randn(&mut rng, m * k, 1.0);
+        let b = randn(&mut rng, k * n, 1.0);
+        let pre = super::PackedRows::new(&a, m, k);
+        for arch in crate::test_util::instruction_sets() {
+            let r = super::block_rows(arch);
+            for (row0, rows) in [(0, m), (0, 2 * r), (r, m - r), (3, 10), (0, 5)] {
+                let rhs = super::Rhs::Matrix { b: &b, ldb: n };
+                let a = &a[row0 * k..];
+                let mut want = vec![f32::NAN; rows * n];
+                let mut got = vec![f32::NAN; rows * n];
+                super::sgemm_on(arch, a, None, rhs, &mut want, rows, k, n, false);
+                let p = Some((&pre, row0));
+                super::sgemm_on(arch, a, p, rhs, &mut got, rows, k, n, false);
+                assert_eq!(
+                    got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    want.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    "{arch:?}, rows {row0}..{}",
+                    row0 + rows
+                );
+            }
+        }
+    }
+
     #[test]
     fn sgemm_matches_a_naive_product() -> R {
         let mut rng = ChaCha8Rng::seed_from_u64(21);
@@ -1702,7 +2002,17 @@ mod tests {
                 .num_threads(1)
                 .build()?
                 .install(|| {
-                    crate::conv::sgemm_on(pulp::Arch::Scalar, &a, rhs, &mut want, m, k, n, false)
+                    crate::conv::sgemm_on(
+                        pulp::Arch::Scalar,
+                        &a,
+                        None,
+                        rhs,
+                        &mut want,
+                        m,
+                        k,
+                        n,
+                        false,
+                    )
                 });
             for &arch in &arches {
                 for threads in [1, 2] {
@@ -1710,7 +2020,9 @@ mod tests {
                     rayon::ThreadPoolBuilder::new()
                         .num_threads(threads)
                         .build()?
-                        .install(|| crate::conv::sgemm_on(arch, &a, rhs, &mut got, m, k, n, true));
+                        .install(|| {
+                            crate::conv::sgemm_on(arch, &a, None, rhs, &mut got, m, k, n, true)
+                        });
                     let same = got
                         .iter()
                         .zip(&want)
@@ -1777,7 +2089,7 @@ mod tests {
                             .build()?
                             .install(|| {
                                 super::ConvCols::with(g, &x, oys.clone(), |cc| {
-                                    super::sgemm_cols(arch, &a, cc, &mut got, m, true)
+                                    super::sgemm_cols(arch, &a, None, cc, &mut got, m, true)
                                 })
                             });
                         assert!(
@@ -2036,15 +2348,13 @@ mod tests {
             )?;
             let wv = randn(&mut rng, co * c * k * k, 0.5);
             let bias = randn(&mut rng, co, 0.5);
-            let conv = crate::conv::InferConv {
-                w: wv.clone(),
-                bias: Some(bias.clone()),
-                c_out: co,
-                c_in: c,
-                k,
+            let conv = crate::conv::InferConv::new(
+                wv.clone(),
+                Some(bias.clone()),
+                (co, c, k),
                 stride,
                 pad,
-            };
+            );
             let got = conv.forward(&x)?;
             // Every split gives the same bits as one thread.
             let serial = rayon::ThreadPoolBuilder::new()
@@ -2072,15 +2382,7 @@ mod tests {
             );
         }
         // A channel mismatch is an error, not a panic.
-        let conv = crate::conv::InferConv {
-            w: vec![0.0; 9],
-            bias: None,
-            c_out: 1,
-            c_in: 1,
-            k: 3,
-            stride: 1,
-            pad: 1,
-        };
+        let conv = crate::conv::InferConv::new(vec![0.0; 9], None, (1, 1, 3), 1, 1);
         assert!(conv
             .forward(&Tensor::zeros(
                 (1, 2, 4, 4),

@@ -36,20 +36,10 @@ impl FConv {
         let (c_out, c_in, k, _) = w.dims4()?;
         let w = w.broadcast_mul(&s.reshape(((), 1, 1, 1))?)?;
         let w = w.flatten_all()?.to_vec1::<f32>()?;
-        let mean = InferConv {
-            w: w.clone(),
-            bias: Some(b.to_vec1::<f32>()?),
-            c_out,
-            c_in,
-            k,
-            stride,
-            pad: k / 2,
-        };
-        let var = InferConv {
-            w: w.iter().map(|v| flush_subnormal(v * v)).collect(),
-            bias: None,
-            ..mean.clone()
-        };
+        let w2 = w.iter().map(|v| flush_subnormal(v * v)).collect();
+        let shape = (c_out, c_in, k);
+        let mean = InferConv::new(w, Some(b.to_vec1::<f32>()?), shape, stride, k / 2);
+        let var = InferConv::new(w2, None, shape, stride, k / 2);
         Ok(FConv { mean, var })
     }
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
@@ -186,10 +176,10 @@ impl FConv {
             place(&m2, om, n1, n2);
             place(&v2, ov, n1, n2);
         } else if two && co >= 16 {
-            // More channels than pixels: halves of the channels (multiples of 8, the
-            // kernel's block height), each over the whole image, so every gemm keeps its
-            // full width of columns.
-            let c1 = crate::conv::first_half_rows(co);
+            // More channels than pixels: halves of the channels (whole blocks of the
+            // kernel, so each reads its part of the packed weights), each over the whole
+            // image, so every gemm keeps its full width of columns.
+            let c1 = crate::conv::first_half_rows(crate::simd::arch(), co);
             let ((m1, v1), (m2, v2)) =
                 rayon::join(|| part(0, 0..ho, 0..c1), || part(0, 0..ho, c1..co));
             om[..c1 * plane].copy_from_slice(&m1);
@@ -300,8 +290,39 @@ impl AdfLinear {
         }
     }
 
+    /// `x·W + b` against the packed strips (the same bits as [`FLinear::fwd`]: each output
+    /// is the same fused multiply-add chain over the inputs), split between two tasks as
+    /// [`AdfLinear::adf`] splits: read in strips, the weights stream from memory in order
+    /// (in place, a column walk strides by a whole row of `wt`).
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        self.lin.fwd(x)
+        let (b, n_in) = x.dims2()?;
+        if n_in != self.lin.n_in {
+            return Err(EstimatorError::Numerical(format!(
+                "linear layer: input has {n_in} features, expected {}",
+                self.lin.n_in
+            )));
+        }
+        let xv = x.flatten_all()?.to_vec1::<f32>()?;
+        let n = self.lin.n_out;
+        let mut out = vec![0f32; b * n];
+        let wp = &self.packed[..];
+        let run = |x: &[f32], w: &[f32], o: &mut [f32]| {
+            let arch = crate::simd::arch();
+            linear_rows_on(arch, x, None, w, None, n_in, o, None)
+        };
+        if b == 1 {
+            let s1 = n.div_ceil(STRIP) / 2;
+            let (o1, o2) = out.split_at_mut((s1 * STRIP).min(n));
+            let (p1, p2) = wp.split_at(s1 * n_in * STRIP);
+            rayon::join(|| run(&xv, p1, o1), || run(&xv, p2, o2));
+        } else {
+            let b1 = ((b / 2).div_ceil(4) * 4).min(b);
+            let (o1, o2) = out.split_at_mut(b1 * n);
+            let (x1, x2) = xv.split_at(b1 * n_in);
+            rayon::join(|| run(x1, wp, o1), || run(x2, wp, o2));
+        }
+        self.lin.add_bias(&mut out);
+        Ok(Tensor::from_vec(out, (b, n), x.device())?)
     }
 
     /// ADF: mean `x·W + b` and variance `σ²·(W⊙W)` in one pass over the weights (the layer
@@ -374,48 +395,52 @@ fn adf_linear_rows(
     om: &mut [f32],
     ov: &mut [f32],
 ) {
-    adf_linear_rows_on(crate::simd::arch(), xm, xv, wp, wp2, n_in, om, ov)
+    let arch = crate::simd::arch();
+    linear_rows_on(arch, xm, Some(xv), wp, Some(wp2), n_in, om, Some(ov))
 }
 
+/// [`adf_linear_rows`] on `arch`; without the variance (`xv`, `wp2`, `ov` all None), the
+/// mean alone, by the same chains.
 #[allow(clippy::too_many_arguments)]
-fn adf_linear_rows_on(
+fn linear_rows_on(
     arch: pulp::Arch,
     xm: &[f32],
-    xv: &[f32],
+    xv: Option<&[f32]>,
     wp: &[f32],
-    wp2: &[f32],
+    wp2: Option<&[f32]>,
     n_in: usize,
     om: &mut [f32],
-    ov: &mut [f32],
+    ov: Option<&mut [f32]>,
 ) {
     let rows = xm.len() / n_in.max(1);
     if rows == 0 || om.is_empty() {
         return;
     }
     let w_out = om.len() / rows;
+    let var = match (xv, wp2, ov) {
+        (Some(xv), Some(wp2), Some(ov)) => Some((xv, wp2, ov)),
+        _ => None,
+    };
     arch.dispatch(AdfLinearRows {
         xm,
-        xv,
         wp,
-        wp2,
+        var,
         n_in,
         rows,
         w_out,
         om,
-        ov,
     })
 }
 
 struct AdfLinearRows<'a> {
     xm: &'a [f32],
-    xv: &'a [f32],
     wp: &'a [f32],
-    wp2: &'a [f32],
+    /// The variance's input, packed squared weights and output; None: the mean alone.
+    var: Option<(&'a [f32], &'a [f32], &'a mut [f32])>,
     n_in: usize,
     rows: usize,
     w_out: usize,
     om: &'a mut [f32],
-    ov: &'a mut [f32],
 }
 
 impl pulp::WithSimd for AdfLinearRows<'_> {
@@ -423,59 +448,74 @@ impl pulp::WithSimd for AdfLinearRows<'_> {
     // inline(always) so the loops are compiled inside pulp's `#[target_feature]` wrapper.
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, simd: S) {
-        match S::F32_LANES {
-            16 => adf_linear_strips::<S, 4, 2>(simd, self),
-            8 => adf_linear_strips::<S, 2, 4>(simd, self),
-            _ => adf_linear_strips::<pulp::Scalar, 1, STRIP>(pulp::Scalar, self),
+        let var = self.var.is_some();
+        match (S::F32_LANES, var) {
+            (16, true) => adf_linear_strips::<S, 4, 2, true>(simd, self),
+            (16, false) => adf_linear_strips::<S, 4, 2, false>(simd, self),
+            (8, true) => adf_linear_strips::<S, 2, 4, true>(simd, self),
+            (8, false) => adf_linear_strips::<S, 4, 4, false>(simd, self),
+            (_, true) => adf_linear_strips::<pulp::Scalar, 1, STRIP, true>(pulp::Scalar, self),
+            (_, false) => adf_linear_strips::<pulp::Scalar, 1, STRIP, false>(pulp::Scalar, self),
         }
     }
 }
 
-/// Every strip, rows `R` at a time (then one at a time), `V` vectors across a strip.
+/// Every strip, rows `R` at a time (then one at a time), `V` vectors across a strip; the
+/// variance too when `VAR`.
 #[inline(always)]
-fn adf_linear_strips<S: pulp::Simd, const R: usize, const V: usize>(simd: S, g: AdfLinearRows<'_>) {
+fn adf_linear_strips<S: pulp::Simd, const R: usize, const V: usize, const VAR: bool>(
+    simd: S,
+    g: AdfLinearRows<'_>,
+) {
     let AdfLinearRows {
         xm,
-        xv,
         wp,
-        wp2,
+        var,
         n_in,
         rows,
         w_out,
         om,
-        ov,
     } = g;
     debug_assert_eq!(V * S::F32_LANES, STRIP);
+    let (xv, wp2, ov): (&[f32], &[f32], &mut [f32]) = match var {
+        Some((xv, wp2, ov)) => (xv, wp2, ov),
+        None => (&[], &[], &mut []),
+    };
     let strip_len = n_in * STRIP;
-    for (st, (w, w2)) in wp
-        .chunks_exact(strip_len)
-        .zip(wp2.chunks_exact(strip_len))
-        .enumerate()
-    {
+    for (st, w) in wp.chunks_exact(strip_len).enumerate() {
         let j = st * STRIP;
         if j >= w_out {
             break;
         }
+        let w2 = if VAR {
+            &wp2[st * strip_len..(st + 1) * strip_len]
+        } else {
+            &[]
+        };
         let width = (w_out - j).min(STRIP);
         let mut put = |r: usize, m: &[S::f32s; V], v: &[S::f32s; V]| {
             let (mut bm, mut bv) = ([0f32; STRIP], [0f32; STRIP]);
             for q in 0..V {
                 store::<S>(&mut bm[q * S::F32_LANES..], m[q]);
-                store::<S>(&mut bv[q * S::F32_LANES..], v[q]);
+                if VAR {
+                    store::<S>(&mut bv[q * S::F32_LANES..], v[q]);
+                }
             }
             om[r * w_out + j..r * w_out + j + width].copy_from_slice(&bm[..width]);
-            ov[r * w_out + j..r * w_out + j + width].copy_from_slice(&bv[..width]);
+            if VAR {
+                ov[r * w_out + j..r * w_out + j + width].copy_from_slice(&bv[..width]);
+            }
         };
         let mut r = 0;
         while r + R <= rows {
-            let (m, v) = adf_linear_block::<S, R, V>(simd, xm, xv, w, w2, n_in, r);
+            let (m, v) = adf_linear_block::<S, R, V, VAR>(simd, xm, xv, w, w2, n_in, r);
             for q in 0..R {
                 put(r + q, &m[q], &v[q]);
             }
             r += R;
         }
         while r < rows {
-            let (m, v) = adf_linear_block::<S, 1, V>(simd, xm, xv, w, w2, n_in, r);
+            let (m, v) = adf_linear_block::<S, 1, V, VAR>(simd, xm, xv, w, w2, n_in, r);
             put(r, &m[0], &v[0]);
             r += 1;
         }
@@ -483,10 +523,10 @@ fn adf_linear_strips<S: pulp::Simd, const R: usize, const V: usize>(simd: S, g: 
 }
 
 /// Rows `r..r + R` against one packed strip (`w`, `w2`: `[n_in, STRIP]`): the mean and
-/// variance accumulators.
+/// (when `VAR`) the variance accumulators.
 #[allow(clippy::type_complexity)]
 #[inline(always)]
-fn adf_linear_block<S: pulp::Simd, const R: usize, const V: usize>(
+fn adf_linear_block<S: pulp::Simd, const R: usize, const V: usize, const VAR: bool>(
     simd: S,
     xm: &[f32],
     xv: &[f32],
@@ -499,24 +539,30 @@ fn adf_linear_block<S: pulp::Simd, const R: usize, const V: usize>(
     let mut am = [[simd.splat_f32s(0.0); V]; R];
     let mut av = [[simd.splat_f32s(0.0); V]; R];
     let xm = &xm[r * n_in..(r + R) * n_in];
-    let xv = &xv[r * n_in..(r + R) * n_in];
     for k in 0..n_in {
-        let (row, row2) = (
-            &w[k * STRIP..(k + 1) * STRIP],
-            &w2[k * STRIP..(k + 1) * STRIP],
-        );
+        let row = &w[k * STRIP..(k + 1) * STRIP];
         let mut wk = [simd.splat_f32s(0.0); V];
-        let mut wk2 = [simd.splat_f32s(0.0); V];
         for q in 0..V {
             wk[q] = load::<S>(&row[q * lanes..]);
-            wk2[q] = load::<S>(&row2[q * lanes..]);
         }
         for i in 0..R {
             let m = simd.splat_f32s(xm[i * n_in + k]);
-            let v = simd.splat_f32s(xv[i * n_in + k]);
             for q in 0..V {
                 am[i][q] = simd.mul_add_f32s(m, wk[q], am[i][q]);
-                av[i][q] = simd.mul_add_f32s(v, wk2[q], av[i][q]);
+            }
+        }
+        if VAR {
+            let row2 = &w2[k * STRIP..(k + 1) * STRIP];
+            let xv = &xv[r * n_in..(r + R) * n_in];
+            let mut wk2 = [simd.splat_f32s(0.0); V];
+            for q in 0..V {
+                wk2[q] = load::<S>(&row2[q * lanes..]);
+            }
+            for i in 0..R {
+                let v = simd.splat_f32s(xv[i * n_in + k]);
+                for q in 0..V {
+                    av[i][q] = simd.mul_add_f32s(v, wk2[q], av[i][q]);
+                }
             }
         }
     }
@@ -1149,15 +1195,27 @@ mod tests {
         let on = |arch| {
             let (mut om, mut ov) = (vec![0f32; b * n_out], vec![0f32; b * n_out]);
             let (p, p2) = (&lin.packed, &lin.packed2);
-            super::adf_linear_rows_on(arch, &xm, &xv, p, p2, n_in, &mut om, &mut ov);
+            let (xv, ov_) = (Some(&xv[..]), Some(&mut ov[..]));
+            super::linear_rows_on(arch, &xm, xv, p, Some(&p2[..]), n_in, &mut om, ov_);
             (om, ov)
         };
         let (sm, sv) = on(pulp::Arch::Scalar);
+        let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
         for &arch in &arches {
             let (om, ov) = on(arch);
-            let same =
-                |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
             assert!(same(&om, &sm) && same(&ov, &sv), "{arch:?}");
+            // The mean alone: the same chains.
+            let mut m = vec![0f32; b * n_out];
+            super::linear_rows_on(arch, &xm, None, &lin.packed, None, n_in, &mut m, None);
+            assert!(same(&m, &sm), "mean alone, {arch:?}");
+        }
+        // The deterministic forward over the packed strips equals the one over `wt`, for a
+        // batch (split by rows) and one row (split by strips).
+        for rows in [b, 1] {
+            let x = Tensor::from_vec(xm[..rows * n_in].to_vec(), (rows, n_in), &Device::Cpu)?;
+            let packed = lin.fwd(&x)?.flatten_all()?.to_vec1::<f32>()?;
+            let plain = lin.lin.fwd(&x)?.flatten_all()?.to_vec1::<f32>()?;
+            assert!(same(&packed, &plain), "forward, {rows} row(s)");
         }
         let (am, av) = (all.mean.to_vec2::<f32>()?, all.var.to_vec2::<f32>()?);
         for r in 0..b {
