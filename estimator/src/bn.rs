@@ -49,6 +49,7 @@ fn lane_sum(n: usize, f: impl Fn(usize) -> f64) -> f64 {
 }
 
 /// Per channel: the mean and the biased variance (mean of squared deviations), f64 sums.
+#[inline(always)]
 fn stats(row: &[f32]) -> (f32, f32) {
     let n = row.len();
     let nf = n as f64;
@@ -73,7 +74,12 @@ impl CustomOp1 for Stats {
         let x = contiguous_f32(s, l, "batch-norm: input")?;
         let n = x.len() / self.c;
         let per = rows_per_task(n);
-        let mv: Vec<(f32, f32)> = x.par_chunks(n).with_min_len(per).map(stats).collect();
+        let arch = crate::simd::arch();
+        let mv: Vec<(f32, f32)> = x
+            .par_chunks(n)
+            .with_min_len(per)
+            .map(|row| arch.dispatch(|| stats(row)))
+            .collect();
         let mut out: Vec<f32> = mv.iter().map(|p| p.0).collect();
         out.extend(mv.iter().map(|p| p.1));
         Ok((CpuStorage::F32(out), Shape::from((2, self.c))))
@@ -121,15 +127,20 @@ impl CustomOp3 for Normalise {
             .for_each(|(ch, (o, xr))| {
                 let (g, b) = (gamma[ch], beta[ch]);
                 let (mean, inv) = (self.mean[ch], self.inv[ch]);
-                if self.relu {
-                    for (o, &v) in o.iter_mut().zip(xr) {
-                        *o = affine(g, b, mean, inv, v).max(0.0);
-                    }
-                } else {
-                    for (o, &v) in o.iter_mut().zip(xr) {
-                        *o = affine(g, b, mean, inv, v);
-                    }
-                }
+                crate::simd::arch().dispatch(
+                    #[inline(always)]
+                    || {
+                        if self.relu {
+                            for (o, &v) in o.iter_mut().zip(xr) {
+                                *o = affine(g, b, mean, inv, v).max(0.0);
+                            }
+                        } else {
+                            for (o, &v) in o.iter_mut().zip(xr) {
+                                *o = affine(g, b, mean, inv, v);
+                            }
+                        }
+                    },
+                )
             });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
@@ -187,33 +198,10 @@ impl CustomOp3 for Backward<'_> {
             .enumerate()
             .with_min_len(per)
             .map(|(ch, (dxr, (xr, dyr)))| {
-                let (g, b) = (gamma[ch], beta[ch]);
-                let (mean, inv) = (op.mean[ch], op.inv[ch]);
-                // The upstream gradient through the ReLU (zero where the output was
-                // clipped) into `dxr`.
-                if op.relu {
-                    for (o, (&v, &d)) in dxr.iter_mut().zip(xr.iter().zip(dyr)) {
-                        *o = if affine(g, b, mean, inv, v) > 0.0 {
-                            d
-                        } else {
-                            0.0
-                        };
-                    }
-                } else {
-                    dxr.copy_from_slice(dyr);
-                }
-                // Its two sums, Σ d and Σ d·x̂.
-                let d: &[f32] = dxr;
-                let sb = lane_sum(n, |i| d[i] as f64);
-                let sg = lane_sum(n, |i| d[i] as f64 * ((xr[i] - mean) * inv) as f64);
-                let nf = n as f64;
-                let (mb, mg) = ((sb / nf) as f32, (sg / nf) as f32);
-                let k = g * inv;
-                for (o, &v) in dxr.iter_mut().zip(xr) {
-                    let xhat = (v - mean) * inv;
-                    *o = k * (*o - mb - xhat * mg);
-                }
-                (sg as f32, sb as f32)
+                crate::simd::arch().dispatch(
+                    #[inline(always)]
+                    || channel_backward(op, (gamma[ch], beta[ch]), ch, dxr, xr, dyr),
+                )
             })
             .collect();
         let (dg, db) = rest.split_at_mut(c);
@@ -223,6 +211,44 @@ impl CustomOp3 for Backward<'_> {
         }
         Ok((CpuStorage::F32(out), Shape::from(x.len() + 2 * c)))
     }
+}
+
+/// One channel of [`Backward`]: its input gradient into `dxr`, and (Σ d·x̂, Σ d).
+#[inline(always)]
+fn channel_backward(
+    op: &Normalise,
+    (g, b): (f32, f32),
+    ch: usize,
+    dxr: &mut [f32],
+    xr: &[f32],
+    dyr: &[f32],
+) -> (f32, f32) {
+    let n = xr.len();
+    let (mean, inv) = (op.mean[ch], op.inv[ch]);
+    // The upstream gradient through the ReLU (zero where the output was clipped) into `dxr`.
+    if op.relu {
+        for (o, (&v, &d)) in dxr.iter_mut().zip(xr.iter().zip(dyr)) {
+            *o = if affine(g, b, mean, inv, v) > 0.0 {
+                d
+            } else {
+                0.0
+            };
+        }
+    } else {
+        dxr.copy_from_slice(dyr);
+    }
+    // Its two sums, Σ d and Σ d·x̂.
+    let d: &[f32] = dxr;
+    let sb = lane_sum(n, |i| d[i] as f64);
+    let sg = lane_sum(n, |i| d[i] as f64 * ((xr[i] - mean) * inv) as f64);
+    let nf = n as f64;
+    let (mb, mg) = ((sb / nf) as f32, (sg / nf) as f32);
+    let k = g * inv;
+    for (o, &v) in dxr.iter_mut().zip(xr) {
+        let xhat = (v - mean) * inv;
+        *o = k * (*o - mb - xhat * mg);
+    }
+    (sg as f32, sb as f32)
 }
 
 /// Training-mode batch-norm of `x`, channels first (`[C, B, H, W]`, as

@@ -114,7 +114,7 @@ impl Geometry {
     /// `chans.start·k²..chans.end·k²`), the output rows `oys` and the images `imgs`; `col`
     /// counts the columns of that window, `B·|oys|·W_o` of them (image `b`'s start at
     /// `b·|oys|·W_o`).
-    #[inline]
+    #[inline(always)]
     fn runs(
         &self,
         chans: std::ops::Range<usize>,
@@ -172,8 +172,26 @@ pub(crate) fn to_channels_first(x: &[f32], b: usize, c: usize, plane: usize) -> 
     t
 }
 
+/// `src [rows, cols]` (row-major) transposed, `[cols, rows]`, in 32 × 32 tiles so that the
+/// strided side of the copy stays in L1.
+pub(crate) fn transpose(src: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    const T: usize = 32;
+    let mut dst = vec![0f32; rows * cols];
+    for r0 in (0..rows).step_by(T) {
+        for c0 in (0..cols).step_by(T) {
+            for r in r0..(r0 + T).min(rows) {
+                let row = &src[r * cols..(r + 1) * cols];
+                for c in c0..(c0 + T).min(cols) {
+                    dst[c * rows + r] = row[c];
+                }
+            }
+        }
+    }
+    dst
+}
+
 /// `out[start + i·stride] += src[i]` for every i: one run of col2im's scatter-add.
-#[inline]
+#[inline(always)]
 fn add_run(out: &mut [f32], start: usize, stride: usize, src: &[f32]) {
     if stride == 1 {
         for (o, v) in out[start..start + src.len()].iter_mut().zip(src) {
@@ -210,15 +228,20 @@ fn im2col_par_into(g: &Geometry, x: &[f32], out: &mut [f32]) {
     );
 }
 
-/// Run `f` on a zeroed buffer of `n` floats, reused from call to call on this thread: a
-/// fresh allocation of a column matrix (up to 1.2 MB) comes from `mmap`, and its pages
-/// fault in on every call.
-fn with_scratch<T>(n: usize, f: impl FnOnce(&mut [f32]) -> T) -> T {
+/// Run `f` on a buffer of `n` floats, reused from call to call on this thread: a fresh
+/// allocation of a column matrix (up to 1.2 MB) comes from `mmap`, and its pages fault in
+/// on every call. Zeroed when `zeroed`; otherwise it holds whatever the last call left
+/// (every value finite), for an `f` that writes all of it.
+fn with_scratch<T>(n: usize, zeroed: bool, f: impl FnOnce(&mut [f32]) -> T) -> T {
     thread_local! {
         static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
     }
     let mut buf = SCRATCH.with(|s| std::mem::take(&mut *s.borrow_mut()));
-    buf.clear();
+    if zeroed {
+        buf.clear();
+    } else {
+        buf.truncate(n);
+    }
     buf.resize(n, 0.0);
     let out = f(&mut buf);
     SCRATCH.with(|s| *s.borrow_mut() = buf);
@@ -287,11 +310,17 @@ impl CustomOp1 for Col2Im {
                        start: usize,
                        out: &mut [f32]| {
             let base = start * plane;
-            g.runs(chans, 0..ho, imgs, |row, col, s, lo, hi| {
-                let d = row * ncols + col;
-                let s0 = (s + (lo * st) as isize) as usize - base;
-                add_run(out, s0, st, &cols[d + lo..d + hi]);
-            })
+            // Inside pulp's dispatch, so the adds are compiled for the CPU's vectors.
+            crate::simd::arch().dispatch(
+                #[inline(always)]
+                || {
+                    g.runs(chans, 0..ho, imgs, |row, col, s, lo, hi| {
+                        let d = row * ncols + col;
+                        let s0 = (s + (lo * st) as isize) as usize - base;
+                        add_run(out, s0, st, &cols[d + lo..d + hi]);
+                    })
+                },
+            )
         };
         let large = cols.len() >= 1 << 17 && rayon::current_num_threads() >= 2;
         if g.channels_first && g.c >= 2 && large {
@@ -502,7 +531,8 @@ impl candle_core::CustomOp2 for InputGrad {
         let channel = |(ci, dxc): (usize, &mut [f32])| {
             // Where channel ci's planes start in dx, and its rows in the column matrix.
             let (base, row0) = (ci * g.b * plane, ci * kk);
-            with_scratch(kk * per * l, |block| {
+            // Every value of the block is written by its sgemm before it is read.
+            with_scratch(kk * per * l, false, |block| {
                 for b0 in (0..g.b).step_by(per) {
                     let imgs = b0..(b0 + per).min(g.b);
                     let width = imgs.len() * l;
@@ -519,11 +549,17 @@ impl candle_core::CustomOp2 for InputGrad {
                         n: width,
                         ldo: width,
                     });
-                    g.runs(ci..ci + 1, 0..ho, imgs, |row, col, s, lo, hi| {
-                        let d = (row - row0) * width + col - b0 * l;
-                        let s0 = (s + (lo * st) as isize) as usize - base;
-                        add_run(dxc, s0, st, &block[d + lo..d + hi]);
-                    });
+                    let block = &*block;
+                    arch.dispatch(
+                        #[inline(always)]
+                        || {
+                            g.runs(ci..ci + 1, 0..ho, imgs, |row, col, s, lo, hi| {
+                                let d = (row - row0) * width + col - b0 * l;
+                                let s0 = (s + (lo * st) as isize) as usize - base;
+                                add_run(dxc, s0, st, &block[d + lo..d + hi]);
+                            })
+                        },
+                    );
                 }
             })
         };
@@ -987,19 +1023,29 @@ impl<'a> ConvCols<'a> {
         g.pad == 0 && g.stride == 1
     }
 
-    /// Write the padded phases of `x` into the zeroed `buf`.
+    /// Write the padded phases of `x` into `buf`: zeroed first for a stride above 1; at
+    /// stride 1 the padding is written here, so `buf` may hold anything.
     fn split_into(g: &Geometry, x: &[f32], buf: &mut [f32]) {
         let (st, pad) = (g.stride, g.pad);
         let (hq, wq) = Self::phase_hw(g);
         let plane_q = st * st * hq * wq;
         for (src, dst) in x.chunks_exact(g.h * g.w).zip(buf.chunks_exact_mut(plane_q)) {
+            if st == 1 {
+                // Padding rows above and below; each row's padding columns with the row.
+                dst[..pad * wq].fill(0.0);
+                dst[(pad + g.h) * wq..].fill(0.0);
+                for (row, d) in src
+                    .chunks_exact(g.w)
+                    .zip(dst[pad * wq..].chunks_exact_mut(wq))
+                {
+                    d[..pad].fill(0.0);
+                    d[pad..pad + g.w].copy_from_slice(row);
+                    d[pad + g.w..].fill(0.0);
+                }
+                continue;
+            }
             for (y, row) in src.chunks_exact(g.w).enumerate() {
                 let (py, qy) = ((y + pad) % st, (y + pad) / st);
-                if st == 1 {
-                    let d0 = qy * wq + pad;
-                    dst[d0..d0 + g.w].copy_from_slice(row);
-                    continue;
-                }
                 for px in 0..st {
                     // The first column whose padded column is px modulo the stride.
                     let x0 = (px + st - pad % st) % st;
@@ -1033,7 +1079,8 @@ impl<'a> ConvCols<'a> {
             });
         }
         let len = g.b * g.c * g.stride * g.stride * hq * wq;
-        with_scratch(len, |buf| {
+        // Stride 1 writes every value of the buffer, the padding too.
+        with_scratch(len, g.stride != 1, |buf| {
             Self::split_into(&g, x, buf);
             f(&ConvCols {
                 g,
@@ -1938,6 +1985,23 @@ mod tests {
                     "{arch:?}, rows {row0}..{}",
                     row0 + rows
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn transpose_moves_every_element() {
+        for (rows, cols) in [(37, 70), (1, 5), (64, 32), (3, 1)] {
+            let src: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
+            let t = super::transpose(&src, rows, cols);
+            for r in 0..rows {
+                for c in 0..cols {
+                    assert_eq!(
+                        t[c * rows + r],
+                        src[r * cols + c],
+                        "{rows}×{cols} ({r}, {c})"
+                    );
+                }
             }
         }
     }

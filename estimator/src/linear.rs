@@ -78,12 +78,7 @@ impl candle_core::CustomOp2 for LinearOp {
         }
         let x = contiguous_f32(s1, l1, "linear: input")?;
         let w = contiguous_f32(s2, l2, "linear: weight")?;
-        let mut wt = vec![0f32; k * n];
-        for (j, row) in w.chunks_exact(k).enumerate() {
-            for (kk, &v) in row.iter().enumerate() {
-                wt[kk * n + j] = v;
-            }
-        }
+        let wt = crate::conv::transpose(w, n, k);
         let mut out = vec![0f32; m * n];
         sgemm(x, &wt, &mut out, m, k, n);
         Ok((CpuStorage::F32(out), Shape::from((m, n))))
