@@ -1621,7 +1621,22 @@ fn gemm_block_strip<S: pulp::Simd, const R: usize, const V: usize, const P: bool
     let mut acc = [[simd.splat_f32s(0.0); V]; R];
     let rows = bv.chunks_exact(V).take(k);
     if P {
-        for (b, ak) in rows.zip(a.chunks_exact(R)) {
+        // Two steps of `k` per iteration (half the loop's bookkeeping per multiply-add),
+        // then the odd one; each accumulator's chain stays in the order of `k`.
+        let (a, bv) = (&a[..k * R], &bv[..k * V]);
+        let (a2, a1) = a.split_at(k / 2 * 2 * R);
+        let (b2, b1) = bv.split_at(k / 2 * 2 * V);
+        for (b, ak) in b2.chunks_exact(2 * V).zip(a2.chunks_exact(2 * R)) {
+            for h in 0..2 {
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    let w = simd.splat_f32s(ak[h * R + r]);
+                    for v in 0..V {
+                        acc[v] = simd.mul_add_f32s(w, b[h * V + v], acc[v]);
+                    }
+                }
+            }
+        }
+        for (b, ak) in b1.chunks_exact(V).zip(a1.chunks_exact(R)) {
             for (acc, &ar) in acc.iter_mut().zip(ak) {
                 let w = simd.splat_f32s(ar);
                 for v in 0..V {
