@@ -1240,9 +1240,9 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     let mut j = 0;
     if pack && m > R && k * n <= WHOLE_RHS_MAX {
         // Small enough to stay in L2 whole: every strip copied once, then each row block of
-        // `a` read once, in place, against all of them (packing `a` k-major would cost a
-        // read and a write of it, as much as the product reads: stage 3 and 4's weights at
-        // batch 1).
+        // `a` read once, in place (or from `pre`), against all of them; packing `a` k-major
+        // per product would cost a read and a write of it (e.g. training's wide-layer input
+        // gradients and the linear layers' weight gradients, a few columns each).
         let mut strips = Vec::new();
         let mut len = 0;
         for (width, vecs) in [(2 * lanes, 2), (lanes, 1)] {
