@@ -1176,6 +1176,23 @@ fn sgemm_cols(
     sgemm_on(arch, a, pre, Rhs::Cols { cols, j0: 0 }, out, m, k, n, split)
 }
 
+/// `acc[r][v] += a(r) · b[v]`, one fused multiply-add each, for every row `r` of a register
+/// block: one step of a kernel's walk down `k` (the gemm's, the ADF linear layer's).
+#[inline(always)]
+pub(crate) fn rank1_update<S: pulp::Simd, const R: usize, const V: usize>(
+    simd: S,
+    acc: &mut [[S::f32s; V]; R],
+    a: impl Fn(usize) -> f32,
+    b: &[S::f32s],
+) {
+    for (r, acc) in acc.iter_mut().enumerate() {
+        let w = simd.splat_f32s(a(r));
+        for v in 0..V {
+            acc[v] = simd.mul_add_f32s(w, b[v], acc[v]);
+        }
+    }
+}
+
 /// One vector of `f32`s read from the front of `s` (an unaligned load).
 #[inline(always)]
 pub(crate) fn load<S: pulp::Simd>(s: &[f32]) -> S::f32s {
@@ -1628,31 +1645,16 @@ fn gemm_block_strip<S: pulp::Simd, const R: usize, const V: usize, const P: bool
         let (b2, b1) = bv.split_at(k / 2 * 2 * V);
         for (b, ak) in b2.chunks_exact(2 * V).zip(a2.chunks_exact(2 * R)) {
             for h in 0..2 {
-                for (r, acc) in acc.iter_mut().enumerate() {
-                    let w = simd.splat_f32s(ak[h * R + r]);
-                    for v in 0..V {
-                        acc[v] = simd.mul_add_f32s(w, b[h * V + v], acc[v]);
-                    }
-                }
+                rank1_update(simd, &mut acc, |r| ak[h * R + r], &b[h * V..]);
             }
         }
         for (b, ak) in b1.chunks_exact(V).zip(a1.chunks_exact(R)) {
-            for (acc, &ar) in acc.iter_mut().zip(ak) {
-                let w = simd.splat_f32s(ar);
-                for v in 0..V {
-                    acc[v] = simd.mul_add_f32s(w, b[v], acc[v]);
-                }
-            }
+            rank1_update(simd, &mut acc, |r| ak[r], b);
         }
     } else {
         let ra: [&[f32]; R] = std::array::from_fn(|r| &a[r * k..(r + 1) * k]);
         for (kk, b) in rows.enumerate() {
-            for (acc, row) in acc.iter_mut().zip(&ra) {
-                let w = simd.splat_f32s(row[kk]);
-                for v in 0..V {
-                    acc[v] = simd.mul_add_f32s(w, b[v], acc[v]);
-                }
-            }
+            rank1_update(simd, &mut acc, |r| ra[r][kk], b);
         }
     }
     let lanes = S::F32_LANES;
@@ -1681,32 +1683,16 @@ fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize, const P: bool>(
     ldo: usize,
 ) {
     let mut acc = [[simd.splat_f32s(0.0); V]; R];
+    let row_of =
+        |off: usize| -> [S::f32s; V] { std::array::from_fn(|v| load::<S>(&xq[off + at[v].1..])) };
     if P {
         for (ak, &off) in a.chunks_exact(R).zip(&offs[..k]) {
-            let mut bv = [simd.splat_f32s(0.0); V];
-            for (bv, &(_, d)) in bv.iter_mut().zip(&at) {
-                *bv = load::<S>(&xq[off + d..]);
-            }
-            for (acc, &ar) in acc.iter_mut().zip(ak) {
-                let w = simd.splat_f32s(ar);
-                for v in 0..V {
-                    acc[v] = simd.mul_add_f32s(w, bv[v], acc[v]);
-                }
-            }
+            rank1_update(simd, &mut acc, |r| ak[r], &row_of(off));
         }
     } else {
         let rows: [&[f32]; R] = std::array::from_fn(|r| &a[r * k..(r + 1) * k]);
         for (kk, &off) in offs[..k].iter().enumerate() {
-            let mut bv = [simd.splat_f32s(0.0); V];
-            for (bv, &(_, d)) in bv.iter_mut().zip(&at) {
-                *bv = load::<S>(&xq[off + d..]);
-            }
-            for (acc, row) in acc.iter_mut().zip(&rows) {
-                let w = simd.splat_f32s(row[kk]);
-                for v in 0..V {
-                    acc[v] = simd.mul_add_f32s(w, bv[v], acc[v]);
-                }
-            }
+            rank1_update(simd, &mut acc, |r| rows[r][kk], &row_of(off));
         }
     }
     for (r, acc) in acc.iter().enumerate() {

@@ -6,7 +6,7 @@
 
 use crate::adf::{self, flush_subnormal, Gaussian};
 use crate::config::{AdfConfig, NetConfig, IMAGE_SIZE};
-use crate::conv::{load, sgemm, store, InferConv};
+use crate::conv::{load, rank1_update, sgemm, store, InferConv};
 use crate::error::{EstimatorError, Result};
 use crate::head::{Fc2Host, HeadTerms};
 use crate::net::fill_keep_mask;
@@ -539,31 +539,16 @@ fn adf_linear_block<S: pulp::Simd, const R: usize, const V: usize, const VAR: bo
     let mut am = [[simd.splat_f32s(0.0); V]; R];
     let mut av = [[simd.splat_f32s(0.0); V]; R];
     let xm = &xm[r * n_in..(r + R) * n_in];
-    for k in 0..n_in {
+    // Weight row k of a strip as its `V` vectors.
+    let row_of = |w: &[f32], k: usize| -> [S::f32s; V] {
         let row = &w[k * STRIP..(k + 1) * STRIP];
-        let mut wk = [simd.splat_f32s(0.0); V];
-        for q in 0..V {
-            wk[q] = load::<S>(&row[q * lanes..]);
-        }
-        for i in 0..R {
-            let m = simd.splat_f32s(xm[i * n_in + k]);
-            for q in 0..V {
-                am[i][q] = simd.mul_add_f32s(m, wk[q], am[i][q]);
-            }
-        }
+        std::array::from_fn(|q| load::<S>(&row[q * lanes..]))
+    };
+    for k in 0..n_in {
+        rank1_update(simd, &mut am, |i| xm[i * n_in + k], &row_of(w, k));
         if VAR {
-            let row2 = &w2[k * STRIP..(k + 1) * STRIP];
             let xv = &xv[r * n_in..(r + R) * n_in];
-            let mut wk2 = [simd.splat_f32s(0.0); V];
-            for q in 0..V {
-                wk2[q] = load::<S>(&row2[q * lanes..]);
-            }
-            for i in 0..R {
-                let v = simd.splat_f32s(xv[i * n_in + k]);
-                for q in 0..V {
-                    av[i][q] = simd.mul_add_f32s(v, wk2[q], av[i][q]);
-                }
-            }
+            rank1_update(simd, &mut av, |i| xv[i * n_in + k], &row_of(w2, k));
         }
     }
     (am, av)
