@@ -716,7 +716,7 @@ fn weight_grad_rows<S: pulp::Simd, const R: usize>(simd: S, w: WeightGradRows<'_
         block,
         out,
     } = w;
-    let blocks = row_block_heights::<R>(offs.len());
+    let blocks = block_heights(R, offs.len());
     let mut r0 = 0;
     while r0 < runs.len() {
         // Whole runs, about `block` pixels (at least one run).
@@ -1413,20 +1413,15 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
 struct RowPanels<'a> {
     /// Owned when packed here, the caller's `a` when read in place, or a [`PackedRows`].
     data: std::borrow::Cow<'a, [f32]>,
-    /// (first row, height) of each block ([`row_block_heights`]); block i starts at
+    /// (first row, height) of each block ([`block_heights`]); block i starts at
     /// `Σ heights before i · K`.
     blocks: Vec<(usize, usize)>,
     /// Whether the blocks are stored k-major.
     packed: bool,
 }
 
-/// `m` rows as (first row, height) blocks for a kernel whose block is `R` rows: blocks of
-/// `R`, then what is left in blocks of 4, 2 and 1 (each height a kernel compiled for it).
-fn row_block_heights<const R: usize>(m: usize) -> Vec<(usize, usize)> {
-    block_heights(R, m)
-}
-
-/// [`row_block_heights`] for a block height `r` known at run time.
+/// `m` rows as (first row, height) blocks for a kernel whose block is `r` rows: blocks of
+/// `r`, then what is left in blocks of 4, 2 and 1 (each height a kernel compiled for it).
 fn block_heights(r: usize, m: usize) -> Vec<(usize, usize)> {
     let mut blocks = Vec::new();
     let mut o = 0;
@@ -1515,7 +1510,7 @@ impl<'a> RowPanels<'a> {
         pack: bool,
         pre: Option<(&'a PackedRows, usize)>,
     ) -> Self {
-        let blocks = row_block_heights::<R>(m);
+        let blocks = block_heights(R, m);
         if let Some(data) = pre.and_then(|(p, row0)| p.rows(R, row0, m, k)) {
             return RowPanels {
                 data: std::borrow::Cow::Borrowed(data),
@@ -1636,7 +1631,6 @@ fn gemm_block_strip<S: pulp::Simd, const R: usize, const V: usize, const P: bool
     ldo: usize,
 ) {
     let mut acc = [[simd.splat_f32s(0.0); V]; R];
-    let rows = bv.chunks_exact(V).take(k);
     if P {
         // Two steps of `k` per iteration (half the loop's bookkeeping per multiply-add),
         // then the odd one; each accumulator's chain stays in the order of `k`.
@@ -1653,7 +1647,7 @@ fn gemm_block_strip<S: pulp::Simd, const R: usize, const V: usize, const P: bool
         }
     } else {
         let ra: [&[f32]; R] = std::array::from_fn(|r| &a[r * k..(r + 1) * k]);
-        for (kk, b) in rows.enumerate() {
+        for (kk, b) in bv.chunks_exact(V).take(k).enumerate() {
             rank1_update(simd, &mut acc, |r| ra[r][kk], b);
         }
     }
