@@ -468,15 +468,58 @@ impl candle_core::CustomOp2 for ConvTrain {
         let dx = if !x.track_op() {
             None
         } else {
-            let wt = w.reshape((co, g.rows()))?.t()?.contiguous()?;
-            Some(if co <= INPUT_GRAD_MAX_C_OUT && g.channels_first {
-                wt.apply_op2_no_bwd(&dy, &InputGrad(g))?
+            Some(if input_grad_as_conv(&g) {
+                input_grad_conv(g, w, &dy, co)?
             } else {
-                matmul_no_bwd(&wt, &dy)?.apply_op1_no_bwd(&Col2Im(g))?
+                let wt = w.reshape((co, g.rows()))?.t()?.contiguous()?;
+                if co <= INPUT_GRAD_MAX_C_OUT && g.channels_first {
+                    wt.apply_op2_no_bwd(&dy, &InputGrad(g))?
+                } else {
+                    matmul_no_bwd(&wt, &dy)?.apply_op1_no_bwd(&Col2Im(g))?
+                }
             })
         };
         Ok((dx, Some(dw)))
     }
+}
+
+/// Whether the input gradient of a training convolution (geometry `g`) is computed as a
+/// convolution of its output gradient ([`input_grad_conv`]): a stride-1, "same"-padded
+/// layer on maps of at least 8 × 8 pixels. There the column gradient `Wᵀ·dy` is `C·k²` rows
+/// of `B·H·W` columns, a short product (`C_out` deep) written whole and read back by col2im
+/// (72 MiB for the paper-width network's first stage at batch 32), or, for narrow layers,
+/// [`InputGrad`]'s per-channel products only `k²` rows tall. Measured at batch 32 (two
+/// threads, AVX2): the default network's 8-, 16- and 32-channel layers 2–3× faster, the
+/// paper width's 64 and 128 channels 1.5–2×, 256 channels on 8 × 8 the same; on 4 × 4 maps
+/// the column path stays faster.
+fn input_grad_as_conv(g: &Geometry) -> bool {
+    g.channels_first && g.stride == 1 && 2 * g.pad + 1 == g.k && g.h >= 8 && g.w >= 8
+}
+
+/// `dx [C, B, H, W]` of a stride-1, "same"-padded training convolution (`w [C_out, C, k, k]`,
+/// `dy [C_out, B·H·W]`) as the forward convolution of `dy` with the kernel flipped and its
+/// channels swapped, `w'[c, o, ky, kx] = w[o, c, k−1−ky, k−1−kx]`: the same column-matrix
+/// product as the forward pass ([`ConvCols`], nothing written whole). Each element of dx is
+/// one fused multiply-add chain over (o, ky, kx), so its bits differ from the col2im path's
+/// (a chain over o per tap, the taps then added) by rounding only.
+fn input_grad_conv(g: Geometry, w: &Tensor, dy: &Tensor, co: usize) -> Result<Tensor> {
+    let (c, k) = (g.c, g.k);
+    let w = w.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+    let mut wf = vec![0f32; c * co * k * k];
+    for o in 0..co {
+        for ci in 0..c {
+            for ky in 0..k {
+                for kx in 0..k {
+                    wf[((ci * co + o) * k + ky) * k + kx] =
+                        w[((o * c + ci) * k + (k - 1 - ky)) * k + (k - 1 - kx)];
+                }
+            }
+        }
+    }
+    let wf = Tensor::from_vec(wf, (c, co, k, k), dy.device())?;
+    let dy = dy.reshape((co, g.b, g.h, g.w))?;
+    let gd = Geometry::of_channels_first(&dy, &wf, 1, g.pad)?;
+    dy.apply_op2_no_bwd(&wf, &ConvTrain(gd))
 }
 
 /// (`Wᵀ [C·k², C_out]`, `dy [C_out, B·H_o·W_o]`) → `dx [C, B, H, W]`: the training
@@ -579,9 +622,15 @@ impl candle_core::CustomOp2 for InputGrad {
 /// nor the instruction set (tested).
 struct WeightGrad(Geometry);
 
-/// Pixels per block of [`WeightGrad`]: a block of `dyᵀ` of up to 64 output channels stays
-/// in L2 while every row block walks it.
-const WEIGHT_GRAD_BLOCK: usize = 1024;
+/// Pixels per block of [`WeightGrad`] for `co` output channels: about 256 KiB of `dyᵀ`
+/// (1024 pixels up to 64 channels, 128 at 512), so the block stays in L2 while every row
+/// block walks it. A fixed 1024 pixels overflowed L2 from 128 channels on and left the
+/// paper-width network's stage-3 weight gradient at 75 GFLOP/s (97 with 256 pixels; two
+/// threads, AVX2, batch 32).
+fn weight_grad_block_pixels(co: usize) -> usize {
+    const DYT_FLOATS: usize = 1 << 16;
+    (DYT_FLOATS / co.max(1)).clamp(128, 1024)
+}
 
 impl candle_core::CustomOp2 for WeightGrad {
     fn name(&self) -> &'static str {
@@ -602,7 +651,8 @@ impl candle_core::CustomOp2 for WeightGrad {
             candle_core::bail!("conv weight gradient: input or gradient does not fit {g:?}");
         }
         let co = dy.len() / n;
-        let dw = weight_grad(crate::simd::arch(), g, x, dy, co, WEIGHT_GRAD_BLOCK, true);
+        let block = weight_grad_block_pixels(co);
+        let dw = weight_grad(crate::simd::arch(), g, x, dy, co, block, true);
         Ok((CpuStorage::F32(dw), Shape::from((co, g.rows()))))
     }
 }
@@ -2205,7 +2255,7 @@ mod tests {
                     }
                 }
                 for &arch in &arches {
-                    for block in [1, 7, 64, super::WEIGHT_GRAD_BLOCK, usize::MAX] {
+                    for block in [1, 7, 64, 128, 1024, usize::MAX] {
                         for threads in [1, 2] {
                             let got = rayon::ThreadPoolBuilder::new()
                                 .num_threads(threads)
@@ -2309,12 +2359,10 @@ mod tests {
                 (co, g.cols()),
                 &Device::Cpu,
             )?;
-            let run = |threads: usize| -> candle_core::Result<Tensor> {
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .map_err(candle_core::Error::wrap)?
-                    .install(|| wt.apply_op2_no_bwd(&dy, &super::InputGrad(g)))
+            let run = |threads| {
+                crate::test_util::on_threads(threads, || {
+                    wt.apply_op2_no_bwd(&dy, &super::InputGrad(g))
+                })
             };
             let (one, two) = (run(1)?, run(2)?);
             assert!(bits(&one)? == bits(&two)?, "b {b}, c {c}, k {k}/{stride}");
@@ -2324,6 +2372,70 @@ mod tests {
             let d = (&one - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
             assert!(d < 1e-4, "b {b}, c {c}, k {k}/{stride}: {d}");
         }
+        Ok(())
+    }
+
+    /// The input gradient of a stride-1, "same"-padded layer as a convolution of the output
+    /// gradient equals col2im of the column gradient (to rounding), non-square maps and both
+    /// kernel sizes, and gives the same bits on one thread and two.
+    #[test]
+    fn input_gradient_as_a_convolution_matches_col2im() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(29);
+        for (b, c, h, w, co, k) in [
+            (3, 5, 9, 11, 7, 3),
+            (2, 4, 8, 8, 3, 5),
+            (1, 16, 12, 8, 24, 3),
+        ] {
+            let g = super::Geometry {
+                b,
+                c,
+                h,
+                w,
+                k,
+                stride: 1,
+                pad: k / 2,
+                channels_first: true,
+            };
+            assert!(super::input_grad_as_conv(&g));
+            let wt = Tensor::from_vec(
+                randn(&mut rng, co * c * k * k, 1.0),
+                (co, c, k, k),
+                &Device::Cpu,
+            )?;
+            let dy = Tensor::from_vec(
+                randn(&mut rng, co * g.cols(), 1.0),
+                (co, g.cols()),
+                &Device::Cpu,
+            )?;
+            let run = |threads| {
+                crate::test_util::on_threads(threads, || super::input_grad_conv(g, &wt, &dy, co))
+            };
+            let (one, two) = (run(1)?, run(2)?);
+            assert!(bits(&one)? == bits(&two)?, "{g:?}");
+            let cols = wt.reshape((co, g.rows()))?.t()?.contiguous()?.matmul(&dy)?;
+            let want = cols.apply_op1_no_bwd(&super::Col2Im(g))?;
+            assert_eq!(one.dims(), want.dims());
+            let d = (&one - &want)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(d < 1e-4, "{g:?}: {d}");
+        }
+        // Strided layers and 4 × 4 maps keep the column path.
+        let g = super::Geometry {
+            b: 2,
+            c: 8,
+            h: 4,
+            w: 4,
+            k: 3,
+            stride: 1,
+            pad: 1,
+            channels_first: true,
+        };
+        assert!(!super::input_grad_as_conv(&g));
+        assert!(!super::input_grad_as_conv(&super::Geometry {
+            h: 16,
+            w: 16,
+            stride: 2,
+            ..g
+        }));
         Ok(())
     }
 

@@ -174,3 +174,15 @@ pub(crate) fn bits(t: &candle_core::Tensor) -> candle_core::Result<Vec<u32>> {
         .map(|v| v.to_bits())
         .collect())
 }
+
+/// `f` on a rayon pool of `threads` threads.
+pub(crate) fn on_threads<T: Send>(
+    threads: usize,
+    f: impl FnOnce() -> candle_core::Result<T> + Send,
+) -> candle_core::Result<T> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(candle_core::Error::wrap)?
+        .install(f)
+}
