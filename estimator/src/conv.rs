@@ -1043,6 +1043,25 @@ fn copy_run(dst: &mut [f32], src: &[f32]) {
     }
 }
 
+/// Input values from which [`ConvCols::split_into`] copies on more than one thread (64 KiB
+/// of f32: a batch-1 inference layer stays on one).
+const SPLIT_COPY_MIN: usize = 1 << 14;
+
+/// `dst[j] = src[j·N]` for every j of `dst` (`src` holds at least `(len − 1)·N + 1` values):
+/// with `N` a constant the loop has no division and no iterator state (`step_by`'s ran at
+/// about two cycles a value, a third of the stem's convolution).
+#[inline]
+fn every_nth<const N: usize>(dst: &mut [f32], src: &[f32]) {
+    let mut groups = src.chunks_exact(N);
+    let n = dst.len().min(groups.len());
+    for (o, g) in dst[..n].iter_mut().zip(&mut groups) {
+        *o = g[0];
+    }
+    if let (Some(o), Some(&v)) = (dst.get_mut(n), groups.remainder().first()) {
+        *o = v;
+    }
+}
+
 /// The column matrix `[C·k·k, B·|oys|·W_o]` of a convolution's input (geometry `g`, the
 /// output rows `oys` of each image), as [`im2col_into`] would write it, read strip by strip
 /// from a zero-padded copy of the input split into its `stride²` phases (the pixels whose
@@ -1073,13 +1092,33 @@ impl<'a> ConvCols<'a> {
         g.pad == 0 && g.stride == 1
     }
 
-    /// Write the padded phases of `x` into `buf`: zeroed first for a stride above 1; at
-    /// stride 1 the padding is written here, so `buf` may hold anything.
+    /// Write the padded phases of `x` into `buf`, the padding too, so `buf` may hold
+    /// anything. A large input (a training batch) is split by planes across the rayon
+    /// pool: it is a copy, the same values however it is split.
     fn split_into(g: &Geometry, x: &[f32], buf: &mut [f32]) {
+        use rayon::prelude::*;
+        let (hq, wq) = Self::phase_hw(g);
+        let plane_q = g.stride * g.stride * hq * wq;
+        let (planes, plane) = (g.b * g.c, g.h * g.w);
+        let threads = rayon::current_num_threads();
+        if threads < 2 || planes < 2 || planes * plane < SPLIT_COPY_MIN {
+            for (src, dst) in x.chunks_exact(plane).zip(buf.chunks_exact_mut(plane_q)) {
+                Self::split_plane(g, src, dst);
+            }
+            return;
+        }
+        x[..planes * plane]
+            .par_chunks_exact(plane)
+            .zip(buf[..planes * plane_q].par_chunks_exact_mut(plane_q))
+            .with_min_len(planes.div_ceil(threads))
+            .for_each(|(src, dst)| Self::split_plane(g, src, dst));
+    }
+
+    /// [`ConvCols::split_into`] for one plane `src [H, W]` into its phases `dst`.
+    fn split_plane(g: &Geometry, src: &[f32], dst: &mut [f32]) {
         let (st, pad) = (g.stride, g.pad);
         let (hq, wq) = Self::phase_hw(g);
-        let plane_q = st * st * hq * wq;
-        for (src, dst) in x.chunks_exact(g.h * g.w).zip(buf.chunks_exact_mut(plane_q)) {
+        {
             if st == 1 {
                 // Padding rows above and below; each row's padding columns with the row.
                 dst[..pad * wq].fill(0.0);
@@ -1092,17 +1131,49 @@ impl<'a> ConvCols<'a> {
                     d[pad..pad + g.w].copy_from_slice(row);
                     d[pad + g.w..].fill(0.0);
                 }
-                continue;
+                return;
             }
-            for (y, row) in src.chunks_exact(g.w).enumerate() {
-                let (py, qy) = ((y + pad) % st, (y + pad) / st);
-                for px in 0..st {
-                    // The first column whose padded column is px modulo the stride.
-                    let x0 = (px + st - pad % st) % st;
-                    let d0 = (py * st + px) * hq * wq + qy * wq + (x0 + pad) / st;
-                    let run = row.iter().skip(x0).step_by(st);
-                    for (o, v) in dst[d0..].iter_mut().zip(run) {
-                        *o = *v;
+            // Row by row of each phase plane, the padding written with the values: zeroing
+            // the whole buffer first cost as much again as the copy (the stem's is 2.4 MB at
+            // batch 32). The `st` phase rows that share an input row are written one after
+            // another, so that row is read from L1.
+            let plane = hq * wq;
+            // For each column phase, the phase columns whose padded column `qx·st + px` is
+            // inside the row.
+            let spans: Vec<(usize, usize)> = (0..st)
+                .map(|px| {
+                    let qx0 = pad.saturating_sub(px).div_ceil(st).min(wq);
+                    (
+                        qx0,
+                        (pad + g.w).saturating_sub(px).div_ceil(st).clamp(qx0, wq),
+                    )
+                })
+                .collect();
+            for py in 0..st {
+                for qy in 0..hq {
+                    let row = (qy * st + py)
+                        .checked_sub(pad)
+                        .filter(|&y| y < g.h)
+                        .map(|y| &src[y * g.w..(y + 1) * g.w]);
+                    for (px, &(qx0, qx1)) in spans.iter().enumerate() {
+                        let at = (py * st + px) * plane + qy * wq;
+                        let d = &mut dst[at..at + wq];
+                        let Some(row) = row else {
+                            d.fill(0.0);
+                            continue;
+                        };
+                        d[..qx0].fill(0.0);
+                        let from = &row[qx0 * st + px - pad..];
+                        match st {
+                            2 => every_nth::<2>(&mut d[qx0..qx1], from),
+                            4 => every_nth::<4>(&mut d[qx0..qx1], from),
+                            _ => {
+                                for (o, v) in d[qx0..qx1].iter_mut().zip(from.iter().step_by(st)) {
+                                    *o = *v;
+                                }
+                            }
+                        }
+                        d[qx1..].fill(0.0);
                     }
                 }
             }
@@ -1130,7 +1201,7 @@ impl<'a> ConvCols<'a> {
         }
         let len = g.b * g.c * g.stride * g.stride * hq * wq;
         // Stride 1 writes every value of the buffer, the padding too.
-        with_scratch(len, g.stride != 1, |buf| {
+        with_scratch(len, false, |buf| {
             Self::split_into(&g, x, buf);
             f(&ConvCols {
                 g,
@@ -2276,6 +2347,53 @@ mod tests {
 
     fn bits_of(v: &[f32]) -> Vec<u32> {
         v.iter().map(|f| f.to_bits()).collect()
+    }
+
+    /// The padded phase split of an input (one thread, and split by planes on two) is the
+    /// definition: phase (py, px) of plane p at (qy, qx) holds x[p, qy·st + py − pad,
+    /// qx·st + px − pad], zero outside the input; every stride the networks use, odd sizes
+    /// (partial groups at the row ends), and whatever the buffer held before.
+    #[test]
+    fn phase_split_is_the_padded_input_on_any_thread_count() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(30);
+        for (st, pad, k) in [(1, 1, 3), (2, 1, 3), (2, 0, 1), (3, 2, 5), (4, 3, 7)] {
+            let (b, c, h, w) = (4, 4, 33, 35);
+            let g = super::Geometry {
+                b,
+                c,
+                h,
+                w,
+                k,
+                stride: st,
+                pad,
+                channels_first: true,
+            };
+            let x = randn(&mut rng, b * c * h * w, 1.0);
+            let (hq, wq) = super::ConvCols::phase_hw(&g);
+            let mut want = vec![0f32; b * c * st * st * hq * wq];
+            for (p, out) in want.chunks_exact_mut(st * st * hq * wq).enumerate() {
+                for (i, v) in out.iter_mut().enumerate() {
+                    let (phase, q) = (i / (hq * wq), i % (hq * wq));
+                    let yp = (q / wq) * st + phase / st;
+                    let xp = (q % wq) * st + phase % st;
+                    if (pad..pad + h).contains(&yp) && (pad..pad + w).contains(&xp) {
+                        *v = x[p * h * w + (yp - pad) * w + xp - pad];
+                    }
+                }
+            }
+            for threads in [1, 2] {
+                let got = crate::test_util::on_threads(threads, || {
+                    let mut buf = vec![f32::NAN; want.len()];
+                    super::ConvCols::split_into(&g, &x, &mut buf);
+                    Ok(buf)
+                })?;
+                assert!(
+                    bits_of(&got) == bits_of(&want),
+                    "stride {st}, pad {pad}, {threads} thread(s)"
+                );
+            }
+        }
+        Ok(())
     }
 
     #[test]
