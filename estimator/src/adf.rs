@@ -179,11 +179,25 @@ pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
 /// full formula on them as contiguous (vectorised) loops and scatters the results. The
 /// output equals `relu_moments_f32` element for element.
 #[inline(always)]
-fn relu_slice(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) {
+fn relu_slice(
+    m: &[f32],
+    v: &[f32],
+    om: &mut [f32],
+    ov: &mut [f32],
+    floor: f32,
+    scratch: &mut ReluScratch,
+) {
     let n = m.len().min(v.len()).min(om.len()).min(ov.len());
     let (m, v, om, ov) = (&m[..n], &v[..n], &mut om[..n], &mut ov[..n]);
+    // Every scratch value is written before it is read: they only grow, never zeroed.
+    if scratch.open.len() < n {
+        scratch.open.resize(n, 0);
+    }
+    if scratch.idx.len() < n + 8 {
+        scratch.idx.resize(n + 8, 0);
+    }
+    let (open, idx) = (&mut scratch.open[..n], &mut scratch.idx[..n + 8]);
     // Pass 1 (vectorised): the limits everywhere, and a flag per unsaturated element.
-    let mut open = vec![0u8; n];
     for ((((&m, &v), om), ov), open) in m
         .iter()
         .zip(v)
@@ -199,7 +213,6 @@ fn relu_slice(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) 
     }
     // Their indices: eight flags at a time, skipping all-saturated groups, and a
     // branch-free compaction inside the others.
-    let mut idx = vec![0u32; n + 8];
     let mut count = 0usize;
     let mut groups = open.chunks_exact(8);
     for (g, flags) in (&mut groups).enumerate() {
@@ -220,8 +233,14 @@ fn relu_slice(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) 
     let idx = &idx[..count];
     // Pass 2 on the gathered elements, as two interleaved halves: the formula is one long
     // dependency chain, and two independent chains per iteration keep the FPU busier.
-    let mut cm: Vec<f32> = idx.iter().map(|&i| m[i as usize]).collect();
-    let mut cv: Vec<f32> = idx.iter().map(|&i| v[i as usize]).collect();
+    if scratch.cm.len() < count {
+        scratch.cm.resize(count, 0.0);
+        scratch.cv.resize(count, 0.0);
+    }
+    let (cm, cv) = (&mut scratch.cm[..count], &mut scratch.cv[..count]);
+    for ((&i, a), b) in idx.iter().zip(cm.iter_mut()).zip(cv.iter_mut()) {
+        (*a, *b) = (m[i as usize], v[i as usize]);
+    }
     let h = count / 2;
     {
         let (m1, m2) = cm.split_at_mut(h);
@@ -240,21 +259,41 @@ fn relu_slice(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) 
         let last = count - 1;
         (cm[last], cv[last]) = relu_moments_f32(cm[last], cv[last], floor);
     }
-    for ((&i, a), b) in idx.iter().zip(cm).zip(cv) {
+    for ((&i, &a), &b) in idx.iter().zip(cm.iter()).zip(cv.iter()) {
         om[i as usize] = a;
         ov[i as usize] = b;
     }
 }
 
+/// [`relu_slice`]'s flags, indices and gathered inputs, reused from call to call.
+#[derive(Default)]
+struct ReluScratch {
+    open: Vec<u8>,
+    idx: Vec<u32>,
+    cm: Vec<f32>,
+    cv: Vec<f32>,
+}
+
+thread_local! {
+    /// This thread's [`ReluScratch`] (zeroed allocations per call were about a tenth of
+    /// the head-only ADF pass's time).
+    static RELU_SCRATCH: std::cell::RefCell<ReluScratch> = std::cell::RefCell::new(ReluScratch::default());
+}
+
 /// ADF ReLU of the elementwise Gaussians (`m`, `v`) into (`om`, `ov`), on this thread:
 /// [`relu_moments_f32`] element for element.
 pub(crate) fn relu_into(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) {
-    crate::simd::arch().dispatch(ReluSlice {
-        m,
-        v,
-        om,
-        ov,
-        floor,
+    // The scratch is borrowed out here, so the loops themselves stay inside the
+    // `#[target_feature]` function (a closure in between is compiled without it).
+    RELU_SCRATCH.with(|scratch| {
+        crate::simd::arch().dispatch(ReluSlice {
+            m,
+            v,
+            om,
+            ov,
+            floor,
+            scratch: &mut scratch.borrow_mut(),
+        })
     })
 }
 
@@ -264,6 +303,7 @@ struct ReluSlice<'a> {
     om: &'a mut [f32],
     ov: &'a mut [f32],
     floor: f32,
+    scratch: &'a mut ReluScratch,
 }
 
 impl pulp::WithSimd for ReluSlice<'_> {
@@ -271,7 +311,7 @@ impl pulp::WithSimd for ReluSlice<'_> {
     // inline(always) so the loop is compiled inside pulp's `#[target_feature]` wrapper.
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _simd: S) {
-        relu_slice(self.m, self.v, self.om, self.ov, self.floor)
+        relu_slice(self.m, self.v, self.om, self.ov, self.floor, self.scratch)
     }
 }
 
