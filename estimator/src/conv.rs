@@ -586,11 +586,10 @@ impl candle_core::CustomOp2 for InputGrad {
                             b: &dy[b0 * l..],
                             ldb: n,
                         },
-                        out: block,
+                        out: OutRows::new(block, kk, width, width),
                         m: kk,
                         k: co,
                         n: width,
-                        ldo: width,
                     });
                     let block = &*block;
                     arch.dispatch(
@@ -857,8 +856,8 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
 /// column strips of `b` are the outer loop, each copied contiguous first when more than one
 /// row block will read it, so it stays in cache for every row block (a convolution's column
 /// matrix, [`sgemm_cols`], is read from its input instead). Products of at least
-/// [`SPLIT_MACS`] multiply-adds are split into two halves of rows (or of columns, for fewer
-/// than 16 rows) on the rayon pool.
+/// [`SPLIT_MACS`] multiply-adds are split into two halves, of columns or of rows
+/// ([`split_by_columns`]), on the rayon pool; each half writes its part of `out` in place.
 ///
 /// Every output element is one fused multiply-add chain over `k` in order, so the result
 /// does not depend on the blocking, the split or the instruction set (AVX-512, AVX2 + FMA,
@@ -872,6 +871,27 @@ pub(crate) fn sgemm(a: &[f32], b: &[f32], out: &mut [f32], m: usize, k: usize, n
 /// Products at least this large (multiply-adds) run as two tasks: below it the hand-off
 /// costs more than it saves (the default network's convolutions are ≤ 0.6 M).
 pub(crate) const SPLIT_MACS: usize = 1 << 21;
+
+/// Columns from which a product running as two tasks is split into halves of columns
+/// ([`split_by_columns`]).
+const COL_SPLIT_MIN_COLS: usize = 512;
+
+/// Whether a product of `m` rows and `n` columns of `b` running as two tasks is split into
+/// halves of columns (each task all of `a`'s rows, so taller register blocks and each strip
+/// of `b` copied once) rather than of rows. Measured at batch 32 on the AVX2 EPYC, two
+/// threads: halves of columns run the paper-width layers 7–25 % faster. Rows when there are
+/// few columns, and when halves of rows would have `gemm_indirect` read the column matrix
+/// in place (16 rows or fewer) but all of them would not: 32 rows of a 16-wide map ran 25 %
+/// slower by columns.
+fn split_by_columns(m: usize, n: usize, b: &Rhs<'_>) -> bool {
+    let halves_indirect = match b {
+        Rhs::Cols { cols, .. } => {
+            m > INDIRECT_MAX_ROWS && m <= 2 * INDIRECT_MAX_ROWS && cols.g.out_hw().1 >= 8
+        }
+        Rhs::Matrix { .. } => false,
+    };
+    m < 16 || (n >= COL_SPLIT_MIN_COLS && !halves_indirect)
+}
 
 /// Whether a product of `macs` multiply-adds runs as two tasks ([`SPLIT_MACS`], and a pool
 /// of at least two threads).
@@ -907,9 +927,7 @@ fn sgemm_on(
     n: usize,
     split: bool,
 ) {
-    // Rows of `out` are `n` apart except in the one-row column split, where each half is
-    // its own slice.
-    let plain = |a: &[f32], r0: usize, out: &mut [f32], m: usize, j0: usize, n_cols: usize| {
+    let plain = |a: &[f32], r0: usize, out: OutRows<'_>, m: usize, j0: usize, n_cols: usize| {
         arch.dispatch(Sgemm {
             a,
             pre: pre.map(|(p, row0)| (p, row0 + r0)),
@@ -918,51 +936,29 @@ fn sgemm_on(
             m,
             k,
             n: n_cols,
-            ldo: if m == 1 { n_cols } else { n },
         })
     };
+    let out = &mut out[..m * n];
     if !split || !worth_two_tasks(m * k * n) {
-        plain(a, 0, out, m, 0, n);
-    } else if m >= 16 {
+        plain(a, 0, OutRows::new(out, m, n, n), m, 0, n);
+    } else if !split_by_columns(m, n, &b) {
         // Halves of rows, each whole blocks of the kernel.
         let m1 = first_half_rows(arch, m);
-        let (o1, o2) = out[..m * n].split_at_mut(m1 * n);
+        let (o1, o2) = out.split_at_mut(m1 * n);
         let (a1, a2) = a[..m * k].split_at(m1 * k);
         rayon::join(
-            || plain(a1, 0, o1, m1, 0, n),
-            || plain(a2, m1, o2, m - m1, 0, n),
-        );
-    } else if m == 1 {
-        // One row: halves of columns, each a multiple of 32.
-        let j1 = ((n / 2).div_ceil(32) * 32).min(n);
-        let (o1, o2) = out[..n].split_at_mut(j1);
-        rayon::join(
-            || plain(a, 0, o1, 1, 0, j1),
-            || plain(a, 0, o2, 1, j1, n - j1),
+            || plain(a1, 0, OutRows::new(o1, m1, n, n), m1, 0, n),
+            || plain(a2, m1, OutRows::new(o2, m - m1, n, n), m - m1, 0, n),
         );
     } else {
-        // A few rows (the narrow layers' output channels, in training): halves of columns,
-        // each into its own block, then interleaved into `out`.
+        // Halves of columns, each a multiple of 32 (two AVX-512 vectors), each task writing
+        // its part of every row in place.
         let j1 = ((n / 2).div_ceil(32) * 32).min(n);
-        let half = |j0: usize, cols: usize| {
-            let mut o = vec![0f32; m * cols];
-            arch.dispatch(Sgemm {
-                a,
-                pre,
-                b: b.skip_cols(j0),
-                out: &mut o,
-                m,
-                k,
-                n: cols,
-                ldo: cols,
-            });
-            o
-        };
-        let (left, right) = rayon::join(|| half(0, j1), || half(j1, n - j1));
-        for (r, row) in out[..m * n].chunks_exact_mut(n).enumerate() {
-            row[..j1].copy_from_slice(&left[r * j1..(r + 1) * j1]);
-            row[j1..].copy_from_slice(&right[r * (n - j1)..(r + 1) * (n - j1)]);
-        }
+        let (left, right) = OutRows::new(out, m, n, n).split_cols(j1);
+        rayon::join(
+            || plain(a, 0, left, m, 0, j1),
+            || plain(a, 0, right, m, j1, n - j1),
+        );
     }
 }
 
@@ -975,17 +971,39 @@ const INDIRECT_MAX_ROWS: usize = 16;
 /// walks the row blocks of the left operand outermost (512 KiB: half an L2).
 const WHOLE_RHS_MAX: usize = 1 << 17;
 
-/// `out[r·ldo + j] = Σₖ a[r·k + kk]·b[kk, j]` for r < m, j < n; `pre`: `a` packed ahead,
+/// `out[r][j] = Σₖ a[r·k + kk]·b[kk, j]` for r < m, j < n; `pre`: `a` packed ahead,
 /// as rows `row0..` of a [`PackedRows`].
 struct Sgemm<'a> {
     a: &'a [f32],
     pre: Option<(&'a PackedRows, usize)>,
     b: Rhs<'a>,
-    out: &'a mut [f32],
+    out: OutRows<'a>,
     m: usize,
     k: usize,
     n: usize,
-    ldo: usize,
+}
+
+/// The rows of a product's output, each a slice of its columns: in place, however the
+/// product is split across tasks (by rows, or by columns: each task then holds a left or a
+/// right part of every row).
+pub(crate) struct OutRows<'a>(Vec<&'a mut [f32]>);
+
+impl<'a> OutRows<'a> {
+    /// Rows `0..m` of `out`, `ld` apart, columns `0..n` of each.
+    pub(crate) fn new(out: &'a mut [f32], m: usize, ld: usize, n: usize) -> Self {
+        OutRows(
+            out.chunks_mut(ld.max(1))
+                .take(m)
+                .map(|r| &mut r[..n])
+                .collect(),
+        )
+    }
+
+    /// Columns `..j` and `j..` of every row.
+    fn split_cols(self, j: usize) -> (Self, Self) {
+        let (l, r) = self.0.into_iter().map(|row| row.split_at_mut(j)).unzip();
+        (OutRows(l), OutRows(r))
+    }
 }
 
 /// The right operand `b [K, N]` of [`Sgemm`].
@@ -1352,11 +1370,10 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
         a,
         pre,
         b,
-        out,
+        mut out,
         m,
         k,
         n,
-        ldo,
     } = g;
     let lanes = S::F32_LANES;
     // With more than one row block, each strip of `b` is first copied into a contiguous
@@ -1400,9 +1417,9 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
             for &(jj, vecs, at) in &strips {
                 let bs = &whole[at..];
                 if vecs == 2 {
-                    strip_block::<S, R, 2>(simd, &ap, block, bs, jj, out, k, ldo)
+                    strip_block::<S, R, 2>(simd, &ap, block, bs, jj, &mut out, k)
                 } else {
-                    strip_block::<S, R, 1>(simd, &ap, block, bs, jj, out, k, ldo)
+                    strip_block::<S, R, 1>(simd, &ap, block, bs, jj, &mut out, k)
                 }
             }
         }
@@ -1419,14 +1436,14 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
                 }
             };
             match (pack, vecs) {
-                (true, 2) => strip_blocks::<S, R, 2>(simd, &ap, &packed, j, out, k, ldo),
-                (true, _) => strip_blocks::<S, R, 1>(simd, &ap, &packed, j, out, k, ldo),
+                (true, 2) => strip_blocks::<S, R, 2>(simd, &ap, &packed, j, &mut out, k),
+                (true, _) => strip_blocks::<S, R, 1>(simd, &ap, &packed, j, &mut out, k),
                 (false, 2) => {
                     let at = [(j, js), (j + lanes, js + lanes)];
-                    row_blocks::<S, R, 2>(simd, &ap, bs, &offs[0], at, out, k, ldo)
+                    row_blocks::<S, R, 2>(simd, &ap, bs, &offs[0], at, &mut out, k)
                 }
                 (false, _) => {
-                    row_blocks::<S, R, 1>(simd, &ap, bs, &offs[1], [(j, js)], out, k, ldo)
+                    row_blocks::<S, R, 1>(simd, &ap, bs, &offs[1], [(j, js)], &mut out, k)
                 }
             }
             j += width;
@@ -1451,7 +1468,7 @@ fn gemm_strips<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
             for kk in 0..k {
                 acc = a[r * k + kk].mul_add(bs[kk * lds + js + jj - j], acc);
             }
-            out[r * ldo + jj] = acc;
+            out.0[r][jj] = acc;
         }
     }
 }
@@ -1469,11 +1486,10 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
         a,
         pre,
         b,
-        out,
+        mut out,
         m,
         k,
         n,
-        ldo,
     } = g;
     let Rhs::Cols { cols, j0 } = b else {
         return gemm_strips::<S, R>(
@@ -1486,7 +1502,6 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
                 m,
                 k,
                 n,
-                ldo,
             },
         );
     };
@@ -1509,8 +1524,8 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     let ap = RowPanels::new::<R>(a, m, k, n > 2 * lanes, pre);
     for pair in vecs.chunks(2) {
         match *pair {
-            [p, q] => row_blocks::<S, R, 2>(simd, &ap, xq, &offs, [p, q], out, k, ldo),
-            [p] => row_blocks::<S, R, 1>(simd, &ap, xq, &offs, [p], out, k, ldo),
+            [p, q] => row_blocks::<S, R, 2>(simd, &ap, xq, &offs, [p, q], &mut out, k),
+            [p] => row_blocks::<S, R, 1>(simd, &ap, xq, &offs, [p], &mut out, k),
             _ => {}
         }
     }
@@ -1520,7 +1535,7 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
             for (kk, &off) in offs.iter().enumerate() {
                 acc = a[r * k + kk].mul_add(xq[off + disp], acc);
             }
-            out[r * ldo + jo] = acc;
+            out.0[r][jo] = acc;
         }
     }
 }
@@ -1550,6 +1565,13 @@ fn block_heights(r: usize, m: usize) -> Vec<(usize, usize)> {
         while h <= r && o + h <= m {
             blocks.push((o, h));
             o += h;
+        }
+        // AVX2's 6 rows and two left: two blocks of 4 instead of 6 and 2 (a 2-row block
+        // does a third of a 6-row one's multiply-adds per load).
+        if h == r && r == 6 && m - o == 2 && o >= r {
+            blocks.pop();
+            blocks.extend([(o - r, 4), (o - 2, 4)]);
+            o = m;
         }
     }
     blocks
@@ -1687,14 +1709,13 @@ fn row_blocks<S: pulp::Simd, const R: usize, const V: usize>(
     xq: &[f32],
     offs: &[usize],
     at: [(usize, usize); V],
-    out: &mut [f32],
+    out: &mut OutRows<'_>,
     k: usize,
-    ldo: usize,
 ) {
     let packed = ap.packed();
     for &(o, h) in &ap.blocks {
         let a = &ap.data[o * k..(o + h) * k];
-        by_height!(gemm_block_at::<S, R|h, V, packed>(simd, a, xq, offs, at, out, o, k, ldo));
+        by_height!(gemm_block_at::<S, R|h, V, packed>(simd, a, xq, offs, at, out, o, k));
     }
 }
 
@@ -1709,12 +1730,11 @@ fn strip_blocks<S: pulp::Simd, const R: usize, const V: usize>(
     ap: &RowPanels,
     bs: &[f32],
     j: usize,
-    out: &mut [f32],
+    out: &mut OutRows<'_>,
     k: usize,
-    ldo: usize,
 ) {
     for &block in &ap.blocks {
-        strip_block::<S, R, V>(simd, ap, block, bs, j, out, k, ldo)
+        strip_block::<S, R, V>(simd, ap, block, bs, j, out, k)
     }
 }
 
@@ -1727,14 +1747,13 @@ fn strip_block<S: pulp::Simd, const R: usize, const V: usize>(
     (o, h): (usize, usize),
     bs: &[f32],
     j: usize,
-    out: &mut [f32],
+    out: &mut OutRows<'_>,
     k: usize,
-    ldo: usize,
 ) {
     let bv: &[S::f32s] = pulp::bytemuck::cast_slice(&bs[..k * V * S::F32_LANES]);
     let packed = ap.packed();
     let a = &ap.data[o * k..(o + h) * k];
-    by_height!(gemm_block_strip::<S, R|h, V, packed>(simd, a, bv, j, out, o, k, ldo));
+    by_height!(gemm_block_strip::<S, R|h, V, packed>(simd, a, bv, j, out, o, k));
 }
 
 /// Rows `o..o + R` of `out`, columns `j..j + V·lanes`, from the packed strip `bv` (`K` rows
@@ -1746,10 +1765,9 @@ fn gemm_block_strip<S: pulp::Simd, const R: usize, const V: usize, const P: bool
     a: &[f32],
     bv: &[S::f32s],
     j: usize,
-    out: &mut [f32],
+    out: &mut OutRows<'_>,
     o: usize,
     k: usize,
-    ldo: usize,
 ) {
     let mut acc = [[simd.splat_f32s(0.0); V]; R];
     if P {
@@ -1775,7 +1793,7 @@ fn gemm_block_strip<S: pulp::Simd, const R: usize, const V: usize, const P: bool
     let lanes = S::F32_LANES;
     for (r, acc) in acc.iter().enumerate() {
         for (v, acc) in acc.iter().enumerate() {
-            store::<S>(&mut out[(o + r) * ldo + j + v * lanes..], *acc);
+            store::<S>(&mut out.0[o + r][j + v * lanes..], *acc);
         }
     }
 }
@@ -1792,10 +1810,9 @@ fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize, const P: bool>(
     xq: &[f32],
     offs: &[usize],
     at: [(usize, usize); V],
-    out: &mut [f32],
+    out: &mut OutRows<'_>,
     o: usize,
     k: usize,
-    ldo: usize,
 ) {
     let mut acc = [[simd.splat_f32s(0.0); V]; R];
     let row_of =
@@ -1812,7 +1829,7 @@ fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize, const P: bool>(
     }
     for (r, acc) in acc.iter().enumerate() {
         for (acc, &(j, _)) in acc.iter().zip(&at) {
-            store::<S>(&mut out[(o + r) * ldo + j..], *acc);
+            store::<S>(&mut out.0[o + r][j..], *acc);
         }
     }
 }
@@ -1823,7 +1840,8 @@ fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize, const P: bool>(
 /// in parallel on the rayon pool. At batch 1 the small layers (the default network's, ≤ 0.6 M
 /// multiply-adds) stay on one thread, where a split costs more than it saves; a layer of at
 /// least `SPLIT_MACS` (2²¹) runs as two tasks, by halves of the output rows when it has more
-/// pixels than channels, else by halves of the weight rows (inside `sgemm`).
+/// pixels than channels, else inside `sgemm` (by halves of its columns or of the weight
+/// rows, [`split_by_columns`]).
 #[derive(Debug, Clone)]
 pub struct InferConv {
     pub(crate) w: Vec<f32>,
@@ -2164,7 +2182,11 @@ mod tests {
             (9, 13, 70),
             // One strip of columns: the rows of `a` read in place, not packed.
             (13, 40, 16),
+            // Fewer than COL_SPLIT_MIN_COLS columns: halves of rows.
             (64, 576, 256),
+            // More: halves of columns, each task all 64 (and 30) rows, written in place.
+            (64, 576, 1024 + 24),
+            (30, 200, 1100),
             (1, 64, 8192 + 7),
             (20, 300, 400),
             (1, 4096, 600),
@@ -2215,9 +2237,26 @@ mod tests {
         const {
             assert!(9 * 13 * 70 < crate::conv::SPLIT_MACS);
             assert!(64 * 576 * 256 >= crate::conv::SPLIT_MACS);
+            assert!(
+                256 < crate::conv::COL_SPLIT_MIN_COLS && 1048 >= crate::conv::COL_SPLIT_MIN_COLS
+            );
+            assert!(30 * 200 * 1100 >= crate::conv::SPLIT_MACS);
             assert!(8 * 72 * 4096 >= crate::conv::SPLIT_MACS);
         }
         Ok(())
+    }
+
+    /// Which way a product running as two tasks is split: columns for few rows or many
+    /// columns, rows otherwise.
+    #[test]
+    fn a_split_is_by_columns_for_few_rows_or_many_columns() {
+        let b = vec![0f32; 4];
+        let rhs = crate::conv::Rhs::Matrix { b: &b, ldb: 2 };
+        let by_cols = |m, n| super::split_by_columns(m, n, &rhs);
+        assert!(by_cols(8, 100));
+        assert!(!by_cols(64, 256));
+        assert!(by_cols(64, 1024));
+        assert!(by_cols(512, 2048));
     }
 
     /// The gemm that reads the column matrix from the input (padded, phase-split; the
@@ -2239,8 +2278,10 @@ mod tests {
             (1, 3, 40, 36, 7, 2, 3, 9, 3..20),
             (2, 2, 17, 23, 5, 3, 2, 4, 0..6),
             (1, 2, 6, 6, 3, 1, 0, 3, 0..4),
-            // Above the split size: halves of columns (8 rows) and of rows (24 rows).
+            // Above the split size: halves of columns (8 and 40 rows) and of rows (24 rows,
+            // whose halves the indirect kernel reads in place).
             (4, 8, 32, 32, 3, 1, 1, 8, 0..32),
+            (2, 16, 32, 32, 3, 1, 1, 40, 0..32),
             (2, 16, 32, 32, 3, 1, 1, 24, 0..32),
         ] {
             for channels_first in [false, true] {
