@@ -766,6 +766,11 @@ fn weight_grad_rows<S: pulp::Simd, const R: usize>(simd: S, w: WeightGradRows<'_
         out,
     } = w;
     let blocks = block_heights(R, offs.len());
+    // A row block's inputs over a block of pixels, gathered (see weight_grad_block) where
+    // the block makes at least four passes over them: with fewer output channels the copy
+    // cost more than it saved (8–32 channels 15–25 % slower, AVX2).
+    let gather = cop >= 8 * S::F32_LANES;
+    let mut xp: Vec<f32> = Vec::new();
     let mut r0 = 0;
     while r0 < runs.len() {
         // Whole runs, about `block` pixels (at least one run).
@@ -776,16 +781,20 @@ fn weight_grad_rows<S: pulp::Simd, const R: usize>(simd: S, w: WeightGradRows<'_
             r1 += 1;
         }
         let (rs, first) = (&runs[r0..r1], r0 == 0);
+        if gather && xp.len() < pixels * R {
+            xp.resize(pixels * R, 0.0);
+        }
         for &(o, h) in &blocks {
             let (offs, at) = (&offs[o..o + h], &mut out[o * cop..]);
+            let xp = gather.then(|| &mut xp[..pixels * h]);
             if h == R {
-                weight_grad_block::<S, R>(simd, xq, offs, rs, dyt, cop, first, at);
+                weight_grad_block_with::<S, R>(simd, xq, offs, rs, dyt, cop, first, xp, at);
             } else if h == 4 {
-                weight_grad_block::<S, 4>(simd, xq, offs, rs, dyt, cop, first, at);
+                weight_grad_block_with::<S, 4>(simd, xq, offs, rs, dyt, cop, first, xp, at);
             } else if h == 2 {
-                weight_grad_block::<S, 2>(simd, xq, offs, rs, dyt, cop, first, at);
+                weight_grad_block_with::<S, 2>(simd, xq, offs, rs, dyt, cop, first, xp, at);
             } else {
-                weight_grad_block::<S, 1>(simd, xq, offs, rs, dyt, cop, first, at);
+                weight_grad_block_with::<S, 1>(simd, xq, offs, rs, dyt, cop, first, xp, at);
             }
         }
         r0 = r1;
@@ -837,6 +846,96 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
                     for (acc, x) in acc.iter_mut().zip(&xs) {
                         acc[0] = simd.mul_add_f32s(simd.splat_f32s(x[t]), b0, acc[0]);
                     }
+                }
+            }
+        }
+        for (i, acc) in acc.iter().enumerate() {
+            for (v, acc) in acc.iter().enumerate().take(vecs) {
+                store::<S>(&mut out[i * cop + c + v * lanes..], *acc);
+            }
+        }
+        c += vecs * lanes;
+    }
+}
+
+/// [`weight_grad_block_gathered`] with `xp`, else [`weight_grad_block`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn weight_grad_block_with<S: pulp::Simd, const R: usize>(
+    simd: S,
+    xq: &[f32],
+    offs: &[usize],
+    runs: &[(usize, usize, usize)],
+    dyt: &[f32],
+    cop: usize,
+    first: bool,
+    xp: Option<&mut [f32]>,
+    out: &mut [f32],
+) {
+    match xp {
+        Some(xp) => {
+            weight_grad_block_gathered::<S, R>(simd, xq, offs, runs, dyt, cop, first, xp, out)
+        }
+        None => weight_grad_block::<S, R>(simd, xq, offs, runs, dyt, cop, first, out),
+    }
+}
+
+/// [`weight_grad_block`] with the rows' inputs over the block first gathered pixel-major
+/// into `xp` (`[pixels][R]`; `runs` consecutive, each starting where the one before ends):
+/// each step of the walk then reads its `R` values from adjacent addresses, as the gemm's
+/// packed rows do, and the walk has no run boundaries in it (the paper width's 8×8 and 4×4
+/// maps have runs of 8 and 4 pixels: its stage-3 and stage-4 weight gradients ran 20–50 %
+/// faster, two threads, AVX2). The same chains over the pixels in order.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn weight_grad_block_gathered<S: pulp::Simd, const R: usize>(
+    simd: S,
+    xq: &[f32],
+    offs: &[usize],
+    runs: &[(usize, usize, usize)],
+    dyt: &[f32],
+    cop: usize,
+    first: bool,
+    xp: &mut [f32],
+    out: &mut [f32],
+) {
+    let lanes = S::F32_LANES;
+    let offs: [usize; R] = std::array::from_fn(|i| offs[i]);
+    let mut steps = xp.chunks_exact_mut(R);
+    for &(_, d0, len) in runs {
+        for (t, step) in (0..len).zip(&mut steps) {
+            for (v, &o) in step.iter_mut().zip(&offs) {
+                *v = xq[o + d0 + t];
+            }
+        }
+    }
+    let xp = &*xp;
+    let j0 = runs.first().map_or(0, |r| r.0);
+    let bs = &dyt[j0 * cop..(j0 + xp.len() / R) * cop];
+    let mut c = 0;
+    // Two vectors of output channels at a time, then one.
+    while c < cop {
+        let vecs = if c + 2 * lanes <= cop { 2 } else { 1 };
+        let mut acc = [[simd.splat_f32s(0.0); 2]; R];
+        if !first {
+            for (i, acc) in acc.iter_mut().enumerate() {
+                for (v, acc) in acc.iter_mut().enumerate().take(vecs) {
+                    *acc = load::<S>(&out[i * cop + c + v * lanes..]);
+                }
+            }
+        }
+        for (b, x) in bs.chunks_exact(cop).zip(xp.chunks_exact(R)) {
+            let b0 = load::<S>(&b[c..]);
+            if vecs == 2 {
+                let b1 = load::<S>(&b[c + lanes..]);
+                for (acc, &x) in acc.iter_mut().zip(x) {
+                    let a = simd.splat_f32s(x);
+                    acc[0] = simd.mul_add_f32s(a, b0, acc[0]);
+                    acc[1] = simd.mul_add_f32s(a, b1, acc[1]);
+                }
+            } else {
+                for (acc, &x) in acc.iter_mut().zip(x) {
+                    acc[0] = simd.mul_add_f32s(simd.splat_f32s(x), b0, acc[0]);
                 }
             }
         }
@@ -2337,6 +2436,10 @@ mod tests {
             (1, 1, 64, 64, 7, 4, 3, 8),
             (2, 2, 17, 23, 5, 3, 2, 33),
             (1, 2, 6, 6, 3, 1, 0, 3),
+            // Enough output channels for the gathered walk (at least 8 vectors: 64 with
+            // AVX2, 128 with AVX-512), with a one-vector tail, stride 1 and 2.
+            (2, 4, 8, 8, 3, 1, 1, 88),
+            (1, 3, 6, 7, 3, 2, 1, 136),
             // Above the split size: two tasks by rows of dwᵀ.
             (4, 8, 32, 32, 3, 1, 1, 8),
         ] {
