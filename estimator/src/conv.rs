@@ -677,17 +677,27 @@ fn weight_grad(
     }
     let lanes = arch.dispatch(Lanes);
     let (m, n) = (g.rows(), g.cols());
-    // dyᵀ [N, cop], the output channels padded with zeros to whole vectors.
+    // dyᵀ, the output channels padded with zeros to whole vectors, in strips of two vectors
+    // of channels (the last may be one), each strip `[N, width]` on its own: channels
+    // `c0..c0 + width` at `dyt[c0·N..]`, pixel j's at `j·width` in it. A pass of the kernel
+    // over one strip then reads it in order; as rows of all `cop` channels, a pixel's two
+    // vectors were `4·cop` bytes from the next pixel's (2 KiB at 512 channels: two L1 sets).
     let cop = co.div_ceil(lanes) * lanes;
-    // In tiles of 64 pixels, so the rows of dyᵀ being written stay in L1.
     let mut dyt = vec![0f32; n * cop];
-    for (t, tile) in dyt.chunks_mut(64 * cop).enumerate() {
-        let j0 = t * 64;
-        for (c, row) in dy.chunks_exact(n).enumerate() {
-            for (d, &v) in tile.chunks_exact_mut(cop).zip(&row[j0..]) {
-                d[c] = v;
+    let mut c0 = 0;
+    while c0 < cop {
+        let width = (2 * lanes).min(cop - c0);
+        let strip = &mut dyt[c0 * n..(c0 + width) * n];
+        // In tiles of 256 pixels, so the rows being written stay in L1.
+        for (t, tile) in strip.chunks_mut(256 * width).enumerate() {
+            let j0 = t * 256;
+            for (cc, row) in dy.chunks_exact(n).skip(c0).take(width).enumerate() {
+                for (d, &v) in tile.chunks_exact_mut(width).zip(&row[j0..]) {
+                    d[cc] = v;
+                }
             }
         }
+        c0 += width;
     }
     let mut dwt = vec![0f32; m * cop];
     ConvCols::with(g, x, 0..g.out_hw().0, |cols| {
@@ -729,7 +739,7 @@ fn weight_grad(
     dw
 }
 
-/// Rows `offs.len()` of `dwᵀ` into `out [rows, cop]`: `out[r, c] = Σ_j x_r(j) · dyt[j, c]`
+/// Rows `offs.len()` of `dwᵀ` into `out [rows, cop]`: `out[r, c] = Σ_j x_r(j) · dyᵀ[j, c]` (`dyt`: dyᵀ in strips of channels, see [`weight_grad`])
 /// over the pixels `j` in order, where a run `(j0, d0, len)` reads `x_r(j0 + t) =
 /// xq[offs[r] + d0 + t]`; about `block` pixels (whole runs) at a time.
 struct WeightGradRows<'a> {
@@ -815,7 +825,7 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
     first: bool,
     out: &mut [f32],
 ) {
-    let lanes = S::F32_LANES;
+    let (lanes, n) = (S::F32_LANES, dyt.len() / cop);
     let offs: [usize; R] = std::array::from_fn(|i| offs[i]);
     let mut c = 0;
     // Two vectors of output channels at a time, then one.
@@ -829,14 +839,16 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
                 }
             }
         }
+        let width = vecs * lanes;
+        let strip = &dyt[c * n..(c + width) * n];
         for &(j0, d0, len) in runs {
             let xs: [&[f32]; R] = std::array::from_fn(|i| &xq[offs[i] + d0..offs[i] + d0 + len]);
-            let bs = &dyt[j0 * cop..(j0 + len) * cop];
+            let bs = &strip[j0 * width..(j0 + len) * width];
             for t in 0..len {
-                let b = &bs[t * cop..];
-                let b0 = load::<S>(&b[c..]);
+                let b = &bs[t * width..];
+                let b0 = load::<S>(b);
                 if vecs == 2 {
-                    let b1 = load::<S>(&b[c + lanes..]);
+                    let b1 = load::<S>(&b[lanes..]);
                     for (acc, x) in acc.iter_mut().zip(&xs) {
                         let a = simd.splat_f32s(x[t]);
                         acc[0] = simd.mul_add_f32s(a, b0, acc[0]);
@@ -910,8 +922,11 @@ fn weight_grad_block_gathered<S: pulp::Simd, const R: usize>(
         }
     }
     let xp = &*xp;
-    let j0 = runs.first().map_or(0, |r| r.0);
-    let bs = &dyt[j0 * cop..(j0 + xp.len() / R) * cop];
+    let (j0, pixels, n) = (
+        runs.first().map_or(0, |r| r.0),
+        xp.len() / R,
+        dyt.len() / cop,
+    );
     let mut c = 0;
     // Two vectors of output channels at a time, then one.
     while c < cop {
@@ -924,10 +939,12 @@ fn weight_grad_block_gathered<S: pulp::Simd, const R: usize>(
                 }
             }
         }
-        for (b, x) in bs.chunks_exact(cop).zip(xp.chunks_exact(R)) {
-            let b0 = load::<S>(&b[c..]);
+        let width = vecs * lanes;
+        let bs = &dyt[c * n + j0 * width..c * n + (j0 + pixels) * width];
+        for (b, x) in bs.chunks_exact(width).zip(xp.chunks_exact(R)) {
+            let b0 = load::<S>(b);
             if vecs == 2 {
-                let b1 = load::<S>(&b[c + lanes..]);
+                let b1 = load::<S>(&b[lanes..]);
                 for (acc, &x) in acc.iter_mut().zip(x) {
                     let a = simd.splat_f32s(x);
                     acc[0] = simd.mul_add_f32s(a, b0, acc[0]);
