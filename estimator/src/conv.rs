@@ -1956,8 +1956,8 @@ fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize, const P: bool>(
 /// in parallel on the rayon pool. At batch 1 the small layers (the default network's, ≤ 0.6 M
 /// multiply-adds) stay on one thread, where a split costs more than it saves; a layer of at
 /// least `SPLIT_MACS` (2²¹) runs as two tasks, by halves of the output rows when it has more
-/// pixels than channels, else inside `sgemm` (by halves of its columns or of the weight
-/// rows, [`split_by_columns`]).
+/// pixels than channels, else inside `sgemm` (by halves of its columns when it has at least
+/// 512, else of the weight rows).
 #[derive(Debug, Clone)]
 pub struct InferConv {
     pub(crate) w: Vec<f32>,
