@@ -586,7 +586,7 @@ impl candle_core::CustomOp2 for InputGrad {
                             b: &dy[b0 * l..],
                             ldb: n,
                         },
-                        out: OutRows::new(block, kk, width, width),
+                        out: OutRows::new(block, kk, width),
                         m: kk,
                         k: co,
                         n: width,
@@ -798,21 +798,27 @@ fn weight_grad_rows<S: pulp::Simd, const R: usize>(simd: S, w: WeightGradRows<'_
             let (offs, at) = (&offs[o..o + h], &mut out[o * cop..]);
             let xp = gather.then(|| &mut xp[..pixels * h]);
             if h == R {
-                weight_grad_block_with::<S, R>(simd, xq, offs, rs, dyt, cop, first, xp, at);
+                weight_grad_block::<S, R>(simd, xq, offs, rs, dyt, cop, first, xp, at);
             } else if h == 4 {
-                weight_grad_block_with::<S, 4>(simd, xq, offs, rs, dyt, cop, first, xp, at);
+                weight_grad_block::<S, 4>(simd, xq, offs, rs, dyt, cop, first, xp, at);
             } else if h == 2 {
-                weight_grad_block_with::<S, 2>(simd, xq, offs, rs, dyt, cop, first, xp, at);
+                weight_grad_block::<S, 2>(simd, xq, offs, rs, dyt, cop, first, xp, at);
             } else {
-                weight_grad_block_with::<S, 1>(simd, xq, offs, rs, dyt, cop, first, xp, at);
+                weight_grad_block::<S, 1>(simd, xq, offs, rs, dyt, cop, first, xp, at);
             }
         }
         r0 = r1;
     }
 }
 
-/// Rows `offs` (`R` of them) of `dwᵀ`, every output channel, over the pixels of `runs`:
-/// the partial sums start from zero at the first block and from `out` after it.
+/// Rows `offs` (`R` of them) of `dwᵀ`, every output channel, over the pixels of `runs`
+/// (consecutive: each starts where the one before ends): the partial sums start from zero
+/// at the first block and from `out` after it. With `xp` (`[pixels][R]`), the rows' inputs
+/// over the block are first gathered into it pixel-major, so each step of the walk reads its
+/// `R` values from adjacent addresses, as the gemm's packed rows do, and the walk has no run
+/// boundaries in it (the paper width's 8×8 and 4×4 maps have runs of 8 and 4 pixels: its
+/// stage-3 and stage-4 weight gradients ran 20–50 % faster, two threads, AVX2); without, each
+/// run's inputs are read where they are. The same chains over the pixels in order either way.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn weight_grad_block<S: pulp::Simd, const R: usize>(
@@ -823,10 +829,22 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
     dyt: &[f32],
     cop: usize,
     first: bool,
+    xp: Option<&mut [f32]>,
     out: &mut [f32],
 ) {
     let (lanes, n) = (S::F32_LANES, dyt.len() / cop);
     let offs: [usize; R] = std::array::from_fn(|i| offs[i]);
+    let xp = xp.map(|xp| {
+        let mut steps = xp.chunks_exact_mut(R);
+        for &(_, d0, len) in runs {
+            for (t, step) in (0..len).zip(&mut steps) {
+                for (v, &o) in step.iter_mut().zip(&offs) {
+                    *v = xq[o + d0 + t];
+                }
+            }
+        }
+        &*xp
+    });
     let mut c = 0;
     // Two vectors of output channels at a time, then one.
     while c < cop {
@@ -841,22 +859,21 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
         }
         let width = vecs * lanes;
         let strip = &dyt[c * n..(c + width) * n];
-        for &(j0, d0, len) in runs {
-            let xs: [&[f32]; R] = std::array::from_fn(|i| &xq[offs[i] + d0..offs[i] + d0 + len]);
-            let bs = &strip[j0 * width..(j0 + len) * width];
-            for t in 0..len {
-                let b = &bs[t * width..];
-                let b0 = load::<S>(b);
-                if vecs == 2 {
-                    let b1 = load::<S>(&b[lanes..]);
-                    for (acc, x) in acc.iter_mut().zip(&xs) {
-                        let a = simd.splat_f32s(x[t]);
-                        acc[0] = simd.mul_add_f32s(a, b0, acc[0]);
-                        acc[1] = simd.mul_add_f32s(a, b1, acc[1]);
-                    }
-                } else {
-                    for (acc, x) in acc.iter_mut().zip(&xs) {
-                        acc[0] = simd.mul_add_f32s(simd.splat_f32s(x[t]), b0, acc[0]);
+        match xp {
+            Some(xp) => {
+                let j0 = runs.first().map_or(0, |r| r.0);
+                let bs = &strip[j0 * width..(j0 + xp.len() / R) * width];
+                for (b, x) in bs.chunks_exact(width).zip(xp.chunks_exact(R)) {
+                    weight_grad_step(simd, &mut acc, b, vecs, |i| x[i]);
+                }
+            }
+            None => {
+                for &(j0, d0, len) in runs {
+                    let xs: [&[f32]; R] =
+                        std::array::from_fn(|i| &xq[offs[i] + d0..offs[i] + d0 + len]);
+                    let bs = &strip[j0 * width..(j0 + len) * width];
+                    for t in 0..len {
+                        weight_grad_step(simd, &mut acc, &bs[t * width..], vecs, |i| xs[i][t]);
                     }
                 }
             }
@@ -866,102 +883,32 @@ fn weight_grad_block<S: pulp::Simd, const R: usize>(
                 store::<S>(&mut out[i * cop + c + v * lanes..], *acc);
             }
         }
-        c += vecs * lanes;
+        c += width;
     }
 }
 
-/// [`weight_grad_block_gathered`] with `xp`, else [`weight_grad_block`].
-#[allow(clippy::too_many_arguments)]
+/// One pixel of [`weight_grad_block`]'s walk: `acc[i][v] += x(i) · b[v]` for the `vecs`
+/// vectors of output channels at the front of `b`, one fused multiply-add each.
 #[inline(always)]
-fn weight_grad_block_with<S: pulp::Simd, const R: usize>(
+fn weight_grad_step<S: pulp::Simd, const R: usize>(
     simd: S,
-    xq: &[f32],
-    offs: &[usize],
-    runs: &[(usize, usize, usize)],
-    dyt: &[f32],
-    cop: usize,
-    first: bool,
-    xp: Option<&mut [f32]>,
-    out: &mut [f32],
+    acc: &mut [[S::f32s; 2]; R],
+    b: &[f32],
+    vecs: usize,
+    x: impl Fn(usize) -> f32,
 ) {
-    match xp {
-        Some(xp) => {
-            weight_grad_block_gathered::<S, R>(simd, xq, offs, runs, dyt, cop, first, xp, out)
+    let b0 = load::<S>(b);
+    if vecs == 2 {
+        let b1 = load::<S>(&b[S::F32_LANES..]);
+        for (i, acc) in acc.iter_mut().enumerate() {
+            let a = simd.splat_f32s(x(i));
+            acc[0] = simd.mul_add_f32s(a, b0, acc[0]);
+            acc[1] = simd.mul_add_f32s(a, b1, acc[1]);
         }
-        None => weight_grad_block::<S, R>(simd, xq, offs, runs, dyt, cop, first, out),
-    }
-}
-
-/// [`weight_grad_block`] with the rows' inputs over the block first gathered pixel-major
-/// into `xp` (`[pixels][R]`; `runs` consecutive, each starting where the one before ends):
-/// each step of the walk then reads its `R` values from adjacent addresses, as the gemm's
-/// packed rows do, and the walk has no run boundaries in it (the paper width's 8×8 and 4×4
-/// maps have runs of 8 and 4 pixels: its stage-3 and stage-4 weight gradients ran 20–50 %
-/// faster, two threads, AVX2). The same chains over the pixels in order.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn weight_grad_block_gathered<S: pulp::Simd, const R: usize>(
-    simd: S,
-    xq: &[f32],
-    offs: &[usize],
-    runs: &[(usize, usize, usize)],
-    dyt: &[f32],
-    cop: usize,
-    first: bool,
-    xp: &mut [f32],
-    out: &mut [f32],
-) {
-    let lanes = S::F32_LANES;
-    let offs: [usize; R] = std::array::from_fn(|i| offs[i]);
-    let mut steps = xp.chunks_exact_mut(R);
-    for &(_, d0, len) in runs {
-        for (t, step) in (0..len).zip(&mut steps) {
-            for (v, &o) in step.iter_mut().zip(&offs) {
-                *v = xq[o + d0 + t];
-            }
+    } else {
+        for (i, acc) in acc.iter_mut().enumerate() {
+            acc[0] = simd.mul_add_f32s(simd.splat_f32s(x(i)), b0, acc[0]);
         }
-    }
-    let xp = &*xp;
-    let (j0, pixels, n) = (
-        runs.first().map_or(0, |r| r.0),
-        xp.len() / R,
-        dyt.len() / cop,
-    );
-    let mut c = 0;
-    // Two vectors of output channels at a time, then one.
-    while c < cop {
-        let vecs = if c + 2 * lanes <= cop { 2 } else { 1 };
-        let mut acc = [[simd.splat_f32s(0.0); 2]; R];
-        if !first {
-            for (i, acc) in acc.iter_mut().enumerate() {
-                for (v, acc) in acc.iter_mut().enumerate().take(vecs) {
-                    *acc = load::<S>(&out[i * cop + c + v * lanes..]);
-                }
-            }
-        }
-        let width = vecs * lanes;
-        let bs = &dyt[c * n + j0 * width..c * n + (j0 + pixels) * width];
-        for (b, x) in bs.chunks_exact(width).zip(xp.chunks_exact(R)) {
-            let b0 = load::<S>(b);
-            if vecs == 2 {
-                let b1 = load::<S>(&b[lanes..]);
-                for (acc, &x) in acc.iter_mut().zip(x) {
-                    let a = simd.splat_f32s(x);
-                    acc[0] = simd.mul_add_f32s(a, b0, acc[0]);
-                    acc[1] = simd.mul_add_f32s(a, b1, acc[1]);
-                }
-            } else {
-                for (acc, &x) in acc.iter_mut().zip(x) {
-                    acc[0] = simd.mul_add_f32s(simd.splat_f32s(x), b0, acc[0]);
-                }
-            }
-        }
-        for (i, acc) in acc.iter().enumerate() {
-            for (v, acc) in acc.iter().enumerate().take(vecs) {
-                store::<S>(&mut out[i * cop + c + v * lanes..], *acc);
-            }
-        }
-        c += vecs * lanes;
     }
 }
 
@@ -1056,21 +1003,21 @@ fn sgemm_on(
     };
     let out = &mut out[..m * n];
     if !split || !worth_two_tasks(m * k * n) {
-        plain(a, 0, OutRows::new(out, m, n, n), m, 0, n);
+        plain(a, 0, OutRows::new(out, m, n), m, 0, n);
     } else if !split_by_columns(m, n, &b) {
         // Halves of rows, each whole blocks of the kernel.
         let m1 = first_half_rows(arch, m);
         let (o1, o2) = out.split_at_mut(m1 * n);
         let (a1, a2) = a[..m * k].split_at(m1 * k);
         rayon::join(
-            || plain(a1, 0, OutRows::new(o1, m1, n, n), m1, 0, n),
-            || plain(a2, m1, OutRows::new(o2, m - m1, n, n), m - m1, 0, n),
+            || plain(a1, 0, OutRows::new(o1, m1, n), m1, 0, n),
+            || plain(a2, m1, OutRows::new(o2, m - m1, n), m - m1, 0, n),
         );
     } else {
         // Halves of columns, each a multiple of 32 (two AVX-512 vectors), each task writing
         // its part of every row in place.
         let j1 = ((n / 2).div_ceil(32) * 32).min(n);
-        let (left, right) = OutRows::new(out, m, n, n).split_cols(j1);
+        let (left, right) = OutRows::new(out, m, n).split_cols(j1);
         rayon::join(
             || plain(a, 0, left, m, 0, j1),
             || plain(a, 0, right, m, j1, n - j1),
@@ -1105,14 +1052,9 @@ struct Sgemm<'a> {
 pub(crate) struct OutRows<'a>(Vec<&'a mut [f32]>);
 
 impl<'a> OutRows<'a> {
-    /// Rows `0..m` of `out`, `ld` apart, columns `0..n` of each.
-    pub(crate) fn new(out: &'a mut [f32], m: usize, ld: usize, n: usize) -> Self {
-        OutRows(
-            out.chunks_mut(ld.max(1))
-                .take(m)
-                .map(|r| &mut r[..n])
-                .collect(),
-        )
+    /// The first `m` rows of `out`, read as rows of `n` columns.
+    pub(crate) fn new(out: &'a mut [f32], m: usize, n: usize) -> Self {
+        OutRows(out.chunks_mut(n.max(1)).take(m).collect())
     }
 
     /// Columns `..j` and `j..` of every row.
