@@ -282,6 +282,60 @@ impl AdamStep {
     }
 }
 
+/// One Adam step of one variable, applied in place to its storage (candle's `InplaceOp2`,
+/// the variable's tensor and its gradient); its moments are updated beside it.
+struct AdamInPlace<'a> {
+    k: AdamStep,
+    name: &'a str,
+    moments: std::cell::RefCell<(&'a mut Vec<f32>, &'a mut Vec<f32>)>,
+}
+
+impl candle_core::InplaceOp2 for AdamInPlace<'_> {
+    fn name(&self) -> &'static str {
+        "tactile-adam"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &mut candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+    ) -> candle_core::Result<()> {
+        let name = self.name;
+        let g = crate::conv::contiguous_f32(s2, l2, "adam: gradient")?;
+        let (Some((a, b)), candle_core::CpuStorage::F32(data)) = (l1.contiguous_offsets(), s1)
+        else {
+            candle_core::bail!("adam: {name} must be contiguous f32");
+        };
+        let theta = &mut data[a..b];
+        let mut moments = self.moments.borrow_mut();
+        let (m, v) = &mut *moments;
+        if g.len() != theta.len() || m.len() != theta.len() || v.len() != theta.len() {
+            candle_core::bail!(
+                "adam: {name} has {} values, its gradient {}, its moments {}",
+                theta.len(),
+                g.len(),
+                m.len()
+            );
+        }
+        use rayon::prelude::*;
+        const CHUNK: usize = 1 << 14;
+        let k = self.k;
+        theta
+            .par_chunks_mut(CHUNK)
+            .zip(g.par_chunks(CHUNK))
+            .zip(m.par_chunks_mut(CHUNK))
+            .zip(v.par_chunks_mut(CHUNK))
+            .for_each(|(((th, g), m), v)| {
+                for j in 0..th.len() {
+                    (th[j], m[j], v[j]) = k.apply(th[j], g[j], m[j], v[j]);
+                }
+            });
+        Ok(())
+    }
+}
+
 impl Adam {
     fn new(varmap: &VarMap) -> Result<Self> {
         let data = varmap.data().lock().map_err(|_| crate::net::poisoned())?;
@@ -356,34 +410,16 @@ impl Adam {
                 lr: lr as f32,
                 weight_decay: (c.weight_decay > 0.0).then_some(c.weight_decay as f32),
             };
-            // One pass over the host copies instead of a dozen tensor ops (each a fresh
-            // tensor, and for the large ones a hand-off to candle's own thread pool).
-            let theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
-            let g = g.flatten_all()?.to_vec1::<f32>()?;
+            // One pass, in place in the variable's own storage, instead of a dozen tensor ops
+            // (each a fresh tensor, and for the large ones a hand-off to candle's own thread
+            // pool) or copies of θ and g out to the host and θ' back in.
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            if theta.len() != m.len() || g.len() != m.len() {
-                return Err(EstimatorError::Numerical(format!(
-                    "adam: {name} has {} values, its gradient {}, its moments {}",
-                    theta.len(),
-                    g.len(),
-                    m.len()
-                )));
-            }
-            let mut new = vec![0f32; theta.len()];
-            use rayon::prelude::*;
-            const CHUNK: usize = 1 << 14;
-            new.par_chunks_mut(CHUNK)
-                .zip(m.par_chunks_mut(CHUNK))
-                .zip(v.par_chunks_mut(CHUNK))
-                .enumerate()
-                .for_each(|(c, ((nw, m), v))| {
-                    let (th, g) = (&theta[c * CHUNK..], &g[c * CHUNK..]);
-                    for j in 0..nw.len() {
-                        (nw[j], m[j], v[j]) = k.apply(th[j], g[j], m[j], v[j]);
-                    }
-                });
-            let t = var.as_tensor();
-            var.set(&Tensor::from_vec(new, t.shape(), t.device())?)?;
+            let step = AdamInPlace {
+                k,
+                name,
+                moments: std::cell::RefCell::new((m, v)),
+            };
+            var.as_tensor().inplace_op2(&g.contiguous()?, &step)?;
         }
         Ok(())
     }
