@@ -757,24 +757,9 @@ impl FusedNet {
 /// spent 0.4 ms on the paper-width stem output.
 pub(crate) fn max_pool2x2(x: &Tensor) -> Result<Tensor> {
     let (b, c, h, w) = x.dims4()?;
-    let (ho, wo) = (h / 2, w / 2);
     let xv = x.flatten_all()?.to_vec1::<f32>()?;
-    let mut out = vec![0f32; b * c * ho * wo];
-    for (plane, dst) in xv.chunks_exact(h * w).zip(out.chunks_exact_mut(ho * wo)) {
-        for (oy, row) in dst.chunks_exact_mut(wo).enumerate() {
-            let (r0, r1) = (&plane[2 * oy * w..], &plane[(2 * oy + 1) * w..]);
-            for (ox, o) in row.iter_mut().enumerate() {
-                let mut m = r0[2 * ox];
-                for v in [r0[2 * ox + 1], r1[2 * ox], r1[2 * ox + 1]] {
-                    if m < v {
-                        m = v;
-                    }
-                }
-                *o = m;
-            }
-        }
-    }
-    Ok(Tensor::from_vec(out, (b, c, ho, wo), x.device())?)
+    let out = crate::pool::max_pool2x2_host(&xv, h, w);
+    Ok(Tensor::from_vec(out, (b, c, h / 2, w / 2), x.device())?)
 }
 
 /// `n` copies of a one-image Gaussian `[1, C, H, W]` as a batch `[n, C, H, W]`.
@@ -1007,23 +992,6 @@ mod tests {
         let fused_n = FusedNet::from_varmap(&cfg, AdfConfig::default(), &varmap)?;
         let (_, vn) = fused_n.adf_forward(&x)?;
         assert!(vn.iter().all(|v| v[0] > 0.0 && v[1] > 0.0));
-        Ok(())
-    }
-
-    #[test]
-    fn max_pool_equals_candles() -> R {
-        use candle_core::{Device, Tensor};
-        for (b, c, h, w) in [(2, 3, 8, 6), (1, 2, 7, 9)] {
-            let v = crate::test_util::randn(
-                &mut rand::SeedableRng::seed_from_u64(3),
-                b * c * h * w,
-                1.0,
-            );
-            let x = Tensor::from_vec(v, (b, c, h, w), &Device::Cpu)?;
-            let ours = super::max_pool2x2(&x)?.flatten_all()?.to_vec1::<f32>()?;
-            let theirs = x.max_pool2d(2)?.flatten_all()?.to_vec1::<f32>()?;
-            assert_eq!(ours, theirs, "{b}×{c}×{h}×{w}");
-        }
         Ok(())
     }
 

@@ -29,6 +29,7 @@ pub mod linear;
 pub mod method;
 pub mod model;
 pub mod net;
+mod pool;
 pub mod preprocess;
 pub mod quality;
 pub mod simd;

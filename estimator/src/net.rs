@@ -354,7 +354,7 @@ impl ResNet {
         if self.config.stem_pool {
             // A per-channel mask commutes with max-pooling, so the framework's dropout after
             // the stem can come after the pool.
-            h = h.max_pool2d(2)?;
+            h = crate::pool::max_pool2x2(&h)?;
         }
         if framework {
             if let Some(d) = dropout.as_deref_mut() {
