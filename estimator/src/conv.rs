@@ -471,7 +471,11 @@ impl candle_core::CustomOp2 for ConvTrain {
             Some(if input_grad_as_conv(&g) {
                 input_grad_conv(g, w, &dy, co)?
             } else {
-                let wt = w.reshape((co, g.rows()))?.t()?.contiguous()?;
+                // Wᵀ by tiles: candle's strided copy of `.t()` walks the weight a column
+                // at a time (2.4 M values for the paper width's last stage).
+                let wv = w.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+                let wt =
+                    Tensor::from_vec(transpose(&wv, co, g.rows()), (g.rows(), co), w.device())?;
                 if co <= INPUT_GRAD_MAX_C_OUT && g.channels_first {
                     wt.apply_op2_no_bwd(&dy, &InputGrad(g))?
                 } else {

@@ -78,9 +78,12 @@ impl candle_core::CustomOp2 for LinearOp {
         }
         let x = contiguous_f32(s1, l1, "linear: input")?;
         let w = contiguous_f32(s2, l2, "linear: weight")?;
-        let wt = crate::conv::transpose(w, n, k);
-        let mut out = vec![0f32; m * n];
-        sgemm(x, &wt, &mut out, m, k, n);
+        // (x·wᵀ)ᵀ = w·xᵀ: the batch's few rows are transposed, not the weight (16 MiB for
+        // the paper head's fc1), and each output is the same multiply-add chain over k.
+        let xt = crate::conv::transpose(x, m, k);
+        let mut out_t = vec![0f32; n * m];
+        sgemm(w, &xt, &mut out_t, n, k, m);
+        let out = crate::conv::transpose(&out_t, n, m);
         Ok((CpuStorage::F32(out), Shape::from((m, n))))
     }
     fn bwd(
