@@ -172,22 +172,65 @@ pub(crate) fn to_channels_first(x: &[f32], b: usize, c: usize, plane: usize) -> 
     t
 }
 
-/// `src [rows, cols]` (row-major) transposed, `[cols, rows]`, in 32 × 32 tiles so that the
-/// strided side of the copy stays in L1.
+/// `src [rows, cols]` (row-major) transposed, `[cols, rows]`.
 pub(crate) fn transpose(src: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    const T: usize = 32;
+    transpose_cols(src, rows, cols, cols)
+}
+
+/// The first `cols` columns of `src [rows, ld]` (row-major, `ld ≥ cols`) transposed,
+/// `[cols, rows]`, in 16 × 16 tiles through a local buffer, so that every cache line of a
+/// tile, read or written, is touched once: with power-of-two strides (a 4608 × 512 weight
+/// gradient's rows are 2 KiB apart, its columns 18 KiB) the lines of a tile fall in one or
+/// two L1 sets, and a walk that came back to them found them evicted (4608 × 512: 8.6 ms
+/// element by element, 5.8 ms in 32 × 32 tiles, one thread, AVX2 EPYC). Bands of 16
+/// output rows run in parallel on the rayon pool for large matrices.
+fn transpose_cols(src: &[f32], rows: usize, ld: usize, cols: usize) -> Vec<f32> {
+    const T: usize = 16;
     let mut dst = vec![0f32; rows * cols];
-    for r0 in (0..rows).step_by(T) {
-        for c0 in (0..cols).step_by(T) {
-            for r in r0..(r0 + T).min(rows) {
-                let row = &src[r * cols..(r + 1) * cols];
-                for c in c0..(c0 + T).min(cols) {
-                    dst[c * rows + r] = row[c];
+    if rows == 0 || cols == 0 {
+        return dst;
+    }
+    let band = |(b, out): (usize, &mut [f32])| {
+        let c0 = b * T;
+        let cw = out.len() / rows;
+        let mut tile = [[0f32; T]; T];
+        for r0 in (0..rows).step_by(T) {
+            let rh = T.min(rows - r0);
+            for (r, t) in tile.iter_mut().enumerate().take(rh) {
+                let at = (r0 + r) * ld + c0;
+                t[..cw].copy_from_slice(&src[at..at + cw]);
+            }
+            for (c, d) in out.chunks_exact_mut(rows).enumerate() {
+                for (r, d) in d[r0..r0 + rh].iter_mut().enumerate() {
+                    *d = tile[r][c];
                 }
             }
         }
+    };
+    use rayon::prelude::*;
+    if rows * cols >= 1 << 16 {
+        dst.par_chunks_mut(T * rows).enumerate().for_each(band);
+    } else {
+        dst.chunks_mut(T * rows).enumerate().for_each(band);
     }
     dst
+}
+
+/// A contiguous matrix `[R, C]` → its transpose `[C, R]`, contiguous ([`transpose`]).
+struct Transposed;
+
+impl CustomOp1 for Transposed {
+    fn name(&self) -> &'static str {
+        "tactile-transpose"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (rows, cols) = l.shape().dims2()?;
+        let src = contiguous_f32(s, l, "transpose: input")?;
+        Ok((
+            CpuStorage::F32(transpose(src, rows, cols)),
+            Shape::from((cols, rows)),
+        ))
+    }
 }
 
 /// `out[start + i·stride] += src[i]` for every i: one run of col2im's scatter-add.
@@ -471,11 +514,12 @@ impl candle_core::CustomOp2 for ConvTrain {
             Some(if input_grad_as_conv(&g) {
                 input_grad_conv(g, w, &dy, co)?
             } else {
-                // Wᵀ by tiles: candle's strided copy of `.t()` walks the weight a column
-                // at a time (2.4 M values for the paper width's last stage).
-                let wv = w.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-                let wt =
-                    Tensor::from_vec(transpose(&wv, co, g.rows()), (g.rows(), co), w.device())?;
+                // Wᵀ by tiles ([`Transposed`]): candle's strided copy of `.t()` walks the
+                // weight a column at a time (2.4 M values for the paper width's last stage).
+                let wt = w
+                    .reshape((co, g.rows()))?
+                    .contiguous()?
+                    .apply_op1_no_bwd(&Transposed)?;
                 if co <= INPUT_GRAD_MAX_C_OUT && g.channels_first {
                     wt.apply_op2_no_bwd(&dy, &InputGrad(g))?
                 } else {
@@ -734,13 +778,9 @@ fn weight_grad(
             rows(0, &mut dwt);
         }
     });
-    let mut dw = vec![0f32; co * m];
-    for (r, row) in dwt.chunks_exact(cop).enumerate() {
-        for (c, &v) in row[..co].iter().enumerate() {
-            dw[c * m + r] = v;
-        }
-    }
-    dw
+    // By tiles: row by row, each of a row's `co` values went to its own cache line (and,
+    // from 4608 rows on, its own page).
+    transpose_cols(&dwt, m, cop, co)
 }
 
 /// Rows `offs.len()` of `dwᵀ` into `out [rows, cop]`: `out[r, c] = Σ_j x_r(j) · dyᵀ[j, c]` (`dyt`: dyᵀ in strips of channels, see [`weight_grad`])
@@ -1642,13 +1682,12 @@ fn block_heights(r: usize, m: usize) -> Vec<(usize, usize)> {
 /// `a [M, K]`'s blocks `blocks`, each stored k-major (`[K][height]`), in order.
 fn pack_blocks(a: &[f32], k: usize, blocks: &[(usize, usize)]) -> Vec<f32> {
     let m = blocks.last().map_or(0, |&(o, h)| o + h);
-    let mut data = vec![0f32; m * k];
+    // Written in order, each value once (no zeroed buffer first).
+    let mut data = Vec::with_capacity(m * k);
     for &(o, h) in blocks {
-        let dst = &mut data[o * k..(o + h) * k];
-        for (r, row) in a[o * k..(o + h) * k].chunks_exact(k).enumerate() {
-            for (kk, &v) in row.iter().enumerate() {
-                dst[kk * h + r] = v;
-            }
+        let rows: Vec<&[f32]> = a[o * k..(o + h) * k].chunks_exact(k).collect();
+        for kk in 0..k {
+            data.extend(rows.iter().map(|row| row[kk]));
         }
     }
     data
@@ -2187,15 +2226,30 @@ mod tests {
 
     #[test]
     fn transpose_moves_every_element() {
-        for (rows, cols) in [(37, 70), (1, 5), (64, 32), (3, 1)] {
-            let src: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
-            let t = super::transpose(&src, rows, cols);
+        // Partial tiles both ways, one row or column, and (300 × 250) the parallel bands;
+        // with a row stride ld above the columns kept (the weight gradient's padded rows).
+        for (rows, cols, ld) in [
+            (37, 70, 70),
+            (1, 5, 5),
+            (64, 32, 32),
+            (3, 1, 1),
+            (300, 250, 250),
+            (300, 250, 256),
+            (17, 33, 48),
+        ] {
+            let src: Vec<f32> = (0..rows * ld).map(|i| i as f32).collect();
+            let t = if ld == cols {
+                super::transpose(&src, rows, cols)
+            } else {
+                super::transpose_cols(&src, rows, ld, cols)
+            };
+            assert_eq!(t.len(), rows * cols);
             for r in 0..rows {
                 for c in 0..cols {
                     assert_eq!(
                         t[c * rows + r],
-                        src[r * cols + c],
-                        "{rows}×{cols} ({r}, {c})"
+                        src[r * ld + c],
+                        "{rows}×{cols} ld {ld} ({r}, {c})"
                     );
                 }
             }
