@@ -216,6 +216,13 @@ fn transpose_cols(src: &[f32], rows: usize, ld: usize, cols: usize) -> Vec<f32> 
     dst
 }
 
+/// `t [R, C]` transposed, `[C, R]`, contiguous, without a gradient: by tiles
+/// ([`transpose`]), where candle's strided copy of `.t()` walks the source a column at a
+/// time.
+pub(crate) fn transposed(t: &Tensor) -> Result<Tensor> {
+    t.contiguous()?.apply_op1_no_bwd(&Transposed)
+}
+
 /// A contiguous matrix `[R, C]` → its transpose `[C, R]`, contiguous ([`transpose`]).
 struct Transposed;
 
@@ -514,12 +521,8 @@ impl candle_core::CustomOp2 for ConvTrain {
             Some(if input_grad_as_conv(&g) {
                 input_grad_conv(g, w, &dy, co)?
             } else {
-                // Wᵀ by tiles ([`Transposed`]): candle's strided copy of `.t()` walks the
-                // weight a column at a time (2.4 M values for the paper width's last stage).
-                let wt = w
-                    .reshape((co, g.rows()))?
-                    .contiguous()?
-                    .apply_op1_no_bwd(&Transposed)?;
+                // Wᵀ (2.4 M values for the paper width's last stage).
+                let wt = transposed(&w.reshape((co, g.rows()))?)?;
                 if co <= INPUT_GRAD_MAX_C_OUT && g.channels_first {
                     wt.apply_op2_no_bwd(&dy, &InputGrad(g))?
                 } else {

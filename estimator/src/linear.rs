@@ -98,7 +98,7 @@ impl candle_core::CustomOp2 for LinearOp {
         } else {
             None
         };
-        let dw = matmul_no_bwd(&grad.t()?, x)?;
+        let dw = matmul_no_bwd(&crate::conv::transposed(grad)?, x)?;
         Ok((dx, Some(dw)))
     }
 }
