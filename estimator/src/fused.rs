@@ -680,7 +680,7 @@ impl FusedNet {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = self.stem.fwd_relu(x)?;
         if self.config.stem_pool {
-            h = max_pool2x2(&h)?;
+            h = crate::pool::max_pool2x2(&h)?;
         }
         for b in &self.blocks {
             let y = b.c1.fwd_relu(&h)?;
@@ -750,16 +750,6 @@ impl FusedNet {
     pub(crate) fn head_terms(&self, hm: &[f32], hv: &[f32]) -> HeadTerms {
         HeadTerms::new(&self.fc2_host, hm, hv, self.adf_cfg.var_floor)
     }
-}
-
-/// 2×2 max-pool with stride 2 of `[B, C, H, W]` (odd trailing rows and columns dropped), as
-/// candle's `max_pool2d(2)` (the same comparisons in the same order) in one pass: candle's
-/// spent 0.4 ms on the paper-width stem output.
-pub(crate) fn max_pool2x2(x: &Tensor) -> Result<Tensor> {
-    let (b, c, h, w) = x.dims4()?;
-    let xv = x.flatten_all()?.to_vec1::<f32>()?;
-    let out = crate::pool::max_pool2x2_host(&xv, h, w);
-    Ok(Tensor::from_vec(out, (b, c, h / 2, w / 2), x.device())?)
 }
 
 /// `n` copies of a one-image Gaussian `[1, C, H, W]` as a batch `[n, C, H, W]`.

@@ -46,27 +46,10 @@ fn unpool_plane(plane: &[f32], w: usize, dy: &[f32], wo: usize, dx: &mut [f32]) 
     }
 }
 
-/// The 2×2, stride-2 max-pool of `x` (4-D, f32), with a gradient ([module docs](self)).
+/// The 2×2, stride-2 max-pool of `x` (4-D, f32), read in place, with a gradient where `x`
+/// has one ([module docs](self)): training's and inference's.
 pub(crate) fn max_pool2x2(x: &Tensor) -> Result<Tensor> {
-    Ok(x.apply_op1(MaxPool)?)
-}
-
-/// The 2×2 max-pool of contiguous `[.., H, W]` values, `planes` planes of `h × w`.
-pub(crate) fn max_pool2x2_host(x: &[f32], h: usize, w: usize) -> Vec<f32> {
-    let (ho, wo) = (h / 2, w / 2);
-    let planes = x.len() / (h * w).max(1);
-    let mut out = vec![0f32; planes * ho * wo];
-    if ho * wo > 0 {
-        out.par_chunks_mut(ho * wo)
-            .zip(x.par_chunks(h * w))
-            .for_each(|(o, p)| pool_plane(p, w, o, wo));
-    }
-    out
-}
-
-/// The four dimensions of a pooling op's 4-D argument.
-fn dims4(l: &Layout) -> candle_core::Result<(usize, usize, usize, usize)> {
-    l.shape().dims4()
+    Ok(x.contiguous()?.apply_op1(MaxPool)?)
 }
 
 struct MaxPool;
@@ -77,10 +60,16 @@ impl CustomOp1 for MaxPool {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = dims4(l)?;
+        let (b, c, h, w) = l.shape().dims4()?;
         let x = crate::conv::contiguous_f32(s, l, "max-pool: input")?;
-        let out = max_pool2x2_host(x, h, w);
-        Ok((CpuStorage::F32(out), Shape::from((b, c, h / 2, w / 2))))
+        let (ho, wo) = (h / 2, w / 2);
+        let mut out = vec![0f32; b * c * ho * wo];
+        if ho * wo > 0 {
+            out.par_chunks_mut(ho * wo)
+                .zip(x.par_chunks(h * w))
+                .for_each(|(o, p)| pool_plane(p, w, o, wo));
+        }
+        Ok((CpuStorage::F32(out), Shape::from((b, c, ho, wo))))
     }
 
     fn bwd(
@@ -111,7 +100,7 @@ impl candle_core::CustomOp2 for MaxPoolGrad {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = dims4(l1)?;
+        let (b, c, h, w) = l1.shape().dims4()?;
         let (ho, wo) = (h / 2, w / 2);
         if l2.shape().dims() != [b, c, ho, wo] {
             candle_core::bail!(
@@ -139,7 +128,7 @@ mod tests {
     use crate::test_util::R;
     use candle_core::{Device, Var};
 
-    /// The training op and the inference one pool as candle does, odd edges included.
+    /// The pool (training's and inference's) is candle's forward, odd edges included.
     #[test]
     fn forward_is_candles_max_pool() -> R {
         let dev = Device::Cpu;
@@ -148,12 +137,11 @@ mod tests {
             let theirs = x.max_pool2d(2)?.flatten_all()?.to_vec1::<f32>()?;
             let ours = max_pool2x2(&x)?.flatten_all()?.to_vec1::<f32>()?;
             assert_eq!(ours, theirs, "{h}×{w}");
-            let inference = crate::fused::max_pool2x2(&x)?;
-            assert_eq!(
-                inference.flatten_all()?.to_vec1::<f32>()?,
-                theirs,
-                "{h}×{w}"
-            );
+            // A strided view is pooled as what it shows.
+            let xt = x.transpose(2, 3)?;
+            let ours = max_pool2x2(&xt)?.flatten_all()?.to_vec1::<f32>()?;
+            let theirs = xt.max_pool2d(2)?.flatten_all()?.to_vec1::<f32>()?;
+            assert_eq!(ours, theirs, "{h}×{w} transposed");
         }
         Ok(())
     }
