@@ -718,15 +718,7 @@ fn weight_grad(
     block: usize,
     split: bool,
 ) -> Vec<f32> {
-    struct Lanes;
-    impl pulp::WithSimd for Lanes {
-        type Output = usize;
-        #[inline(always)]
-        fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
-            S::F32_LANES
-        }
-    }
-    let lanes = arch.dispatch(Lanes);
+    let lanes = lanes(arch);
     let (m, n) = (g.rows(), g.cols());
     // dyᵀ, the output channels padded with zeros to whole vectors, in strips of two vectors
     // of channels (the last may be one), each strip `[N, width]` on its own: channels
@@ -991,16 +983,11 @@ const COL_SPLIT_MIN_COLS: usize = 512;
 /// of `b` copied once) rather than of rows. Measured at batch 32 on the AVX2 EPYC, two
 /// threads: halves of columns run the paper-width layers 7–25 % faster. Rows when there are
 /// few columns, and when halves of rows would have `gemm_indirect` read the column matrix
-/// in place (16 rows or fewer) but all of them would not: 32 rows of a 16-wide map ran 25 %
-/// slower by columns.
-fn split_by_columns(m: usize, n: usize, b: &Rhs<'_>) -> bool {
-    let halves_indirect = match b {
-        Rhs::Cols { cols, .. } => {
-            m > INDIRECT_MAX_ROWS && m <= 2 * INDIRECT_MAX_ROWS && cols.g.out_hw().1 >= 8
-        }
-        Rhs::Matrix { .. } => false,
-    };
-    m < 16 || (n >= COL_SPLIT_MIN_COLS && !halves_indirect)
+/// in place ([`Rhs::read_in_place`], vectors of `lanes`) but all of them would not: 32 rows
+/// of a 16-wide map ran 25 % slower by columns.
+fn split_by_columns(lanes: usize, m: usize, n: usize, b: &Rhs<'_>) -> bool {
+    let halves_in_place = b.read_in_place(lanes, m.div_ceil(2)) && !b.read_in_place(lanes, m);
+    m < 16 || (n >= COL_SPLIT_MIN_COLS && !halves_in_place)
 }
 
 /// Whether a product of `macs` multiply-adds runs as two tasks ([`SPLIT_MACS`], and a pool
@@ -1051,7 +1038,7 @@ fn sgemm_on(
     let out = &mut out[..m * n];
     if !split || !worth_two_tasks(m * k * n) {
         plain(a, 0, OutRows::new(out, m, n), m, 0, n);
-    } else if !split_by_columns(m, n, &b) {
+    } else if !split_by_columns(lanes(arch), m, n, &b) {
         // Halves of rows, each whole blocks of the kernel.
         let m1 = first_half_rows(arch, m);
         let (o1, o2) = out.split_at_mut(m1 * n);
@@ -1122,6 +1109,18 @@ enum Rhs<'a> {
 }
 
 impl<'a> Rhs<'a> {
+    /// Whether a product of `m` rows by this operand, with vectors of `lanes`, reads it in
+    /// place with [`gemm_indirect`]: a column matrix whose output rows are at least a vector
+    /// wide, by at most [`INDIRECT_MAX_ROWS`] rows.
+    fn read_in_place(&self, lanes: usize, m: usize) -> bool {
+        match self {
+            Rhs::Cols { cols, .. } => {
+                lanes > 1 && cols.g.out_hw().1 >= lanes && m <= INDIRECT_MAX_ROWS
+            }
+            Rhs::Matrix { .. } => false,
+        }
+    }
+
     /// The same operand from column `j0` on.
     fn skip_cols(self, j0: usize) -> Rhs<'a> {
         match self {
@@ -1454,13 +1453,7 @@ impl pulp::WithSimd for Sgemm<'_> {
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, simd: S) {
         let lanes = S::F32_LANES;
-        let indirect = match self.b {
-            Rhs::Cols { cols, .. } => {
-                lanes > 1 && cols.g.out_hw().1 >= lanes && self.m <= INDIRECT_MAX_ROWS
-            }
-            Rhs::Matrix { .. } => false,
-        };
-        match (lanes >= 16, indirect) {
+        match (lanes >= 16, self.b.read_in_place(lanes, self.m)) {
             (true, true) => gemm_indirect::<S, 8>(simd, self),
             (false, true) => gemm_indirect::<S, 6>(simd, self),
             (true, false) => gemm_strips::<S, 8>(simd, self),
@@ -1688,9 +1681,8 @@ fn pack_blocks(a: &[f32], k: usize, blocks: &[(usize, usize)]) -> Vec<f32> {
     // Written in order, each value once (no zeroed buffer first).
     let mut data = Vec::with_capacity(m * k);
     for &(o, h) in blocks {
-        let rows: Vec<&[f32]> = a[o * k..(o + h) * k].chunks_exact(k).collect();
         for kk in 0..k {
-            data.extend(rows.iter().map(|row| row[kk]));
+            data.extend((o..o + h).map(|r| a[r * k + kk]));
         }
     }
     data
@@ -1699,19 +1691,24 @@ fn pack_blocks(a: &[f32], k: usize, blocks: &[(usize, usize)]) -> Vec<f32> {
 /// Rows per register block of the gemm kernels on `arch`: 8 with 16-lane vectors (AVX-512),
 /// else 6.
 pub(crate) fn block_rows(arch: pulp::Arch) -> usize {
-    struct Rows;
-    impl pulp::WithSimd for Rows {
+    if lanes(arch) >= 16 {
+        8
+    } else {
+        6
+    }
+}
+
+/// f32 lanes of a vector on `arch` (16 with AVX-512, 8 with AVX2, 1 scalar).
+fn lanes(arch: pulp::Arch) -> usize {
+    struct Lanes;
+    impl pulp::WithSimd for Lanes {
         type Output = usize;
         #[inline(always)]
         fn with_simd<S: pulp::Simd>(self, _: S) -> usize {
-            if S::F32_LANES >= 16 {
-                8
-            } else {
-                6
-            }
+            S::F32_LANES
         }
     }
-    arch.dispatch(Rows)
+    arch.dispatch(Lanes)
 }
 
 /// A left operand `[M, K]` (a convolution's weights) packed once, as [`RowPanels`] packs it
@@ -2371,7 +2368,7 @@ mod tests {
     fn a_split_is_by_columns_for_few_rows_or_many_columns() {
         let b = vec![0f32; 4];
         let rhs = crate::conv::Rhs::Matrix { b: &b, ldb: 2 };
-        let by_cols = |m, n| super::split_by_columns(m, n, &rhs);
+        let by_cols = |m, n| super::split_by_columns(8, m, n, &rhs);
         assert!(by_cols(8, 100));
         assert!(!by_cols(64, 256));
         assert!(by_cols(64, 1024));
