@@ -137,7 +137,10 @@ pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
     let v = v.max(0.0);
     let s = v.sqrt().max(1e-30);
     let a_raw = m / s;
-    let a = a_raw.clamp(-9.0, 9.0);
+    // An unsaturated element has |α| ≤ 5 (to rounding); the clamp only keeps a saturated
+    // one, whose moments are the limits below, from subnormal intermediates (e.g. φ(9)²),
+    // on which every vector operation takes a microcode assist.
+    let a = a_raw.clamp(-6.0, 6.0);
     let pdf = 0.398_942_3 * exp_neg_f32(-0.5 * a * a);
     let z = a.abs();
     let t = 1.0 / (1.0 + 0.231_641_9 * z);
@@ -173,22 +176,16 @@ pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
     (mean, var.max(floor))
 }
 
-/// [`relu_moments_f32`] over slices, in two passes. Most inputs lie more than 5σ from zero
-/// (the input variance is small), where the moments are the limits: the first pass writes
-/// the limits everywhere and lists the other elements; the second gathers those, runs the
-/// full formula on them as contiguous (vectorised) loops and scatters the results. The
-/// output equals `relu_moments_f32` element for element.
+/// [`relu_moments_f32`] over slices, in place. Where most inputs lie more than 5σ from zero
+/// (a small input variance), the moments are the limits: a first pass flags the other
+/// elements, which are gathered; the limits are written everywhere, the full formula runs
+/// on the gathered ones as contiguous (vectorised) loops and the results are scattered.
+/// Where at least [`DENSE_OPEN`] of them are open, the formula runs over all of them as they
+/// lie instead. The output equals `relu_moments_f32` element for element.
 #[inline(always)]
-fn relu_slice(
-    m: &[f32],
-    v: &[f32],
-    om: &mut [f32],
-    ov: &mut [f32],
-    floor: f32,
-    scratch: &mut ReluScratch,
-) {
-    let n = m.len().min(v.len()).min(om.len()).min(ov.len());
-    let (m, v, om, ov) = (&m[..n], &v[..n], &mut om[..n], &mut ov[..n]);
+fn relu_slice(m: &mut [f32], v: &mut [f32], floor: f32, scratch: &mut ReluScratch) {
+    let n = m.len().min(v.len());
+    let (m, v) = (&mut m[..n], &mut v[..n]);
     // Every scratch value is written before it is read: they only grow, never zeroed.
     if scratch.open.len() < n {
         scratch.open.resize(n, 0);
@@ -197,19 +194,17 @@ fn relu_slice(
         scratch.idx.resize(n + 8, 0);
     }
     let (open, idx) = (&mut scratch.open[..n], &mut scratch.idx[..n + 8]);
-    // Pass 1 (vectorised): the limits everywhere, and a flag per unsaturated element.
-    for ((((&m, &v), om), ov), open) in m
-        .iter()
-        .zip(v)
-        .zip(om.iter_mut())
-        .zip(ov.iter_mut())
-        .zip(open.iter_mut())
-    {
-        let v = v.max(0.0);
-        let above = m > 0.0;
-        *om = if above { m } else { 0.0 };
-        *ov = if above { v } else { 0.0 }.max(floor);
-        *open = !saturated(m, v) as u8;
+    // Pass 1 (vectorised): a flag per unsaturated element.
+    for ((&m, &v), open) in m.iter().zip(v.iter()).zip(open.iter_mut()) {
+        *open = !saturated(m, v.max(0.0)) as u8;
+    }
+    // Mostly open (as in the default network's trunk, ~70 %): the formula over every
+    // element as it lies, which gives the limits where they hold, without the gather and
+    // scatter.
+    let open_count: usize = open.iter().map(|&f| f as usize).sum();
+    if open_count * DENSE_OPEN.1 >= n * DENSE_OPEN.0 {
+        relu_pairs(m, v, floor);
+        return;
     }
     // Their indices: eight flags at a time, skipping all-saturated groups, and a
     // branch-free compaction inside the others.
@@ -231,8 +226,6 @@ fn relu_slice(
         count += f as usize;
     }
     let idx = &idx[..count];
-    // Pass 2 on the gathered elements, as two interleaved halves: the formula is one long
-    // dependency chain, and two independent chains per iteration keep the FPU busier.
     if scratch.cm.len() < count {
         scratch.cm.resize(count, 0.0);
         scratch.cv.resize(count, 0.0);
@@ -241,10 +234,29 @@ fn relu_slice(
     for ((&i, a), b) in idx.iter().zip(cm.iter_mut()).zip(cv.iter_mut()) {
         (*a, *b) = (m[i as usize], v[i as usize]);
     }
-    let h = count / 2;
+    // The limits everywhere (vectorised; the gathered elements' are overwritten below).
+    for (m, v) in m.iter_mut().zip(v.iter_mut()) {
+        let vv = v.max(0.0);
+        let above = *m > 0.0;
+        *m = if above { *m } else { 0.0 };
+        *v = if above { vv } else { 0.0 }.max(floor);
+    }
+    relu_pairs(cm, cv, floor);
+    for ((&i, &a), &b) in idx.iter().zip(cm.iter()).zip(cv.iter()) {
+        m[i as usize] = a;
+        v[i as usize] = b;
+    }
+}
+
+/// [`relu_moments_f32`] over the slices in place, as two interleaved halves: the formula is
+/// one long dependency chain, and two independent chains per iteration keep the FPU busier.
+#[inline(always)]
+fn relu_pairs(m: &mut [f32], v: &mut [f32], floor: f32) {
+    let n = m.len();
+    let h = n / 2;
     {
-        let (m1, m2) = cm.split_at_mut(h);
-        let (v1, v2) = cv.split_at_mut(h);
+        let (m1, m2) = m.split_at_mut(h);
+        let (v1, v2) = v.split_at_mut(h);
         for (((a, b), c), d) in m1
             .iter_mut()
             .zip(v1.iter_mut())
@@ -255,15 +267,16 @@ fn relu_slice(
             (*c, *d) = relu_moments_f32(*c, *d, floor);
         }
     }
-    if count % 2 == 1 {
-        let last = count - 1;
-        (cm[last], cv[last]) = relu_moments_f32(cm[last], cv[last], floor);
-    }
-    for ((&i, &a), &b) in idx.iter().zip(cm.iter()).zip(cv.iter()) {
-        om[i as usize] = a;
-        ov[i as usize] = b;
+    if n % 2 == 1 {
+        (m[n - 1], v[n - 1]) = relu_moments_f32(m[n - 1], v[n - 1], floor);
     }
 }
+
+/// [`relu_slice`] runs the formula over every element when at least this fraction of
+/// them is open: measured on the AVX2 EPYC, 8192 elements, dense / gathered 0.95 at a
+/// third open, 0.69 at 58 %, 0.51 at 88 % (the gather and scatter cost more than the
+/// saturated elements' share of the formula).
+const DENSE_OPEN: (usize, usize) = (1, 3);
 
 /// [`relu_slice`]'s flags, indices and gathered inputs, reused from call to call.
 #[derive(Default)]
@@ -283,14 +296,20 @@ thread_local! {
 /// ADF ReLU of the elementwise Gaussians (`m`, `v`) into (`om`, `ov`), on this thread:
 /// [`relu_moments_f32`] element for element.
 pub(crate) fn relu_into(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], floor: f32) {
+    let n = m.len().min(v.len()).min(om.len()).min(ov.len());
+    om[..n].copy_from_slice(&m[..n]);
+    ov[..n].copy_from_slice(&v[..n]);
+    relu_in_place(&mut om[..n], &mut ov[..n], floor);
+}
+
+/// [`relu_into`] in place: (`m`, `v`) become the moments of their ReLU.
+pub(crate) fn relu_in_place(m: &mut [f32], v: &mut [f32], floor: f32) {
     // The scratch is borrowed out here, so the loops themselves stay inside the
     // `#[target_feature]` function (a closure in between is compiled without it).
     RELU_SCRATCH.with(|scratch| {
         crate::simd::arch().dispatch(ReluSlice {
             m,
             v,
-            om,
-            ov,
             floor,
             scratch: &mut scratch.borrow_mut(),
         })
@@ -298,10 +317,8 @@ pub(crate) fn relu_into(m: &[f32], v: &[f32], om: &mut [f32], ov: &mut [f32], fl
 }
 
 struct ReluSlice<'a> {
-    m: &'a [f32],
-    v: &'a [f32],
-    om: &'a mut [f32],
-    ov: &'a mut [f32],
+    m: &'a mut [f32],
+    v: &'a mut [f32],
     floor: f32,
     scratch: &'a mut ReluScratch,
 }
@@ -311,7 +328,7 @@ impl pulp::WithSimd for ReluSlice<'_> {
     // inline(always) so the loop is compiled inside pulp's `#[target_feature]` wrapper.
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _simd: S) {
-        relu_slice(self.m, self.v, self.om, self.ov, self.floor, self.scratch)
+        relu_slice(self.m, self.v, self.floor, self.scratch)
     }
 }
 
@@ -728,13 +745,24 @@ mod tests {
     fn adf_relu_over_tensors_equals_the_scalar_formula() -> R {
         let mut rng = ChaCha8Rng::seed_from_u64(23);
         // Odd lengths (remainders), one above the threshold for the two-thread split; a mix of
-        // saturated and unsaturated inputs, zero and negative variances, zero means and a NaN.
-        for &n in &[37usize, 5001] {
+        // saturated and unsaturated inputs, zero and negative variances, zero means and a NaN;
+        // mostly saturated (the gathered second pass) and mostly open (the dense one).
+        for &(n, open) in &[(37usize, false), (5001, false), (37, true), (5001, true)] {
             let mut m = randn(&mut rng, n, 1.0);
             let mut v: Vec<f32> = randn(&mut rng, n, 1.0)
                 .iter()
-                .map(|z| if z.abs() > 1.0 { 1e-4 } else { z * z })
+                .map(|z| match (open, z.abs() > 0.3) {
+                    (false, true) => 1e-4,
+                    (false, false) => z * z,
+                    (true, _) => z * z + 0.5,
+                })
                 .collect();
+            let opened = m
+                .iter()
+                .zip(&v)
+                .filter(|(m, v)| !adf::saturated(**m, **v))
+                .count();
+            assert_eq!(opened * 3 >= n, open, "n {n}: {opened} open");
             m[0] = 0.0;
             v[0] = 0.0;
             v[1] = -0.5;

@@ -298,6 +298,21 @@ fn with_scratch<T>(n: usize, zeroed: bool, f: impl FnOnce(&mut [f32]) -> T) -> T
     out
 }
 
+/// `f` on a buffer of `n` values from this thread's second scratch (the wide output of a
+/// [`WideGemm`], written whole before it is read), so that it is not a fresh allocation,
+/// zeroed, per layer.
+fn with_wide_scratch<T>(n: usize, f: impl FnOnce(&mut [f32]) -> T) -> T {
+    thread_local! {
+        static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    let mut buf = SCRATCH.with(|s| std::mem::take(&mut *s.borrow_mut()));
+    buf.truncate(n);
+    buf.resize(n, 0.0);
+    let out = f(&mut buf);
+    SCRATCH.with(|s| *s.borrow_mut() = buf);
+    out
+}
+
 /// The rows of input channels `chans` of the column matrix of output rows `oys` into `out`
 /// (which starts at the first of those rows).
 fn im2col_into(
@@ -1302,6 +1317,31 @@ impl<'a> ConvCols<'a> {
         }
     }
 
+    /// [`ConvCols::with`], the phase buffer followed by [`WIDE_MARGIN`] more values, for
+    /// [`WideGemm`]'s reads past the last plane's end (dropped columns). Not for a
+    /// geometry read in place ([`ConvCols::direct`]).
+    fn with_margin<T>(
+        g: Geometry,
+        x: &[f32],
+        oys: std::ops::Range<usize>,
+        f: impl FnOnce(&ConvCols<'_>) -> T,
+    ) -> T {
+        assert!(!Self::direct(&g), "a direct geometry has no phase buffer");
+        let (hq, wq) = Self::phase_hw(&g);
+        let len = g.b * g.c * g.stride * g.stride * hq * wq;
+        with_scratch(len + WIDE_MARGIN, false, |buf| {
+            Self::split_into(&g, x, &mut buf[..len]);
+            f(&ConvCols {
+                g,
+                xq: buf,
+                hq,
+                wq,
+                oy0: oys.start,
+                rows: oys.len(),
+            })
+        })
+    }
+
     /// Run `f` on the column matrix of `x` for the output rows `oys`.
     fn with<T>(
         g: Geometry,
@@ -1638,6 +1678,89 @@ fn gemm_indirect<S: pulp::Simd, const R: usize>(simd: S, g: Sgemm<'_>) {
     }
 }
 
+/// Values past the phase planes that [`WideGemm`] may read (and drop): an image's last
+/// vector ends less than a vector past its `rows·wq` columns, and a row of the column matrix
+/// starts up to `(k − 1)/stride` values into its phase row.
+const WIDE_MARGIN: usize = 64;
+
+/// A convolution's product over "wide" output rows: each output row is computed at the
+/// width `wq` of the input's padded phase planes instead of `W_o`, so every row of the
+/// column matrix, over all of an image's output rows, is one contiguous run of the phase
+/// plane, and the kernel loads it in place as whole vectors with nothing copied (the
+/// `wq − W_o` extra columns of each row read the padding and the next row, and are
+/// dropped). For maps narrower than a vector (the 4 × 4 and 8 × 8 stages), where a strip
+/// of the column matrix is otherwise copied in runs of 4 or 8 values: `wq / W_o` (1.25 on
+/// 8 × 8, 1.5 on 4 × 4) more multiply-adds, each a whole vector. Every output element that
+/// is kept is the chain over `k` of [`gemm_strips`], so the values are the same.
+struct WideGemm<'a> {
+    a: &'a [f32],
+    pre: Option<(&'a PackedRows, usize)>,
+    cols: &'a ConvCols<'a>,
+    /// `[M, B·seg]`: image b's wide rows at columns `b·seg..`, `seg` = its `rows·wq`
+    /// rounded up to a whole vector.
+    out: &'a mut [f32],
+    m: usize,
+}
+
+impl WideGemm<'_> {
+    /// Columns per image of the wide output for vectors of `lanes`.
+    fn seg(cols: &ConvCols<'_>, lanes: usize) -> usize {
+        (cols.rows * cols.wq).div_ceil(lanes) * lanes
+    }
+}
+
+impl pulp::WithSimd for WideGemm<'_> {
+    type Output = ();
+    // inline(always) so the kernel is compiled inside pulp's `#[target_feature]` wrapper.
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        if S::F32_LANES >= 16 {
+            wide_gemm::<S, 8>(simd, self)
+        } else {
+            wide_gemm::<S, 6>(simd, self)
+        }
+    }
+}
+
+#[inline(always)]
+fn wide_gemm<S: pulp::Simd, const R: usize>(simd: S, g: WideGemm<'_>) {
+    let WideGemm {
+        a,
+        pre,
+        cols,
+        out,
+        m,
+    } = g;
+    let lanes = S::F32_LANES;
+    let geo = &cols.g;
+    let k = geo.rows();
+    let seg = WideGemm::seg(cols, lanes);
+    let plane_q = geo.stride * geo.stride * cols.hq * cols.wq;
+    let image = if geo.channels_first {
+        plane_q
+    } else {
+        geo.c * plane_q
+    };
+    let offs = cols.offsets();
+    // (output column, displacement) of each vector: image b's rows from output row `oy0`.
+    let vecs: Vec<(usize, usize)> = (0..geo.b)
+        .flat_map(|b| {
+            (0..seg)
+                .step_by(lanes)
+                .map(move |t| (b * seg + t, b * image + cols.oy0 * cols.wq + t))
+        })
+        .collect();
+    let mut rows = OutRows::new(out, m, geo.b * seg);
+    let ap = RowPanels::new::<R>(a, m, k, vecs.len() > 2, pre);
+    for pair in vecs.chunks(2) {
+        match *pair {
+            [p, q] => row_blocks::<S, R, 2>(simd, &ap, cols.xq, &offs, [p, q], &mut rows, k),
+            [p] => row_blocks::<S, R, 1>(simd, &ap, cols.xq, &offs, [p], &mut rows, k),
+            _ => {}
+        }
+    }
+}
+
 /// The left operand `a [M, K]` in blocks of rows: blocks of `R` rows, then what is left in
 /// blocks of 4, 2 and 1. When `a` will be read by more than one strip of columns, each block
 /// is stored k-major (`[K][height]`, packed once per product), so that one step of the
@@ -1942,7 +2065,10 @@ fn gemm_block_at<S: pulp::Simd, const R: usize, const V: usize, const P: bool>(
 /// multiply-adds) stay on one thread, where a split costs more than it saves; a layer of at
 /// least `SPLIT_MACS` (2²¹) runs as two tasks, by halves of the output rows when it has more
 /// pixels than channels, else inside `sgemm` (by halves of its columns when it has at least
-/// 512, else of the weight rows).
+/// 512, else of the weight rows). Maps whose output rows are at most a vector wide (the
+/// deeper stages) run over wide rows (`WideGemm`), the input read in place. A batch laid
+/// out channels first (`forward_channels_first_into`, the MC samples of one image) is one
+/// product over all its images' columns.
 #[derive(Debug, Clone)]
 pub struct InferConv {
     pub(crate) w: Vec<f32>,
@@ -1978,6 +2104,91 @@ impl InferConv {
         }
     }
 
+    /// Whether the product over geometry `g` runs over wide output rows ([`WideGemm`]):
+    /// output rows at most a vector wide, read through a phase buffer. Alternated in-process
+    /// timings on the AVX2 EPYC (one thread), wide / as before: 8 × 8 maps of 32 channels
+    /// 0.78 (batch 1) and 0.80 (13 images); 4 × 4 of 64 channels 0.97 and 0.85; a stride-2
+    /// layer onto 8 × 8 0.85, onto 4 × 4 1.1; wider maps (not wide) 16 × 16 1.0–1.2.
+    fn wide(&self, g: &Geometry, arch: pulp::Arch) -> bool {
+        let l = lanes(arch);
+        l > 1 && !ConvCols::direct(g) && g.out_hw().1 <= l
+    }
+
+    /// Output rows `oys` of output channels `chans` (all the images of `g`) into `out
+    /// [|chans|, B·|oys|·W_o]`, no bias; `split`: a large product may run as two tasks.
+    fn product_into(
+        &self,
+        g: Geometry,
+        x: &[f32],
+        oys: std::ops::Range<usize>,
+        chans: std::ops::Range<usize>,
+        out: &mut [f32],
+        split: bool,
+    ) {
+        let arch = crate::simd::arch();
+        if self.wide(&g, arch) {
+            self.product_wide(arch, g, x, oys, chans, out, split)
+        } else {
+            let weights = &self.w[chans.start * g.rows()..chans.end * g.rows()];
+            ConvCols::with(g, x, oys, |cols| {
+                let pre = Some((&self.pre, chans.start));
+                sgemm_cols(arch, weights, pre, cols, out, chans.len(), split)
+            })
+        }
+    }
+
+    /// [`Self::product_into`] over wide output rows ([`WideGemm`]), for any geometry but a
+    /// direct one.
+    #[allow(clippy::too_many_arguments)]
+    fn product_wide(
+        &self,
+        arch: pulp::Arch,
+        g: Geometry,
+        x: &[f32],
+        oys: std::ops::Range<usize>,
+        chans: std::ops::Range<usize>,
+        out: &mut [f32],
+        split: bool,
+    ) {
+        let weights = &self.w[chans.start * g.rows()..chans.end * g.rows()];
+        let m = chans.len();
+        let (rows, wo) = (oys.len(), g.out_hw().1);
+        ConvCols::with_margin(g, x, oys, |cols| {
+            let seg = WideGemm::seg(cols, lanes(arch));
+            let n = g.b * seg;
+            with_wide_scratch(m * n, |wide| {
+                let part = |r0: usize, m: usize, out: &mut [f32]| {
+                    arch.dispatch(WideGemm {
+                        a: &weights[r0 * g.rows()..],
+                        pre: Some((&self.pre, chans.start + r0)),
+                        cols,
+                        out,
+                        m,
+                    })
+                };
+                if split && worth_two_tasks(m * g.rows() * g.b * rows * wo) && m >= 16 {
+                    // Halves of the weight rows, each whole blocks of the packed weights.
+                    let m1 = first_half_rows(arch, m);
+                    let (w1, w2) = wide.split_at_mut(m1 * n);
+                    rayon::join(|| part(0, m1, w1), || part(m1, m - m1, w2));
+                } else {
+                    part(0, m, wide);
+                }
+                // Keep the first W_o columns of each wide row.
+                let wq = cols.wq;
+                let img = rows * wo;
+                for (dst, src) in out[..m * g.b * img]
+                    .chunks_exact_mut(img)
+                    .zip(wide.chunks_exact(seg))
+                {
+                    for (d, s) in dst.chunks_exact_mut(wo).zip(src.chunks(wq)) {
+                        d.copy_from_slice(&s[..wo]);
+                    }
+                }
+            })
+        })
+    }
+
     /// The geometry of one `[C_in, h, w]` image.
     fn geometry(&self, h: usize, w: usize) -> Geometry {
         Geometry {
@@ -2010,22 +2221,36 @@ impl InferConv {
     ) {
         let g = self.geometry(h, w);
         let n = oys.len() * g.out_hw().1;
-        let weights = &self.w[chans.start * g.rows()..chans.end * g.rows()];
-        ConvCols::with(g, x, oys, |cols| {
-            let pre = Some((&self.pre, chans.start));
-            sgemm_cols(
-                crate::simd::arch(),
-                weights,
-                pre,
-                cols,
-                out,
-                chans.len(),
-                false,
-            )
-        });
+        self.product_into(g, x, oys, chans.clone(), out, false);
         if let Some(bias) = &self.bias {
             let out = &mut out[..chans.len() * n];
             for (o, bv) in out.chunks_exact_mut(n).zip(&bias[chans]) {
+                o.iter_mut().for_each(|v| *v += bv);
+            }
+        }
+    }
+
+    /// A batch laid out channels first, `x [C_in, B, h, w]` → `out [C_out, B, H_o, W_o]`,
+    /// bias added, as one product over all the images' columns, on this thread (the
+    /// column matrix's phase split may use the pool): the same values as those of
+    /// [`Self::forward`], image for image.
+    pub(crate) fn forward_channels_first_into(
+        &self,
+        x: &[f32],
+        (b, h, w): (usize, usize, usize),
+        out: &mut [f32],
+    ) {
+        let g = Geometry {
+            b,
+            channels_first: true,
+            ..self.geometry(h, w)
+        };
+        let (ho, wo) = g.out_hw();
+        let n = b * ho * wo;
+        assert!(x.len() == self.c_in * b * h * w && out.len() == self.c_out * n);
+        self.product_into(g, x, 0..ho, 0..self.c_out, out, false);
+        if let Some(bias) = &self.bias {
+            for (o, bv) in out.chunks_exact_mut(n).zip(bias) {
                 o.iter_mut().for_each(|v| *v += bv);
             }
         }
@@ -2085,18 +2310,7 @@ impl CustomOp1 for ConvOp<'_> {
             }
         };
         let one = |(xi, oi): (&[f32], &mut [f32])| {
-            ConvCols::with(g, xi, 0..ho, |cols| {
-                let pre = Some((&this.pre, 0));
-                sgemm_cols(
-                    crate::simd::arch(),
-                    &this.w,
-                    pre,
-                    cols,
-                    oi,
-                    this.c_out,
-                    true,
-                )
-            });
+            this.product_into(g, xi, 0..ho, 0..this.c_out, oi, true);
             add_bias(oi, ho * wo);
         };
         let macs = this.c_out * g.rows() * ho * wo;
@@ -2438,6 +2652,79 @@ mod tests {
             }
         }
         const { assert!(8 * 72 * 4 * 1024 >= crate::conv::SPLIT_MACS) };
+        Ok(())
+    }
+
+    /// The product over wide output rows keeps the bits of the column product, for any
+    /// rows of the output, any block of the weight rows (read from the packed weights at an
+    /// offset), either layout of a batch, both splits and every vector instruction set.
+    #[test]
+    fn wide_product_gives_the_bits_of_the_column_product() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let arches: Vec<_> = crate::test_util::instruction_sets()
+            .into_iter()
+            .filter(|&a| super::lanes(a) > 1)
+            .collect();
+        // (B, C, H, W, k, stride, pad, C_out, output rows, output channels)
+        for (b, c, h, w, k, stride, pad, co, oys, chans) in [
+            (1, 64, 4, 4, 3, 1, 1, 64, 0..4, 0..64),
+            (13, 32, 8, 8, 3, 1, 1, 32, 0..8, 0..32),
+            (1, 32, 8, 8, 3, 2, 1, 64, 0..4, 0..64),
+            (2, 16, 8, 8, 1, 2, 0, 32, 0..4, 0..32),
+            (1, 8, 16, 16, 3, 2, 1, 16, 0..8, 0..16),
+            (3, 5, 7, 9, 3, 1, 1, 13, 2..6, 3..13),
+            (1, 4, 9, 11, 5, 2, 2, 7, 1..4, 0..7),
+            (1, 64, 8, 8, 3, 1, 1, 48, 3..8, 24..48),
+            // Large enough to split by weight rows.
+            (1, 512, 4, 4, 3, 1, 1, 512, 0..4, 0..512),
+        ] {
+            for channels_first in [false, true] {
+                let g = super::Geometry {
+                    b,
+                    c,
+                    h,
+                    w,
+                    k,
+                    stride,
+                    pad,
+                    channels_first,
+                };
+                let x = randn(&mut rng, b * c * h * w, 1.0);
+                let wv = randn(&mut rng, co * g.rows(), 1.0);
+                let conv = super::InferConv::new(wv.clone(), None, (co, c, k), stride, pad);
+                let m = chans.len();
+                let n = b * oys.len() * g.out_hw().1;
+                let weights = &wv[chans.start * g.rows()..chans.end * g.rows()];
+                let mut want = vec![0f32; m * n];
+                super::ConvCols::with(g, &x, oys.clone(), |cc| {
+                    super::sgemm_cols(arches[0], weights, None, cc, &mut want, m, false)
+                });
+                for &arch in &arches {
+                    for (threads, split) in [(1, false), (2, false), (2, true)] {
+                        let mut got = vec![f32::NAN; m * n];
+                        rayon::ThreadPoolBuilder::new()
+                            .num_threads(threads)
+                            .build()?
+                            .install(|| {
+                                conv.product_wide(
+                                    arch,
+                                    g,
+                                    &x,
+                                    oys.clone(),
+                                    chans.clone(),
+                                    &mut got,
+                                    split,
+                                )
+                            });
+                        assert!(
+                            bits_of(&got) == bits_of(&want),
+                            "{g:?} rows {oys:?} channels {chans:?} on {arch:?}, {threads} thread(s)"
+                        );
+                    }
+                }
+            }
+        }
+        const { assert!(512 * 4608 * 16 >= crate::conv::SPLIT_MACS) };
         Ok(())
     }
 

@@ -154,9 +154,8 @@ impl FConv {
                     v.iter_mut().zip(&rv[r]).for_each(|(a, b)| *a += b);
                 }
             }
-            let (mut rm, mut rv) = (vec![0f32; nc * nr], vec![0f32; nc * nr]);
-            adf::relu_into(&m, &v, &mut rm, &mut rv, floor);
-            (rm, rv)
+            adf::relu_in_place(&mut m, &mut v, floor);
+            (m, v)
         };
         // Copy rows `y0..y0 + nr` (flattened) of every channel of one image into its planes.
         let place = |src: &[f32], dst: &mut [f32], y0: usize, nr: usize| {
@@ -196,6 +195,87 @@ impl FConv {
                     ov.copy_from_slice(&v);
                 });
         }
+    }
+}
+
+impl FConv {
+    /// [`FConv::adf`] of a batch laid out channels first: the mean's product on one task,
+    /// the variance's on the other (the same work, `w` and `w ⊙ w` being the same shape).
+    fn adf_planes(&self, g: &Planes) -> Planes {
+        let (ho, wo) = self.mean.out_hw(g.h, g.w);
+        let n = self.mean.c_out * g.b * ho * wo;
+        let conv = |c: &InferConv, x: &[f32]| {
+            let mut out = vec![0f32; n];
+            c.forward_channels_first_into(x, (g.b, g.h, g.w), &mut out);
+            out
+        };
+        let (mean, var) = rayon::join(|| conv(&self.mean, &g.mean), || conv(&self.var, &g.var));
+        Planes {
+            mean,
+            var,
+            c: self.mean.c_out,
+            b: g.b,
+            h: ho,
+            w: wo,
+        }
+    }
+
+    /// [`FConv::adf_relu`] of a batch laid out channels first: the convolution
+    /// ([`FConv::adf_planes`]), then the residual add and the ADF ReLU in two halves on the
+    /// pool. The same values as [`FConv::adf_relu`] of the `[B, C, H, W]` batch.
+    fn adf_relu_planes(&self, g: &Planes, residual: Option<&Planes>, floor: f64) -> Planes {
+        use rayon::prelude::*;
+        let mut y = self.adf_planes(g);
+        let n = y.mean.len();
+        if let Some(r) = residual {
+            assert_eq!(
+                (r.c, r.b, r.h, r.w),
+                (y.c, y.b, y.h, y.w),
+                "adf: residual shape"
+            );
+        }
+        // Halves (in whole vectors) when there is enough to share.
+        let chunk = if n >= 4096 {
+            n.div_ceil(16) * 8
+        } else {
+            n.max(1)
+        };
+        let zero: &[f32] = &[];
+        let (rm, rv) = residual.map_or((zero, zero), |r| (&r.mean[..], &r.var[..]));
+        y.mean
+            .par_chunks_mut(chunk)
+            .zip(y.var.par_chunks_mut(chunk))
+            .enumerate()
+            .for_each(|(i, (m, v))| {
+                if residual.is_some() {
+                    let r = i * chunk..i * chunk + m.len();
+                    m.iter_mut().zip(&rm[r.clone()]).for_each(|(a, b)| *a += b);
+                    v.iter_mut().zip(&rv[r]).for_each(|(a, b)| *a += b);
+                }
+                adf::relu_in_place(m, v, floor as f32);
+            });
+        y
+    }
+}
+
+impl FBlock {
+    /// The block in ADF: `relu(c2(relu(c1(g))) + down(g))`, the identity when there is no
+    /// downsample.
+    fn adf(&self, g: &Gaussian, floor: f64) -> Result<Gaussian> {
+        let y = self.c1.adf_relu(g, None, floor)?;
+        let s = match &self.down {
+            Some(d) => d.adf(g)?,
+            None => g.clone(),
+        };
+        self.c2.adf_relu(&y, Some(&s), floor)
+    }
+
+    /// [`FBlock::adf`] of a batch laid out channels first.
+    fn adf_planes(&self, g: &Planes, floor: f64) -> Planes {
+        let y = self.c1.adf_relu_planes(g, None, floor);
+        let s = self.down.as_ref().map(|d| d.adf_planes(g));
+        self.c2
+            .adf_relu_planes(&y, Some(s.as_ref().unwrap_or(g)), floor)
     }
 }
 
@@ -700,35 +780,51 @@ impl FusedNet {
     /// the head's dropout acts on. With `block_dropout` = Some((rng, n, p)), `x` is one image
     /// and the result is `n` samples with a fresh element keep mask after every residual
     /// block (the every-block placement): the stem and the first block, before the first
-    /// mask, run once, and the `n` copies go on as one batch from there.
+    /// mask, run once, and the `n` copies go on as one batch from there. One image, and the
+    /// `n` copies, run channels first ([`Planes`]): each layer's mean product on one task and
+    /// its variance product on the other, then the residual add and ReLU in halves; a batch
+    /// of images splits by image ([`FConv::adf_relu`]). The same bits either way (tested).
     pub(crate) fn adf_hidden(
         &self,
         x: &Tensor,
-        mut block_dropout: Option<(&mut ChaCha8Rng, usize, f64)>,
+        block_dropout: Option<(&mut ChaCha8Rng, usize, f64)>,
     ) -> Result<Gaussian> {
         let floor = self.adf_cfg.var_floor;
         let mut g = self.adf_stem(x)?;
+        let Some((rng, n, p)) = block_dropout else {
+            if g.mean.dim(0)? == 1 {
+                // `[1, C, H, W]` is `[C, 1, H, W]`: the planes as they lie.
+                let mut h = Planes::repeat(&g, 1)?;
+                for b in &self.blocks {
+                    h = b.adf_planes(&h, floor);
+                }
+                return self.adf_head_hidden(&h.to_gaussian()?);
+            }
+            for b in &self.blocks {
+                g = b.adf(&g, floor)?;
+            }
+            return self.adf_head_hidden(&g);
+        };
+        let mut h = Planes::repeat(&self.blocks[0].adf(&g, floor)?, n)?;
+        let mut mask = Vec::new();
         for (i, b) in self.blocks.iter().enumerate() {
-            let y = b.c1.adf_relu(&g, None, floor)?;
-            let s = match &b.down {
-                Some(d) => d.adf(&g)?,
-                None => g.clone(),
-            };
-            g = b.c2.adf_relu(&y, Some(&s), floor)?;
-            if let Some((rng, n, p)) = block_dropout.as_mut() {
-                if i == 0 {
-                    g = repeat(&g, *n)?;
-                }
-                if *p > 0.0 {
-                    let mut m = vec![0f32; g.mean.elem_count()];
-                    fill_keep_mask(rng, *p, &mut m);
-                    let mask = Tensor::from_vec(m, g.mean.shape(), g.mean.device())?;
-                    g = adf::dropout(&g, &mask)?;
-                }
+            if i > 0 {
+                h = b.adf_planes(&h, floor);
+            }
+            if p > 0.0 {
+                // Drawn in `[n, C, H, W]` order, as for the tensor of the batch.
+                mask.resize(h.mean.len(), 0.0);
+                fill_keep_mask(rng, p, &mut mask);
+                h.drop_elements(&mask);
             }
         }
-        let f = adf::global_avg_pool(&g)?;
-        adf::relu(&self.fc1.adf(&f)?, floor)
+        self.adf_head_hidden(&h.to_gaussian()?)
+    }
+
+    /// Global average pool, `fc1` and ReLU of the trunk's output Gaussian `[B, C, H, W]`.
+    fn adf_head_hidden(&self, g: &Gaussian) -> Result<Gaussian> {
+        let f = adf::global_avg_pool(g)?;
+        adf::relu(&self.fc1.adf(&f)?, self.adf_cfg.var_floor)
     }
 
     /// ADF through the stem (conv, ReLU, max-pool if any): the input variance is σ0².
@@ -752,14 +848,108 @@ impl FusedNet {
     }
 }
 
-/// `n` copies of a one-image Gaussian `[1, C, H, W]` as a batch `[n, C, H, W]`.
-fn repeat(g: &Gaussian, n: usize) -> Result<Gaussian> {
-    let (_, c, h, w) = g.mean.dims4()?;
-    let rep = |t: &Tensor| -> Result<Tensor> { Ok(t.broadcast_as((n, c, h, w))?.contiguous()?) };
-    Ok(Gaussian {
-        mean: rep(&g.mean)?,
-        var: rep(&g.var)?,
-    })
+/// A batch of elementwise Gaussians on the host, laid out channels first: mean and
+/// variance `[C, B, H, W]`. The MC samples of one image run through the trunk in this
+/// layout, so each convolution is one product over all the samples' columns
+/// ([`InferConv::forward_channels_first_into`]) and writes its output as it stands.
+#[derive(Debug, Clone)]
+pub(crate) struct Planes {
+    mean: Vec<f32>,
+    var: Vec<f32>,
+    c: usize,
+    b: usize,
+    h: usize,
+    w: usize,
+}
+
+impl Planes {
+    /// `n` copies of a one-image Gaussian `[1, C, H, W]`.
+    fn repeat(g: &Gaussian, n: usize) -> Result<Planes> {
+        let (one, c, h, w) = g.mean.dims4()?;
+        if one != 1 || g.var.dims4()? != (1, c, h, w) {
+            return Err(candle_core::Error::Msg(format!(
+                "adf: {:?} / {:?} is not one image's Gaussian",
+                g.mean.dims(),
+                g.var.dims()
+            ))
+            .into());
+        }
+        let rep = |t: &Tensor| -> Result<Vec<f32>> {
+            let src = t.flatten_all()?.to_vec1::<f32>()?;
+            let mut out = Vec::with_capacity(n * src.len());
+            for plane in src.chunks_exact(h * w) {
+                for _ in 0..n {
+                    out.extend_from_slice(plane);
+                }
+            }
+            Ok(out)
+        };
+        Ok(Planes {
+            mean: rep(&g.mean)?,
+            var: rep(&g.var)?,
+            c,
+            b: n,
+            h,
+            w,
+        })
+    }
+
+    /// As a `[B, C, H, W]` Gaussian.
+    fn to_gaussian(&self) -> Result<Gaussian> {
+        let (c, b, plane) = (self.c, self.b, self.h * self.w);
+        let t = |v: &[f32]| -> Result<Tensor> {
+            let mut bchw = vec![0f32; v.len()];
+            for ci in 0..c {
+                for bi in 0..b {
+                    let src = (ci * b + bi) * plane;
+                    let dst = (bi * c + ci) * plane;
+                    bchw[dst..dst + plane].copy_from_slice(&v[src..src + plane]);
+                }
+            }
+            Ok(Tensor::from_vec(
+                bchw,
+                (b, c, self.h, self.w),
+                &Device::Cpu,
+            )?)
+        };
+        Ok(Gaussian {
+            mean: t(&self.mean)?,
+            var: t(&self.var)?,
+        })
+    }
+
+    /// Dropout with an element keep mask `m` in `[B, C, H, W]` order: mean `m·μ`, variance
+    /// `m²·σ²` (the values of [`adf::dropout`]).
+    fn drop_elements(&mut self, m: &[f32]) {
+        let (c, b, plane) = (self.c, self.b, self.h * self.w);
+        for ci in 0..c {
+            for bi in 0..b {
+                let at = (ci * b + bi) * plane;
+                let mask = &m[(bi * c + ci) * plane..][..plane];
+                let mean = &mut self.mean[at..at + plane];
+                let var = &mut self.var[at..at + plane];
+                for ((mu, v), &k) in mean.iter_mut().zip(var.iter_mut()).zip(mask) {
+                    *mu *= k;
+                    *v *= k * k;
+                }
+            }
+        }
+    }
+
+    /// Dropout with a channel keep mask `m` in `[B, C]` order.
+    fn drop_channels(&mut self, m: &[f32]) {
+        let (c, b, plane) = (self.c, self.b, self.h * self.w);
+        for ci in 0..c {
+            for bi in 0..b {
+                let at = (ci * b + bi) * plane;
+                let k = m[bi * c + ci];
+                self.mean[at..at + plane].iter_mut().for_each(|mu| *mu *= k);
+                self.var[at..at + plane]
+                    .iter_mut()
+                    .for_each(|v| *v *= k * k);
+            }
+        }
+    }
 }
 
 /// Convert images to the network input `[B, 1, 128, 128]` (pixel/255). Each image must be
@@ -824,28 +1014,23 @@ impl FusedNet {
         p: f64,
     ) -> Result<Gaussian> {
         let floor = self.adf_cfg.var_floor;
-        let mut g = self.adf_stem(x)?;
-        let mut drop = |g: &Gaussian| -> Result<Gaussian> {
-            let (b, c, _, _) = g.mean.dims4()?;
-            let mut m = vec![0f32; b * c];
-            fill_keep_mask(rng, p, &mut m);
-            let mask = Tensor::from_vec(m, (b, c, 1, 1), g.mean.device())?;
-            Ok(Gaussian {
-                mean: g.mean.broadcast_mul(&mask)?,
-                var: g.var.broadcast_mul(&mask.sqr()?)?,
-            })
+        let (mut mask, mut h) = (Vec::new(), Planes::repeat(&self.adf_stem(x)?, n)?);
+        // A channel mask drawn in `[n, C]` order, as for the tensor of the batch.
+        let mut drop = |h: &mut Planes| {
+            mask.resize(h.b * h.c, 0.0);
+            fill_keep_mask(rng, p, &mut mask);
+            h.drop_channels(&mask);
         };
-        g = drop(&repeat(&g, n)?)?;
+        drop(&mut h);
         for b in &self.blocks {
-            let y = drop(&b.c1.adf_relu(&g, None, floor)?)?;
-            let s = match &b.down {
-                Some(d) => d.adf(&g)?,
-                None => g.clone(),
-            };
-            g = drop(&b.c2.adf_relu(&y, Some(&s), floor)?)?;
+            let mut y = b.c1.adf_relu_planes(&h, None, floor);
+            drop(&mut y);
+            let s = b.down.as_ref().map(|d| d.adf_planes(&h));
+            h =
+                b.c2.adf_relu_planes(&y, Some(s.as_ref().unwrap_or(&h)), floor);
+            drop(&mut h);
         }
-        let f = adf::global_avg_pool(&g)?;
-        adf::relu(&self.fc1.adf(&f)?, floor)
+        self.adf_head_hidden(&h.to_gaussian()?)
     }
 
     /// `n` head-dropout samples of one image's hidden Gaussian (`hm`, `hv`) at rate `p`, as
@@ -1027,6 +1212,90 @@ mod tests {
         };
         assert_eq!(got.mean.dims(), &[n, cfg.hidden]);
         assert!(bits(&got)? == bits(&want)?, "every-block samples differ");
+        Ok(())
+    }
+
+    /// The framework placement's samples, run channels first, give the bits of the same
+    /// steps on `[n, C, H, W]` tensors (the channel masks drawn in the same order).
+    #[test]
+    fn framework_planes_equal_the_tensor_steps_bit_for_bit() -> R {
+        use crate::adf::{self, Gaussian};
+        use crate::net::fill_keep_mask;
+        use crate::test_util::bits;
+        use candle_core::Tensor;
+        use rand::SeedableRng;
+        use rand_chacha::ChaCha8Rng;
+        let cfg = tiny_net();
+        let (varmap, _) = init_network(&cfg, 8)?;
+        perturb_bn(&varmap, 9)?;
+        let fused = FusedNet::from_varmap(&cfg, AdfConfig::default(), &varmap)?;
+        let imgs = random_images(1, 10);
+        let x = images_to_tensor(&[imgs[0].as_slice()])?;
+        let (n, p) = (3, 0.3);
+        let got = fused.adf_hidden_framework(&x, n, &mut ChaCha8Rng::seed_from_u64(11), p)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let floor = fused.adf_cfg.var_floor;
+        type R2<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+        let mut drop = |g: &Gaussian| -> R2<Gaussian> {
+            let (b, c, _, _) = g.mean.dims4()?;
+            let mut m = vec![0f32; b * c];
+            fill_keep_mask(&mut rng, p, &mut m);
+            let mask = Tensor::from_vec(m, (b, c, 1, 1), g.mean.device())?;
+            Ok(Gaussian {
+                mean: g.mean.broadcast_mul(&mask)?,
+                var: g.var.broadcast_mul(&mask.sqr()?)?,
+            })
+        };
+        let mut g = drop(&fused.adf_stem(&x.repeat((n, 1, 1, 1))?)?)?;
+        for b in &fused.blocks {
+            let y = drop(&adf::relu(&b.c1.adf(&g)?, floor)?)?;
+            let s = match &b.down {
+                Some(d) => d.adf(&g)?,
+                None => g.clone(),
+            };
+            g = drop(&adf::relu(&adf::add(&b.c2.adf(&y)?, &s)?, floor)?)?;
+        }
+        let want = adf::relu(&fused.fc1.adf(&adf::global_avg_pool(&g)?)?, floor)?;
+        assert_eq!(got.mean.dims(), &[n, cfg.hidden]);
+        assert_eq!(bits(&got.mean)?, bits(&want.mean)?);
+        assert_eq!(bits(&got.var)?, bits(&want.var)?);
+        Ok(())
+    }
+
+    /// One image's ADF pass (channels first, mean and variance on a task each) gives the
+    /// bits of the same image in a batch (split by image), on one thread and two, with a
+    /// trunk whose last maps are narrower than a vector (the wide product).
+    #[test]
+    fn one_image_adf_equals_its_batch_row_bit_for_bit() -> R {
+        use crate::test_util::bits;
+        let cfg = NetConfig {
+            width: 8,
+            stem_stride: 2,
+            ..tiny_net()
+        };
+        let (varmap, _) = init_network(&cfg, 12)?;
+        perturb_bn(&varmap, 13)?;
+        let adf = AdfConfig {
+            input_var: 0.01,
+            ..AdfConfig::default()
+        };
+        let fused = FusedNet::from_varmap(&cfg, adf, &varmap)?;
+        let imgs = random_images(3, 14);
+        let px: Vec<&[u8]> = imgs.iter().map(|i| i.as_slice()).collect();
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()?;
+            pool.install(|| -> crate::error::Result<()> {
+                let batch = fused.adf_hidden(&images_to_tensor(&px)?, None)?;
+                for (i, p) in px.iter().enumerate() {
+                    let one = fused.adf_hidden(&images_to_tensor(&[p])?, None)?;
+                    assert_eq!(bits(&one.mean)?, bits(&batch.mean.narrow(0, i, 1)?)?);
+                    assert_eq!(bits(&one.var)?, bits(&batch.var.narrow(0, i, 1)?)?);
+                }
+                Ok(())
+            })?;
+        }
         Ok(())
     }
 
