@@ -278,15 +278,20 @@ fn im2col_par_into(g: &Geometry, x: &[f32], out: &mut [f32]) {
     );
 }
 
-/// Run `f` on a buffer of `n` floats, reused from call to call on this thread: a fresh
-/// allocation of a column matrix (up to 1.2 MB) comes from `mmap`, and its pages fault in
-/// on every call. Zeroed when `zeroed`; otherwise it holds whatever the last call left
-/// (every value finite), for an `f` that writes all of it.
-fn with_scratch<T>(n: usize, zeroed: bool, f: impl FnOnce(&mut [f32]) -> T) -> T {
-    thread_local! {
-        static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
-    }
-    let mut buf = SCRATCH.with(|s| std::mem::take(&mut *s.borrow_mut()));
+/// A thread's reusable buffer of floats.
+type Scratch = std::thread::LocalKey<std::cell::RefCell<Vec<f32>>>;
+
+/// Run `f` on `n` floats of this thread's buffer `key`, reused from call to call: a fresh
+/// allocation (up to 1.2 MB for a column matrix) comes from `mmap`, and its pages fault in
+/// on every call. Zeroed when `zeroed`; otherwise it holds whatever the last call left, for
+/// an `f` that writes all of it.
+fn with_buffer<T>(
+    key: &'static Scratch,
+    n: usize,
+    zeroed: bool,
+    f: impl FnOnce(&mut [f32]) -> T,
+) -> T {
+    let mut buf = key.with(|s| std::mem::take(&mut *s.borrow_mut()));
     if zeroed {
         buf.clear();
     } else {
@@ -294,23 +299,26 @@ fn with_scratch<T>(n: usize, zeroed: bool, f: impl FnOnce(&mut [f32]) -> T) -> T
     }
     buf.resize(n, 0.0);
     let out = f(&mut buf);
-    SCRATCH.with(|s| *s.borrow_mut() = buf);
+    key.with(|s| *s.borrow_mut() = buf);
     out
 }
 
-/// `f` on a buffer of `n` values from this thread's second scratch (the wide output of a
-/// [`WideGemm`], written whole before it is read), so that it is not a fresh allocation,
-/// zeroed, per layer.
-fn with_wide_scratch<T>(n: usize, f: impl FnOnce(&mut [f32]) -> T) -> T {
+/// [`with_buffer`] on this thread's first buffer (the phase split of a convolution's
+/// input, every value finite).
+fn with_scratch<T>(n: usize, zeroed: bool, f: impl FnOnce(&mut [f32]) -> T) -> T {
     thread_local! {
         static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
     }
-    let mut buf = SCRATCH.with(|s| std::mem::take(&mut *s.borrow_mut()));
-    buf.truncate(n);
-    buf.resize(n, 0.0);
-    let out = f(&mut buf);
-    SCRATCH.with(|s| *s.borrow_mut() = buf);
-    out
+    with_buffer(&SCRATCH, n, zeroed, f)
+}
+
+/// [`with_buffer`] on this thread's second buffer, not zeroed: the wide output of a
+/// [`WideGemm`], written whole before it is read, while the first holds its input.
+fn with_wide_scratch<T>(n: usize, f: impl FnOnce(&mut [f32]) -> T) -> T {
+    thread_local! {
+        static WIDE: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    with_buffer(&WIDE, n, false, f)
 }
 
 /// The rows of input channels `chans` of the column matrix of output rows `oys` into `out`
@@ -1327,19 +1335,7 @@ impl<'a> ConvCols<'a> {
         f: impl FnOnce(&ConvCols<'_>) -> T,
     ) -> T {
         assert!(!Self::direct(&g), "a direct geometry has no phase buffer");
-        let (hq, wq) = Self::phase_hw(&g);
-        let len = g.b * g.c * g.stride * g.stride * hq * wq;
-        with_scratch(len + WIDE_MARGIN, false, |buf| {
-            Self::split_into(&g, x, &mut buf[..len]);
-            f(&ConvCols {
-                g,
-                xq: buf,
-                hq,
-                wq,
-                oy0: oys.start,
-                rows: oys.len(),
-            })
-        })
+        Self::with_phases(g, x, oys, WIDE_MARGIN, f)
     }
 
     /// Run `f` on the column matrix of `x` for the output rows `oys`.
@@ -1349,29 +1345,41 @@ impl<'a> ConvCols<'a> {
         oys: std::ops::Range<usize>,
         f: impl FnOnce(&ConvCols<'_>) -> T,
     ) -> T {
-        let (oy0, rows) = (oys.start, oys.len());
-        let (hq, wq) = Self::phase_hw(&g);
-        if Self::direct(&g) {
-            return f(&ConvCols {
-                g,
-                xq: x,
-                hq,
-                wq,
-                oy0,
-                rows,
-            });
+        if !Self::direct(&g) {
+            return Self::with_phases(g, x, oys, 0, f);
         }
+        let (hq, wq) = Self::phase_hw(&g);
+        f(&ConvCols {
+            g,
+            xq: x,
+            hq,
+            wq,
+            oy0: oys.start,
+            rows: oys.len(),
+        })
+    }
+
+    /// [`ConvCols::with`] through the phase split of `x` in this thread's scratch, followed
+    /// by `margin` values that hold anything.
+    fn with_phases<T>(
+        g: Geometry,
+        x: &[f32],
+        oys: std::ops::Range<usize>,
+        margin: usize,
+        f: impl FnOnce(&ConvCols<'_>) -> T,
+    ) -> T {
+        let (hq, wq) = Self::phase_hw(&g);
         let len = g.b * g.c * g.stride * g.stride * hq * wq;
         // Stride 1 writes every value of the buffer, the padding too.
-        with_scratch(len, false, |buf| {
-            Self::split_into(&g, x, buf);
+        with_scratch(len + margin, false, |buf| {
+            Self::split_into(&g, x, &mut buf[..len]);
             f(&ConvCols {
                 g,
                 xq: buf,
                 hq,
                 wq,
-                oy0,
-                rows,
+                oy0: oys.start,
+                rows: oys.len(),
             })
         })
     }
@@ -1396,19 +1404,27 @@ impl<'a> ConvCols<'a> {
     /// [`Self::offsets`] and how many columns from `c` on, before `end`, lie in its output row.
     #[inline(always)]
     fn run(&self, c: usize, end: usize) -> (usize, usize) {
-        let g = &self.g;
-        let wo = g.out_hw().1;
-        let plane_q = g.stride * g.stride * self.hq * self.wq;
+        let wo = self.g.out_hw().1;
         let per_img = self.rows * wo;
         let (b, rem) = (c / per_img, c % per_img);
         let (oy, ox) = (self.oy0 + rem / wo, rem % wo);
-        // Image b's planes start `b` planes on (channels first) or `b·C` on.
-        let image = if g.channels_first {
+        (
+            b * self.image_stride() + oy * self.wq + ox,
+            (wo - ox).min(end - c),
+        )
+    }
+
+    /// From one image's phase planes to the next's: one input plane's phases on (channels
+    /// first), or C of them.
+    #[inline(always)]
+    fn image_stride(&self) -> usize {
+        let g = &self.g;
+        let plane_q = g.stride * g.stride * self.hq * self.wq;
+        if g.channels_first {
             plane_q
         } else {
             g.c * plane_q
-        };
-        (b * image + oy * self.wq + ox, (wo - ox).min(end - c))
+        }
     }
 
     /// Columns `c0..c0 + width` into `dst [C·k·k, width]`.
@@ -1735,12 +1751,7 @@ fn wide_gemm<S: pulp::Simd, const R: usize>(simd: S, g: WideGemm<'_>) {
     let geo = &cols.g;
     let k = geo.rows();
     let seg = WideGemm::seg(cols, lanes);
-    let plane_q = geo.stride * geo.stride * cols.hq * cols.wq;
-    let image = if geo.channels_first {
-        plane_q
-    } else {
-        geo.c * plane_q
-    };
+    let image = cols.image_stride();
     let offs = cols.offsets();
     // (output column, displacement) of each vector: image b's rows from output row `oy0`.
     let vecs: Vec<(usize, usize)> = (0..geo.b)
@@ -2222,6 +2233,11 @@ impl InferConv {
         let g = self.geometry(h, w);
         let n = oys.len() * g.out_hw().1;
         self.product_into(g, x, oys, chans.clone(), out, false);
+        self.add_bias(out, n, chans);
+    }
+
+    /// The bias of output channels `chans` added to `out [|chans|, n]`.
+    fn add_bias(&self, out: &mut [f32], n: usize, chans: std::ops::Range<usize>) {
         if let Some(bias) = &self.bias {
             let out = &mut out[..chans.len() * n];
             for (o, bv) in out.chunks_exact_mut(n).zip(&bias[chans]) {
@@ -2249,11 +2265,7 @@ impl InferConv {
         let n = b * ho * wo;
         assert!(x.len() == self.c_in * b * h * w && out.len() == self.c_out * n);
         self.product_into(g, x, 0..ho, 0..self.c_out, out, false);
-        if let Some(bias) = &self.bias {
-            for (o, bv) in out.chunks_exact_mut(n).zip(bias) {
-                o.iter_mut().for_each(|v| *v += bv);
-            }
-        }
+        self.add_bias(out, n, 0..self.c_out);
     }
 
     /// `x [B, C_in, H, W]` → `[B, C_out, H_o, W_o]`.
@@ -2300,11 +2312,7 @@ impl CustomOp1 for ConvOp<'_> {
         let mut out = vec![0f32; b * img_out];
         // The bias, then the ReLU (if any): as adding the bias and a separate `relu()`.
         let add_bias = |o: &mut [f32], width: usize| {
-            if let Some(bias) = &this.bias {
-                for (o, bv) in o.chunks_exact_mut(width).zip(bias) {
-                    o.iter_mut().for_each(|v| *v += bv);
-                }
-            }
+            this.add_bias(o, width, 0..this.c_out);
             if relu {
                 o.iter_mut().for_each(|v| *v = v.max(0.0));
             }

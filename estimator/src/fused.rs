@@ -897,15 +897,9 @@ impl Planes {
     /// As a `[B, C, H, W]` Gaussian.
     fn to_gaussian(&self) -> Result<Gaussian> {
         let (c, b, plane) = (self.c, self.b, self.h * self.w);
+        // `to_channels_first` with the two counts swapped: `[C, B, P]` → `[B, C, P]`.
         let t = |v: &[f32]| -> Result<Tensor> {
-            let mut bchw = vec![0f32; v.len()];
-            for ci in 0..c {
-                for bi in 0..b {
-                    let src = (ci * b + bi) * plane;
-                    let dst = (bi * c + ci) * plane;
-                    bchw[dst..dst + plane].copy_from_slice(&v[src..src + plane]);
-                }
-            }
+            let bchw = crate::conv::to_channels_first(v, c, b, plane);
             Ok(Tensor::from_vec(
                 bchw,
                 (b, c, self.h, self.w),
@@ -918,36 +912,35 @@ impl Planes {
         })
     }
 
+    /// Each plane's mean and variance, with its index in `[B, C]` order.
+    fn planes_mut(&mut self) -> impl Iterator<Item = (usize, (&mut [f32], &mut [f32]))> {
+        let (c, b, plane) = (self.c, self.b, self.h * self.w);
+        self.mean
+            .chunks_exact_mut(plane)
+            .zip(self.var.chunks_exact_mut(plane))
+            .enumerate()
+            .map(move |(j, p)| ((j % b) * c + j / b, p))
+    }
+
     /// Dropout with an element keep mask `m` in `[B, C, H, W]` order: mean `m·μ`, variance
     /// `m²·σ²` (the values of [`adf::dropout`]).
     fn drop_elements(&mut self, m: &[f32]) {
-        let (c, b, plane) = (self.c, self.b, self.h * self.w);
-        for ci in 0..c {
-            for bi in 0..b {
-                let at = (ci * b + bi) * plane;
-                let mask = &m[(bi * c + ci) * plane..][..plane];
-                let mean = &mut self.mean[at..at + plane];
-                let var = &mut self.var[at..at + plane];
-                for ((mu, v), &k) in mean.iter_mut().zip(var.iter_mut()).zip(mask) {
-                    *mu *= k;
-                    *v *= k * k;
-                }
+        let plane = self.h * self.w;
+        for (i, (mean, var)) in self.planes_mut() {
+            let mask = &m[i * plane..][..plane];
+            for ((mu, v), &k) in mean.iter_mut().zip(var.iter_mut()).zip(mask) {
+                *mu *= k;
+                *v *= k * k;
             }
         }
     }
 
     /// Dropout with a channel keep mask `m` in `[B, C]` order.
     fn drop_channels(&mut self, m: &[f32]) {
-        let (c, b, plane) = (self.c, self.b, self.h * self.w);
-        for ci in 0..c {
-            for bi in 0..b {
-                let at = (ci * b + bi) * plane;
-                let k = m[bi * c + ci];
-                self.mean[at..at + plane].iter_mut().for_each(|mu| *mu *= k);
-                self.var[at..at + plane]
-                    .iter_mut()
-                    .for_each(|v| *v *= k * k);
-            }
+        for (i, (mean, var)) in self.planes_mut() {
+            let k = m[i];
+            mean.iter_mut().for_each(|mu| *mu *= k);
+            var.iter_mut().for_each(|v| *v *= k * k);
         }
     }
 }
