@@ -22,9 +22,11 @@ use candle_core::Tensor;
 /// model: 10 521 squares of `fc1` weights, 6 134 `fc2_logvar` weights). Measured: the ADF
 /// `fc1` pass 0.36 → 0.16 ms at batch 1 and 3.9 → 0.55 ms at batch 13. Next to the sums they
 /// enter (variances ≥ the 1e-6 floor, log-variances of order 1) they are far below an ulp.
+/// Branch-free (0 < |v| < `f32::MIN_POSITIVE` is subnormal: two compares and a select), so
+/// a loop over it vectorises.
 #[inline(always)]
 pub fn flush_subnormal(v: f32) -> f32 {
-    if v.is_subnormal() {
+    if v.abs() < f32::MIN_POSITIVE && v != 0.0 {
         0.0
     } else {
         v
@@ -532,10 +534,18 @@ mod tests {
     fn subnormals_flush_to_zero_and_nothing_else_changes() {
         assert_eq!(adf::flush_subnormal(1e-40).to_bits(), 0);
         assert_eq!(adf::flush_subnormal(-1e-41).to_bits(), 0);
+        // The largest and the smallest subnormal.
+        assert_eq!(
+            adf::flush_subnormal(f32::from_bits(0x007f_ffff)).to_bits(),
+            0
+        );
+        assert_eq!(adf::flush_subnormal(-f32::from_bits(1)).to_bits(), 0);
         for v in [
             f32::MIN_POSITIVE,
             -f32::MIN_POSITIVE,
             0.0,
+            -0.0,
+            f32::INFINITY,
             1.5,
             -3e-30,
             f32::MAX,

@@ -8,7 +8,7 @@ use crate::adf::{self, flush_subnormal, Gaussian};
 use crate::config::{AdfConfig, NetConfig, IMAGE_SIZE};
 use crate::conv::{load, rank1_update, sgemm, store, InferConv};
 use crate::error::{EstimatorError, Result};
-use crate::head::{Fc2Host, HeadTerms};
+use crate::head::{Fc2Host, HeadTerms, Products};
 use crate::net::fill_keep_mask;
 use crate::net::BN_EPS;
 use candle_core::{Device, Tensor};
@@ -224,36 +224,8 @@ impl FConv {
     /// ([`FConv::adf_planes`]), then the residual add and the ADF ReLU in two halves on the
     /// pool. The same values as [`FConv::adf_relu`] of the `[B, C, H, W]` batch.
     fn adf_relu_planes(&self, g: &Planes, residual: Option<&Planes>, floor: f64) -> Planes {
-        use rayon::prelude::*;
         let mut y = self.adf_planes(g);
-        let n = y.mean.len();
-        if let Some(r) = residual {
-            assert_eq!(
-                (r.c, r.b, r.h, r.w),
-                (y.c, y.b, y.h, y.w),
-                "adf: residual shape"
-            );
-        }
-        // Halves (in whole vectors) when there is enough to share.
-        let chunk = if n >= 4096 {
-            n.div_ceil(16) * 8
-        } else {
-            n.max(1)
-        };
-        let zero: &[f32] = &[];
-        let (rm, rv) = residual.map_or((zero, zero), |r| (&r.mean[..], &r.var[..]));
-        y.mean
-            .par_chunks_mut(chunk)
-            .zip(y.var.par_chunks_mut(chunk))
-            .enumerate()
-            .for_each(|(i, (m, v))| {
-                if residual.is_some() {
-                    let r = i * chunk..i * chunk + m.len();
-                    m.iter_mut().zip(&rm[r.clone()]).for_each(|(a, b)| *a += b);
-                    v.iter_mut().zip(&rv[r]).for_each(|(a, b)| *a += b);
-                }
-                adf::relu_in_place(m, v, floor as f32);
-            });
+        y.add_relu(residual, floor);
         y
     }
 }
@@ -430,10 +402,12 @@ impl AdfLinear {
             let (m1, m2) = om.split_at_mut((s1 * STRIP).min(n));
             let (v1, v2) = ov.split_at_mut((s1 * STRIP).min(n));
             let (p1, p2) = wp.split_at(s1 * n_in * STRIP);
-            let (q1, q2) = wp2.split_at(s1 * n_in * STRIP);
+            // One image: the layer is memory-bound, and squaring each weight as it is read
+            // halves the bytes read (the packed squares are for batches, where each strip
+            // serves several rows).
             rayon::join(
-                || adf_linear_rows(&xm, &xv, p1, q1, n_in, m1, v1),
-                || adf_linear_rows(&xm, &xv, p2, q2, n_in, m2, v2),
+                || adf_linear_rows(&xm, &xv, p1, &[], n_in, m1, v1),
+                || adf_linear_rows(&xm, &xv, p2, &[], n_in, m2, v2),
             );
         } else {
             // Halves of rows (multiples of the kernel's 4): each task reads the weights once
@@ -457,6 +431,11 @@ impl AdfLinear {
     }
 }
 
+/// 2⁻⁶³: `w·w` (rounded) is subnormal or zero exactly where |w| < this (its square is
+/// 2⁻¹²⁶, the least normal `f32`), so selecting zero there first gives
+/// `flush_subnormal(w·w)` without computing a subnormal product.
+const SQUARE_SUBNORMAL_BELOW: f32 = f32::from_bits((127 - 63) << 23);
+
 /// Output columns per strip of [`FLinear::packed`].
 const STRIP: usize = 32;
 
@@ -465,7 +444,8 @@ const STRIP: usize = 32;
 /// `wp2` in order): `om[r, j] = Σₖ xm[r, k]·W[k, j]`, `ov[r, j] = Σₖ xv[r, k]·W[k, j]²`.
 /// Rows go four at a time, so a strip is read once per four rows; each element is one fused
 /// multiply-add chain over k in order (the same bits on every instruction set, for any split
-/// and batch size).
+/// and batch size). An empty `wp2` squares each weight of `wp` as it is read instead (the
+/// same values: `flush_subnormal(w·w)`).
 fn adf_linear_rows(
     xm: &[f32],
     xv: &[f32],
@@ -567,7 +547,8 @@ fn adf_linear_strips<S: pulp::Simd, const R: usize, const V: usize, const VAR: b
         if j >= w_out {
             break;
         }
-        let w2 = if VAR {
+        // No packed squares: squared here from `w`.
+        let w2 = if VAR && !wp2.is_empty() {
             &wp2[st * strip_len..(st + 1) * strip_len]
         } else {
             &[]
@@ -624,11 +605,29 @@ fn adf_linear_block<S: pulp::Simd, const R: usize, const V: usize, const VAR: bo
         let row = &w[k * STRIP..(k + 1) * STRIP];
         std::array::from_fn(|q| load::<S>(&row[q * lanes..]))
     };
+    let (zero, small) = (
+        simd.splat_f32s(0.0),
+        simd.splat_f32s(SQUARE_SUBNORMAL_BELOW),
+    );
     for k in 0..n_in {
-        rank1_update(simd, &mut am, |i| xm[i * n_in + k], &row_of(w, k));
+        let wk = row_of(w, k);
+        rank1_update(simd, &mut am, |i| xm[i * n_in + k], &wk);
         if VAR {
             let xv = &xv[r * n_in..(r + R) * n_in];
-            rank1_update(simd, &mut av, |i| xv[i * n_in + k], &row_of(w2, k));
+            let w2k = if w2.is_empty() {
+                // flush_subnormal(w·w), without making the subnormal square (a plain loop:
+                // a closure here would not be inlined into the SIMD context).
+                let mut sq = wk;
+                for w in &mut sq {
+                    let tiny = simd.less_than_f32s(simd.abs_f32s(*w), small);
+                    let z = simd.select_f32s(tiny, zero, *w);
+                    *w = simd.mul_f32s(z, z);
+                }
+                sq
+            } else {
+                row_of(w2, k)
+            };
+            rank1_update(simd, &mut av, |i| xv[i * n_in + k], &w2k);
         }
     }
     (am, av)
@@ -790,22 +789,18 @@ impl FusedNet {
         block_dropout: Option<(&mut ChaCha8Rng, usize, f64)>,
     ) -> Result<Gaussian> {
         let floor = self.adf_cfg.var_floor;
-        let mut g = self.adf_stem(x)?;
         let Some((rng, n, p)) = block_dropout else {
-            if g.mean.dim(0)? == 1 {
-                // `[1, C, H, W]` is `[C, 1, H, W]`: the planes as they lie.
-                let mut h = Planes::repeat(&g, 1)?;
-                for b in &self.blocks {
-                    h = b.adf_planes(&h, floor);
-                }
-                return self.adf_head_hidden(&h.to_gaussian()?);
+            if x.dim(0)? == 1 {
+                return self.adf_head_hidden(&self.adf_trunk_one(x)?);
             }
+            let mut g = self.adf_stem(x)?;
             for b in &self.blocks {
                 g = b.adf(&g, floor)?;
             }
             return self.adf_head_hidden(&g);
         };
-        let mut h = Planes::repeat(&self.blocks[0].adf(&g, floor)?, n)?;
+        let first = self.blocks[0].adf_planes(&self.adf_stem_planes(x)?, floor);
+        let mut h = first.copies(n);
         let mut mask = Vec::new();
         for (i, b) in self.blocks.iter().enumerate() {
             if i > 0 {
@@ -821,10 +816,130 @@ impl FusedNet {
         self.adf_head_hidden(&h.to_gaussian()?)
     }
 
+    /// ADF through the stem and the blocks of one image `x` `[1, 1, 128, 128]`, channels
+    /// first ([`Planes`]): the trunk's output Gaussian `[1, C, H, W]`.
+    fn adf_trunk_one(&self, x: &Tensor) -> Result<Gaussian> {
+        let floor = self.adf_cfg.var_floor;
+        let mut h = self.adf_stem_planes(x)?;
+        for b in &self.blocks {
+            h = b.adf_planes(&h, floor);
+        }
+        h.to_gaussian()
+    }
+
+    /// Head-only MC dropout of one image `x` `[1, 1, 128, 128]`: [`FusedNet::mc_head`] of its
+    /// hidden Gaussian, the same values. `fc1` (ADF), its ReLU and the head's products
+    /// ([`HeadTerms`], and the log-variance head's) run in one pass split between two
+    /// tasks by hidden units: each task's half goes from the weights to its products while
+    /// it is in cache, with one hand-off instead of three.
+    pub(crate) fn mc_head_image(
+        &self,
+        x: &Tensor,
+        rng: &mut ChaCha8Rng,
+        p: f64,
+        n: usize,
+    ) -> Result<([f64; 2], [f64; 2])> {
+        let f = adf::global_avg_pool(&self.adf_trunk_one(x)?)?;
+        let xm = f.mean.flatten_all()?.to_vec1::<f32>()?;
+        let xv = f.var.flatten_all()?.to_vec1::<f32>()?;
+        let fc1 = &self.fc1;
+        let (n_in, hidden) = (fc1.lin.n_in, fc1.lin.n_out);
+        if xm.len() != n_in || xv.len() != n_in || self.fc2_host.hidden != hidden {
+            return Err(EstimatorError::Numerical(format!(
+                "head: the trunk gives {} features, fc1 takes {n_in}",
+                xm.len()
+            )));
+        }
+        let floor = self.adf_cfg.var_floor as f32;
+        let lv = self.logvar.as_ref();
+        let (mut hm, mut hv) = (vec![0f32; hidden], vec![0f32; hidden]);
+        let mut prods: [Vec<f32>; 4] = std::array::from_fn(|_| vec![0f32; hidden]);
+        let mut lv_prods: [Vec<f32>; 2] =
+            std::array::from_fn(|_| vec![0f32; if lv.is_some() { hidden } else { 0 }]);
+        // Halves of the strips, as `AdfLinear::adf` splits one image.
+        let s = (hidden.div_ceil(STRIP) / 2 * STRIP).min(hidden);
+        let half = |r: std::ops::Range<usize>,
+                    strips: &[f32],
+                    m: &mut [f32],
+                    v: &mut [f32],
+                    out: [&mut [f32]; 4],
+                    lv_out: [&mut [f32]; 2]| {
+            adf_linear_rows(&xm, &xv, strips, &[], n_in, m, v);
+            m.iter_mut()
+                .zip(&fc1.lin.b[r.clone()])
+                .for_each(|(o, b)| *o += b);
+            adf::relu_in_place(m, v, floor);
+            let w = self.fc2_host.rows();
+            crate::simd::arch().dispatch(Products {
+                w: [&w[0][r.clone()], &w[1][r.clone()]],
+                hm: m,
+                hv: Some(v),
+                out,
+            });
+            if let Some(lv) = lv {
+                let w = lv.rows();
+                crate::simd::arch().dispatch(Products {
+                    w: [&w[0][r.clone()], &w[1][r.clone()]],
+                    hm: m,
+                    hv: None,
+                    out: lv_out,
+                });
+            }
+        };
+        fn split(v: &mut [f32], at: usize) -> (&mut [f32], &mut [f32]) {
+            let at = at.min(v.len());
+            v.split_at_mut(at)
+        }
+        let (m1, m2) = hm.split_at_mut(s);
+        let (v1, v2) = hv.split_at_mut(s);
+        let [(a1, a2), (b1, b2), (c1, c2), (d1, d2)] = prods.each_mut().map(|v| split(v, s));
+        let [(e1, e2), (f1, f2)] = lv_prods.each_mut().map(|v| split(v, s));
+        let (p1, p2) = fc1.packed.split_at(s * n_in);
+        rayon::join(
+            || half(0..s, p1, m1, v1, [a1, b1, c1, d1], [e1, f1]),
+            || half(s..hidden, p2, m2, v2, [a2, b2, c2, d2], [e2, f2]),
+        );
+        let terms = HeadTerms::from_products(prods, &self.fc2_host, self.adf_cfg.var_floor);
+        let lv_terms = lv.map(|l| l.terms_from(lv_prods));
+        Ok(crate::hetero::head_mc(&terms, lv_terms.as_ref(), rng, p, n))
+    }
+
     /// Global average pool, `fc1` and ReLU of the trunk's output Gaussian `[B, C, H, W]`.
     fn adf_head_hidden(&self, g: &Gaussian) -> Result<Gaussian> {
         let f = adf::global_avg_pool(g)?;
         adf::relu(&self.fc1.adf(&f)?, self.adf_cfg.var_floor)
+    }
+
+    /// [`FusedNet::adf_stem`] of one image `x` `[1, 1, 128, 128]` as planes: the ReLU in
+    /// place, in halves on the pool (with the stem's max-pool, through the tensors).
+    fn adf_stem_planes(&self, x: &Tensor) -> Result<Planes> {
+        if self.config.stem_pool {
+            return Planes::one(&self.adf_stem(x)?);
+        }
+        let mean = self.stem.fwd(x)?;
+        let (one, c, h, w) = mean.dims4()?;
+        if one != 1 {
+            return Err(EstimatorError::Numerical(format!(
+                "adf: {:?} is not one image",
+                x.dims()
+            )));
+        }
+        let mean = mean.flatten_all()?.to_vec1::<f32>()?;
+        let var = match &self.stem_var {
+            Some(v) => v.flatten_all()?.to_vec1::<f32>()?,
+            None => vec![0f32; mean.len()],
+        };
+        // `[1, C, H, W]` is `[C, 1, H, W]`: the planes as they lie.
+        let mut planes = Planes {
+            mean,
+            var,
+            c,
+            b: 1,
+            h,
+            w,
+        };
+        planes.add_relu(None, self.adf_cfg.var_floor);
+        Ok(planes)
     }
 
     /// ADF through the stem (conv, ReLU, max-pool if any): the input variance is σ0².
@@ -863,8 +978,9 @@ pub(crate) struct Planes {
 }
 
 impl Planes {
-    /// `n` copies of a one-image Gaussian `[1, C, H, W]`.
-    fn repeat(g: &Gaussian, n: usize) -> Result<Planes> {
+    /// A one-image Gaussian `[1, C, H, W]` (which is `[C, 1, H, W]`: the planes as they
+    /// lie).
+    fn one(g: &Gaussian) -> Result<Planes> {
         let (one, c, h, w) = g.mean.dims4()?;
         if one != 1 || g.var.dims4()? != (1, c, h, w) {
             return Err(candle_core::Error::Msg(format!(
@@ -874,24 +990,35 @@ impl Planes {
             ))
             .into());
         }
-        let rep = |t: &Tensor| -> Result<Vec<f32>> {
-            let src = t.flatten_all()?.to_vec1::<f32>()?;
-            let mut out = Vec::with_capacity(n * src.len());
-            for plane in src.chunks_exact(h * w) {
-                for _ in 0..n {
-                    out.extend_from_slice(plane);
-                }
-            }
-            Ok(out)
-        };
         Ok(Planes {
-            mean: rep(&g.mean)?,
-            var: rep(&g.var)?,
+            mean: g.mean.flatten_all()?.to_vec1::<f32>()?,
+            var: g.var.flatten_all()?.to_vec1::<f32>()?,
             c,
-            b: n,
+            b: 1,
             h,
             w,
         })
+    }
+
+    /// `n` copies of one image's planes (`self.b` = 1), each plane repeated in place.
+    fn copies(&self, n: usize) -> Planes {
+        debug_assert_eq!(self.b, 1);
+        let plane = self.h * self.w;
+        let rep = |src: &[f32]| {
+            let mut out = Vec::with_capacity(n * src.len());
+            for p in src.chunks_exact(plane.max(1)) {
+                for _ in 0..n {
+                    out.extend_from_slice(p);
+                }
+            }
+            out
+        };
+        Planes {
+            mean: rep(&self.mean),
+            var: rep(&self.var),
+            b: n,
+            ..*self
+        }
     }
 
     /// As a `[B, C, H, W]` Gaussian.
@@ -910,6 +1037,40 @@ impl Planes {
             mean: t(&self.mean)?,
             var: t(&self.var)?,
         })
+    }
+
+    /// `relu(self + residual)` in place, the residual optional, in two halves on the pool
+    /// when there is enough to share.
+    fn add_relu(&mut self, residual: Option<&Planes>, floor: f64) {
+        use rayon::prelude::*;
+        let n = self.mean.len();
+        if let Some(r) = residual {
+            assert_eq!(
+                (r.c, r.b, r.h, r.w),
+                (self.c, self.b, self.h, self.w),
+                "adf: residual shape"
+            );
+        }
+        // Halves (in whole vectors) when there is enough to share.
+        let chunk = if n >= 4096 {
+            n.div_ceil(16) * 8
+        } else {
+            n.max(1)
+        };
+        let zero: &[f32] = &[];
+        let (rm, rv) = residual.map_or((zero, zero), |r| (&r.mean[..], &r.var[..]));
+        self.mean
+            .par_chunks_mut(chunk)
+            .zip(self.var.par_chunks_mut(chunk))
+            .enumerate()
+            .for_each(|(i, (m, v))| {
+                if residual.is_some() {
+                    let r = i * chunk..i * chunk + m.len();
+                    m.iter_mut().zip(&rm[r.clone()]).for_each(|(a, b)| *a += b);
+                    v.iter_mut().zip(&rv[r]).for_each(|(a, b)| *a += b);
+                }
+                adf::relu_in_place(m, v, floor as f32);
+            });
     }
 
     /// Each plane's mean and variance, with its index in `[B, C]` order.
@@ -1007,7 +1168,7 @@ impl FusedNet {
         p: f64,
     ) -> Result<Gaussian> {
         let floor = self.adf_cfg.var_floor;
-        let (mut mask, mut h) = (Vec::new(), Planes::repeat(&self.adf_stem(x)?, n)?);
+        let (mut mask, mut h) = (Vec::new(), self.adf_stem_planes(x)?.copies(n));
         // A channel mask drawn in `[n, C]` order, as for the tensor of the batch.
         let mut drop = |h: &mut Planes| {
             mask.resize(h.b * h.c, 0.0);
@@ -1292,6 +1453,91 @@ mod tests {
         Ok(())
     }
 
+    /// The variance weights squared as they are read are `flush_subnormal(w·w)` exactly,
+    /// at the edge too: one input of variance 1 makes each output variance its weight's
+    /// square.
+    #[test]
+    fn squares_made_as_read_are_the_flushed_squares() {
+        let edge = super::SQUARE_SUBNORMAL_BELOW;
+        let (below, above) = (
+            f32::from_bits(edge.to_bits() - 1),
+            f32::from_bits(edge.to_bits() + 1),
+        );
+        let mut wt = vec![
+            edge, -edge, below, -below, above, 1e-30, 1e-19, 0.0, -0.0, 0.5, -3.0,
+        ];
+        wt.resize(super::STRIP + 5, 0.25);
+        let n_out = wt.len();
+        let lin = super::AdfLinear::new(super::FLinear {
+            wt: wt.clone(),
+            b: vec![0.0; n_out],
+            n_in: 1,
+            n_out,
+        });
+        for arch in crate::test_util::instruction_sets() {
+            let (mut om, mut ov) = (vec![0f32; n_out], vec![0f32; n_out]);
+            let (xm, xv) = ([0f32], [1f32]);
+            super::linear_rows_on(
+                arch,
+                &xm,
+                Some(&xv),
+                &lin.packed,
+                Some(&[]),
+                1,
+                &mut om,
+                Some(&mut ov),
+            );
+            for (w, v) in wt.iter().zip(&ov) {
+                let want = crate::adf::flush_subnormal(w * w);
+                assert_eq!(v.to_bits(), want.to_bits(), "w = {w:e}, {arch:?}");
+            }
+        }
+    }
+
+    /// Head-only MC of one image in one pass (`fc1`, ReLU and the head's products split by
+    /// hidden units) gives the bits of the general path (the hidden Gaussian, then
+    /// [`FusedNet::mc_head`]), with and without the log-variance head, on one thread and
+    /// two.
+    #[test]
+    fn one_image_head_mc_equals_the_general_path_bit_for_bit() -> R {
+        use rand::SeedableRng;
+        use rand_chacha::ChaCha8Rng;
+        for log_var in [false, true] {
+            // 200 hidden units: the split falls inside (multiples of the 32-unit strips).
+            let cfg = NetConfig {
+                width: 4,
+                stem_pool: false,
+                hidden: 200,
+                log_var,
+                ..tiny_net()
+            };
+            let (varmap, _) = init_network(&cfg, 21)?;
+            perturb_bn(&varmap, 22)?;
+            let fused = FusedNet::from_varmap(&cfg, AdfConfig::default(), &varmap)?;
+            let imgs = random_images(2, 23);
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()?;
+                pool.install(|| -> crate::error::Result<()> {
+                    for img in &imgs {
+                        let x = images_to_tensor(&[img.as_slice()])?;
+                        let g = fused.adf_hidden(&x, None)?;
+                        let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
+                        let hv = g.var.flatten_all()?.to_vec1::<f32>()?;
+                        let (p, n) = (0.3, 7);
+                        let want = fused.mc_head(&hm, &hv, &mut ChaCha8Rng::seed_from_u64(4), p, n);
+                        let mut rng = ChaCha8Rng::seed_from_u64(4);
+                        let got = fused.mc_head_image(&x, &mut rng, p, n)?;
+                        assert_eq!(format!("{got:?}"), format!("{want:?}"), "log_var {log_var}");
+                    }
+                    Ok(())
+                })?;
+            }
+        }
+        Ok(())
+    }
+
     /// The one-pass ADF convolution + residual + ReLU gives the bits of the three steps one
     /// after the other, for one image (split by rows) and a batch (split by image), on one
     /// thread and two, with a strided convolution and without a residual.
@@ -1370,10 +1616,21 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let (n_in, n_out, b) = (24, 16 * 5 + 3, 13);
         let mut wt = randn(&mut rng, n_in * n_out, 0.5);
-        // Weights whose squares are subnormal (flushed in the variance weights).
+        // Weights whose squares are subnormal (flushed in the variance weights), and the
+        // edge of that: 2⁻⁶³ (square 2⁻¹²⁶, the least normal) and the floats beside it.
         for w in wt.iter_mut().step_by(37) {
             *w *= 1e-20;
         }
+        let edge = super::SQUARE_SUBNORMAL_BELOW;
+        let below = f32::from_bits(edge.to_bits() - 1);
+        let above = f32::from_bits(edge.to_bits() + 1);
+        for (i, w) in [edge, -edge, below, -below, above, 0.0, -0.0]
+            .into_iter()
+            .enumerate()
+        {
+            wt[5 + 41 * i] = w;
+        }
+        assert!(!(edge * edge).is_subnormal() && (below * below).is_subnormal());
         let lin = super::AdfLinear::new(super::FLinear {
             wt: wt.clone(),
             b: randn(&mut rng, n_out, 0.1),
@@ -1397,18 +1654,27 @@ mod tests {
         let all = lin.adf(&g(&xm, &xv, b)?)?;
         // Every instruction set gives the same bits.
         let arches = crate::test_util::instruction_sets();
-        let on = |arch| {
+        // `squared`: the squares made from the weights as they are read (no packed squares).
+        let on = |arch, squared: bool| {
             let (mut om, mut ov) = (vec![0f32; b * n_out], vec![0f32; b * n_out]);
-            let (p, p2) = (&lin.packed, &lin.packed2);
+            let (p, p2) = (
+                &lin.packed,
+                if squared { &[][..] } else { &lin.packed2[..] },
+            );
             let (xv, ov_) = (Some(&xv[..]), Some(&mut ov[..]));
-            super::linear_rows_on(arch, &xm, xv, p, Some(&p2[..]), n_in, &mut om, ov_);
+            super::linear_rows_on(arch, &xm, xv, p, Some(p2), n_in, &mut om, ov_);
             (om, ov)
         };
-        let (sm, sv) = on(pulp::Arch::Scalar);
+        let (sm, sv) = on(pulp::Arch::Scalar, false);
         let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
         for &arch in &arches {
-            let (om, ov) = on(arch);
-            assert!(same(&om, &sm) && same(&ov, &sv), "{arch:?}");
+            for squared in [false, true] {
+                let (om, ov) = on(arch, squared);
+                assert!(
+                    same(&om, &sm) && same(&ov, &sv),
+                    "{arch:?}, squared {squared}"
+                );
+            }
             // The mean alone: the same chains.
             let mut m = vec![0f32; b * n_out];
             super::linear_rows_on(arch, &xm, None, &lin.packed, None, n_in, &mut m, None);

@@ -26,6 +26,14 @@ pub(crate) struct Fc2Host {
     pub hidden: usize,
 }
 
+impl Fc2Host {
+    /// The two weight rows, each `hidden` long.
+    pub(crate) fn rows(&self) -> [&[f32]; 2] {
+        let (w0, w1) = self.w[..2 * self.hidden].split_at(self.hidden);
+        [w0, w1]
+    }
+}
+
 /// The mask-independent terms of `fc2` on one image's hidden Gaussian.
 #[derive(Debug, Clone)]
 pub struct HeadTerms {
@@ -43,26 +51,23 @@ impl HeadTerms {
     pub(crate) fn new(fc2: &Fc2Host, hm: &[f32], hv: &[f32], floor: f64) -> Self {
         let h = fc2.hidden;
         debug_assert!(hm.len() == h && hv.len() == h);
-        let row = |k: usize| &fc2.w[k * h..(k + 1) * h];
-        // Subnormal products (a trained `fc2` has weights whose square is subnormal) would
-        // cost an assist in every masked sum; they are below 1.2e-38 of any sum here.
-        let a = |k: usize| {
-            row(k)
-                .iter()
-                .zip(hm)
-                .map(|(w, m)| flush_subnormal(w * m))
-                .collect()
-        };
-        let c = |k: usize| {
-            row(k)
-                .iter()
-                .zip(hv)
-                .map(|(w, v)| flush_subnormal(w * w * v))
-                .collect()
-        };
+        let [w0, w1] = fc2.rows();
+        let [mut a0, mut a1, mut c0, mut c1] = std::array::from_fn(|_| vec![0f32; h]);
+        crate::simd::arch().dispatch(Products {
+            w: [w0, w1],
+            hm,
+            hv: Some(hv),
+            out: [&mut a0, &mut a1, &mut c0, &mut c1],
+        });
+        Self::from_products([a0, a1, c0, c1], fc2, floor)
+    }
+
+    /// From the products `[w₀μ, w₁μ, w₀²σ², w₁²σ²]` (as [`Products`] makes them).
+    pub(crate) fn from_products(p: [Vec<f32>; 4], fc2: &Fc2Host, floor: f64) -> Self {
+        let [a0, a1, c0, c1] = p;
         HeadTerms {
-            a: [a(0), a(1)],
-            c: [c(0), c(1)],
+            a: [a0, a1],
+            c: [c0, c1],
             bias: fc2.b,
             floor,
         }
@@ -150,6 +155,56 @@ impl HeadTerms {
     }
 }
 
+/// The per-unit products of two output rows `w` with one image's hidden Gaussian, in one
+/// elementwise pass (vectorised on the best instruction set; the same bits on any): with
+/// `hv`, `out` = `[w₀μ, w₁μ, w₀²σ², w₁²σ²]`, each with subnormals flushed (a trained `fc2`
+/// has weights whose square is subnormal, and each would cost an assist in every masked
+/// sum; they are below 1.2e-38 of any sum here); without, `out[..2]` = `[w₀μ, w₁μ]` as
+/// they are.
+pub(crate) struct Products<'a, const N: usize> {
+    pub w: [&'a [f32]; 2],
+    pub hm: &'a [f32],
+    pub hv: Option<&'a [f32]>,
+    pub out: [&'a mut [f32]; N],
+}
+
+impl<const N: usize> pulp::WithSimd for Products<'_, N> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let h = self.hm.len();
+        let [w0, w1] = self.w.map(|w| &w[..h]);
+        let hm = self.hm;
+        let mut out = self.out;
+        match (self.hv, &mut out[..]) {
+            (Some(hv), [a0, a1, c0, c1]) => {
+                let (hv, a0, a1, c0, c1) = (
+                    &hv[..h],
+                    &mut a0[..h],
+                    &mut a1[..h],
+                    &mut c0[..h],
+                    &mut c1[..h],
+                );
+                for i in 0..h {
+                    let (w0, w1, m, v) = (w0[i], w1[i], hm[i], hv[i]);
+                    a0[i] = flush_subnormal(w0 * m);
+                    a1[i] = flush_subnormal(w1 * m);
+                    c0[i] = flush_subnormal(w0 * w0 * v);
+                    c1[i] = flush_subnormal(w1 * w1 * v);
+                }
+            }
+            (None, [a0, a1, ..]) => {
+                let (a0, a1) = (&mut a0[..h], &mut a1[..h]);
+                for i in 0..h {
+                    a0[i] = w0[i] * hm[i];
+                    a1[i] = w1[i] * hm[i];
+                }
+            }
+            _ => unreachable!("Products: four outputs with the variances, two without"),
+        }
+    }
+}
+
 /// Fill `bits` with the 16-bit uniforms of the stream seeded by `seed`.
 pub fn sample_uniforms(seed: u64, bits: &mut [u16]) {
     ChaCha8Rng::seed_from_u64(seed).fill(bits);
@@ -158,28 +213,73 @@ pub fn sample_uniforms(seed: u64, bits: &mut [u16]) {
 /// `Σᵢ zᵢ xₖᵢ` for each of the `K` vectors `xs[k]`, where zᵢ = 1 if the uniform `bits[i]`
 /// keeps unit i under `rule` and 0 otherwise (one pass over the mask for all `K` sums; the
 /// scale is not applied). Eight partial sums per vector, in a fixed order of additions, so
-/// the loop vectorises and the result does not depend on the instruction set.
+/// the loop vectorises and the result does not depend on the instruction set: with AVX2
+/// (and on an AVX-512 CPU, whose AVX2 this uses: a vector of 16 would change the order),
+/// each vector's eight sums are one register and the `K` registers advance together, `K`
+/// independent chains of additions; the scalar loop adds in the same order.
 pub(crate) fn masked_sums<const K: usize>(
     xs: [&[f32]; K],
     bits: &[u16],
     rule: KeepRule,
 ) -> [f32; K] {
-    crate::simd::arch().dispatch(MaskedSums { xs, bits, rule })
-}
-
-struct MaskedSums<'a, const K: usize> {
-    xs: [&'a [f32]; K],
-    bits: &'a [u16],
-    rule: KeepRule,
-}
-
-impl<const K: usize> pulp::WithSimd for MaskedSums<'_, K> {
-    type Output = [f32; K];
-    // inline(always) so the loop is compiled inside pulp's `#[target_feature]` wrapper.
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _simd: S) -> [f32; K] {
-        masked_sums_impl(self.xs, self.bits, self.rule)
+    match crate::simd::arch() {
+        #[cfg(target_arch = "x86_64")]
+        pulp::Arch::V4(v4) => {
+            let v3 = *v4;
+            v3.vectorize(|| masked_sums_v3(v3, xs, bits, rule))
+        }
+        #[cfg(target_arch = "x86_64")]
+        pulp::Arch::V3(v3) => v3.vectorize(|| masked_sums_v3(v3, xs, bits, rule)),
+        _ => masked_sums_impl(xs, bits, rule),
     }
+}
+
+/// [`masked_sums_impl`] on AVX2 with each vector's eight partial sums in one register: the
+/// same additions in the same order, the `K` vectors' chains interleaved, and the mask made
+/// in registers from eight uniforms at a time. `z·x` is exact (z is 0 or 1), so the fused
+/// multiply-add rounds as the addition alone.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn masked_sums_v3<const K: usize>(
+    simd: pulp::x86::V3,
+    xs: [&[f32]; K],
+    bits: &[u16],
+    rule: KeepRule,
+) -> [f32; K] {
+    use core::arch::x86_64::{__m128i, __m256};
+    use pulp::{f32x8, Simd};
+    let n = xs.iter().map(|x| x.len()).fold(bits.len(), usize::min);
+    let thr = rule.threshold;
+    let xs = xs.map(|x| &x[..n]);
+    let mut out = [0f32; K];
+    let mut acc = [simd.splat_f32s(0.0); K];
+    let whole = n / 8 * 8;
+    let one: __m256 = pulp::cast(simd.splat_f32s(1.0));
+    // Kept where u ≥ thr, i.e. u > thr − 1 (u < 2¹⁶ and thr ≤ 2¹⁶: no overflow).
+    let below = simd.avx._mm256_set1_epi32(thr as i32 - 1);
+    for at in (0..whole).step_by(8) {
+        let b: [u16; 8] = bits[at..at + 8].try_into().expect("8 uniforms");
+        let b32 = simd.avx2._mm256_cvtepu16_epi32(pulp::cast::<_, __m128i>(b));
+        let keep = simd.avx2._mm256_cmpgt_epi32(b32, below);
+        let zz: f32x8 = pulp::cast(
+            simd.avx
+                ._mm256_and_ps(simd.avx._mm256_castsi256_ps(keep), one),
+        );
+        for (acc, x) in acc.iter_mut().zip(&xs) {
+            let xx: f32x8 = pulp::cast::<[f32; 8], _>(x[at..at + 8].try_into().expect("8 values"));
+            *acc = simd.mul_add_f32s(zz, xx, *acc);
+        }
+    }
+    for i in whole..n {
+        let z = if bits[i] as u32 >= thr { 1.0 } else { 0.0 };
+        for (o, x) in out.iter_mut().zip(&xs) {
+            *o += z * x[i];
+        }
+    }
+    for (o, acc) in out.iter_mut().zip(&acc) {
+        *o += pulp::cast::<_, [f32; 8]>(*acc).iter().sum::<f32>();
+    }
+    out
 }
 
 #[inline(always)]
@@ -224,6 +324,43 @@ mod tests {
     use crate::test_util::{randn, R};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    /// The AVX2 masked sums (interleaved chains, the mask made in registers) give the bits
+    /// of the scalar loop, for lengths that leave every tail and rates from none to nearly
+    /// all dropped.
+    #[test]
+    fn masked_sums_give_the_same_bits_on_every_instruction_set() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        for h in [1usize, 7, 8, 255, 257, 1001, 8192] {
+            let xs: Vec<Vec<f32>> = (0..6).map(|_| randn(&mut rng, h, 1.0)).collect();
+            let mut bits = vec![0u16; h];
+            crate::head::sample_uniforms(h as u64, &mut bits);
+            for p in [0.0, 0.11, 0.5, 0.9999] {
+                let rule = KeepRule::new(p);
+                let x6: [&[f32]; 6] = std::array::from_fn(|k| &xs[k][..]);
+                let want = super::masked_sums_impl(x6, &bits, rule).map(f32::to_bits);
+                let got = super::masked_sums(x6, &bits, rule).map(f32::to_bits);
+                assert_eq!(got, want, "{h} units, p {p}");
+                let x4: [&[f32]; 4] = std::array::from_fn(|k| &xs[k][..]);
+                let want4 = super::masked_sums_impl(x4, &bits, rule).map(f32::to_bits);
+                #[cfg(target_arch = "x86_64")]
+                if let Some(v3) = pulp::x86::V3::try_new() {
+                    let got = v3.vectorize(|| super::masked_sums_v3(v3, x4, &bits, rule));
+                    assert_eq!(got.map(f32::to_bits), want4, "AVX2, {h} units, p {p}");
+                }
+                // They are the masked sums.
+                let exact: f64 = (0..h)
+                    .filter(|&i| bits[i] as u32 >= rule.threshold)
+                    .map(|i| xs[0][i] as f64)
+                    .sum();
+                let s = f32::from_bits(want[0]) as f64;
+                assert!(
+                    (s - exact).abs() < 1e-4 * (1.0 + h as f64).sqrt(),
+                    "{s} vs {exact}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn head_samples_give_the_same_bytes_on_one_and_two_threads() -> R {

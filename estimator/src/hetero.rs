@@ -101,17 +101,25 @@ impl LogVarHead {
     /// The mask-independent products `wₖᵢ μᵢ` for one image's hidden means `hm`.
     pub(crate) fn terms(&self, hm: &[f32]) -> LogVarTerms {
         let h = self.hidden;
-        let a = |k: usize| {
-            self.w[k * h..(k + 1) * h]
-                .iter()
-                .zip(hm)
-                .map(|(w, m)| w * m)
-                .collect()
-        };
-        LogVarTerms {
-            a: [a(0), a(1)],
-            b: self.b,
-        }
+        let [mut a0, mut a1] = std::array::from_fn(|_| vec![0f32; h]);
+        crate::simd::arch().dispatch(crate::head::Products {
+            w: self.rows(),
+            hm: &hm[..h],
+            hv: None,
+            out: [&mut a0, &mut a1],
+        });
+        self.terms_from([a0, a1])
+    }
+
+    /// The two weight rows, each `hidden` long.
+    pub(crate) fn rows(&self) -> [&[f32]; 2] {
+        let (w0, w1) = self.w[..2 * self.hidden].split_at(self.hidden);
+        [w0, w1]
+    }
+
+    /// From the products `[w₀μ, w₁μ]` (as [`crate::head::Products`] makes them).
+    pub(crate) fn terms_from(&self, a: [Vec<f32>; 2]) -> LogVarTerms {
+        LogVarTerms { a, b: self.b }
     }
 }
 

@@ -428,6 +428,10 @@ impl UncertainPredictor {
         let hidden = net.config.hidden;
         let mut out = Vec::with_capacity(pixels.len());
         match self.mc.placement {
+            DropoutPlacement::HeadOnly if pixels.len() == 1 => {
+                let x = images_to_tensor(pixels)?;
+                out.push(net.mc_head_image(&x, &mut self.rng, p, n)?);
+            }
             DropoutPlacement::HeadOnly => {
                 let g = net.adf_hidden(&images_to_tensor(pixels)?, None)?;
                 let hm = g.mean.flatten_all()?.to_vec1::<f32>()?;
