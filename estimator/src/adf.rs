@@ -136,13 +136,25 @@ fn saturated(m: f32, v: f32) -> bool {
 /// computed in units of σ² as `σ²·[(1+α²)Φ + αφ − (αΦ + φ)²]`.
 #[inline(always)]
 pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
-    let v = v.max(0.0);
-    let s = v.sqrt().max(1e-30);
-    let a_raw = m / s;
+    let (a, s) = relu_alpha(m, v);
+    let (pdf, upper) = relu_tail(a);
+    relu_finish(m, v, a, s, pdf, upper, floor)
+}
+
+/// [`relu_moments_f32`]'s first stage: σ = √max(v, 0) (at least 1e-30) and α = μ/σ,
+/// clamped to ±6.
+#[inline(always)]
+fn relu_alpha(m: f32, v: f32) -> (f32, f32) {
+    let s = v.max(0.0).sqrt().max(1e-30);
     // An unsaturated element has |α| ≤ 5 (to rounding); the clamp only keeps a saturated
     // one, whose moments are the limits below, from subnormal intermediates (e.g. φ(9)²),
     // on which every vector operation takes a microcode assist.
-    let a = a_raw.clamp(-6.0, 6.0);
+    ((m / s).clamp(-6.0, 6.0), s)
+}
+
+/// [`relu_moments_f32`]'s second stage: φ(α) and 1 − Φ(|α|).
+#[inline(always)]
+fn relu_tail(a: f32) -> (f32, f32) {
     let pdf = 0.398_942_3 * exp_neg_f32(-0.5 * a * a);
     let z = a.abs();
     let t = 1.0 / (1.0 + 0.231_641_9 * z);
@@ -151,7 +163,14 @@ pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
     let poly = t.mul_add(poly, -0.356_563_78);
     let poly = t.mul_add(poly, 0.319_381_53);
     let poly = t * poly;
-    let upper = pdf * poly; // 1 − Φ(|a|)
+    (pdf, pdf * poly)
+}
+
+/// [`relu_moments_f32`]'s last stage: the moments from α, σ, φ(α) and `upper` =
+/// 1 − Φ(|α|), or their limits.
+#[inline(always)]
+fn relu_finish(m: f32, v: f32, a: f32, s: f32, pdf: f32, upper: f32, floor: f32) -> (f32, f32) {
+    let v = v.max(0.0);
     let cdf = if a >= 0.0 { 1.0 - upper } else { upper };
     let e1n = a * cdf + pdf; // E[ReLU]/σ
     let e2n = (1.0 + a * a) * cdf + a * pdf; // E[ReLU²]/σ²
@@ -161,8 +180,12 @@ pub fn relu_moments_f32(m: f32, v: f32, floor: f32) -> (f32, f32) {
     let sat = saturated(m, v);
     let above = sat && m > 0.0;
     let below = sat && m <= 0.0;
+    // `m + 0.0` is `m` here (m > 0), but the compiler cannot tell it is the value the
+    // slice already holds: with `m` itself, an in-place loop stores the mean only where it
+    // changed, as a masked store (VMASKMOVPS), which is slow on AMD Zen (8192 elements on
+    // one thread: 33 µs with it, 23 µs without).
     let mean = if above {
-        m
+        m + 0.0
     } else if below {
         0.0
     } else {
@@ -205,7 +228,7 @@ fn relu_slice(m: &mut [f32], v: &mut [f32], floor: f32, scratch: &mut ReluScratc
     // scatter.
     let open_count: usize = open.iter().map(|&f| f as usize).sum();
     if open_count * DENSE_OPEN.1 >= n * DENSE_OPEN.0 {
-        relu_pairs(m, v, floor);
+        relu_staged(m, v, floor);
         return;
     }
     // Their indices: eight flags at a time, skipping all-saturated groups, and a
@@ -240,39 +263,46 @@ fn relu_slice(m: &mut [f32], v: &mut [f32], floor: f32, scratch: &mut ReluScratc
     for (m, v) in m.iter_mut().zip(v.iter_mut()) {
         let vv = v.max(0.0);
         let above = *m > 0.0;
-        *m = if above { *m } else { 0.0 };
+        // `max(m, 0) + 0` is `m` above zero and +0 otherwise (NaN too), as `if above { m }
+        // else { 0 }`, but a value the compiler stores in full: from the `if`, it stores
+        // only the zeros, as a masked store (see `relu_finish`).
         *v = if above { vv } else { 0.0 }.max(floor);
+        *m = m.max(0.0) + 0.0;
     }
-    relu_pairs(cm, cv, floor);
+    relu_staged(cm, cv, floor);
     for ((&i, &a), &b) in idx.iter().zip(cm.iter()).zip(cv.iter()) {
         m[i as usize] = a;
         v[i as usize] = b;
     }
 }
 
-/// [`relu_moments_f32`] over the slices in place, as two interleaved halves: the formula is
-/// one long dependency chain, and two independent chains per iteration keep the FPU busier.
+/// [`relu_moments_f32`] over the slices in place, in its three stages one after the other
+/// over blocks of [`RELU_BLOCK`] elements (the intermediates in small buffers): the formula
+/// in one loop is one long chain of dependent operations per element (two divisions, a
+/// square root, two polynomials), more than the CPU can overlap across elements, and
+/// three shorter loops keep more elements in flight. The same operations, the same bits.
 #[inline(always)]
-fn relu_pairs(m: &mut [f32], v: &mut [f32], floor: f32) {
-    let n = m.len();
-    let h = n / 2;
-    {
-        let (m1, m2) = m.split_at_mut(h);
-        let (v1, v2) = v.split_at_mut(h);
-        for (((a, b), c), d) in m1
-            .iter_mut()
-            .zip(v1.iter_mut())
-            .zip(m2.iter_mut())
-            .zip(v2.iter_mut())
-        {
-            (*a, *b) = relu_moments_f32(*a, *b, floor);
-            (*c, *d) = relu_moments_f32(*c, *d, floor);
+fn relu_staged(m: &mut [f32], v: &mut [f32], floor: f32) {
+    let (mut a, mut s) = ([0f32; RELU_BLOCK], [0f32; RELU_BLOCK]);
+    let (mut pdf, mut upper) = ([0f32; RELU_BLOCK], [0f32; RELU_BLOCK]);
+    for (m, v) in m.chunks_mut(RELU_BLOCK).zip(v.chunks_mut(RELU_BLOCK)) {
+        let n = m.len().min(v.len());
+        let (a, s, pdf, upper) = (&mut a[..n], &mut s[..n], &mut pdf[..n], &mut upper[..n]);
+        for (((m, v), a), s) in m.iter().zip(v.iter()).zip(a.iter_mut()).zip(s.iter_mut()) {
+            (*a, *s) = relu_alpha(*m, *v);
+        }
+        for ((a, p), u) in a.iter().zip(pdf.iter_mut()).zip(upper.iter_mut()) {
+            (*p, *u) = relu_tail(*a);
+        }
+        let stats = a.iter().zip(s.iter()).zip(pdf.iter().zip(upper.iter()));
+        for ((m, v), ((a, s), (p, u))) in m.iter_mut().zip(v.iter_mut()).zip(stats) {
+            (*m, *v) = relu_finish(*m, *v, *a, *s, *p, *u, floor);
         }
     }
-    if n % 2 == 1 {
-        (m[n - 1], v[n - 1]) = relu_moments_f32(m[n - 1], v[n - 1], floor);
-    }
 }
+
+/// Elements per block of [`relu_staged`]' stages.
+const RELU_BLOCK: usize = 128;
 
 /// [`relu_slice`] runs the formula over every element when at least this fraction of
 /// them is open: measured on the AVX2 EPYC, 8192 elements, dense / gathered 0.95 at a
