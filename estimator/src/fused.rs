@@ -303,8 +303,14 @@ impl FLinear {
     /// Add the bias to every row of `out` (`[B, out]`).
     fn add_bias(&self, out: &mut [f32]) {
         for row in out.chunks_exact_mut(self.n_out) {
-            row.iter_mut().zip(&self.b).for_each(|(o, b)| *o += b);
+            self.add_bias_from(row, 0);
         }
+    }
+
+    /// Add the bias of outputs `from..from + part.len()` to `part`, a piece of one row.
+    fn add_bias_from(&self, part: &mut [f32], from: usize) {
+        let b = &self.b[from..from + part.len()];
+        part.iter_mut().zip(b).for_each(|(o, b)| *o += b);
     }
     /// `x [B, in]` → `x·W + b`, `[B, out]`.
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
@@ -342,6 +348,13 @@ impl AdfLinear {
         }
     }
 
+    /// Where one image's outputs split between two tasks: after the first half of the
+    /// strips (a multiple of [`STRIP`]; its weights are `packed[..at * n_in]`).
+    fn one_image_split(&self) -> usize {
+        let n = self.lin.n_out;
+        (n.div_ceil(STRIP) / 2 * STRIP).min(n)
+    }
+
     /// `x·W + b` against the packed strips (the same bits as [`FLinear::fwd`]: each output
     /// is the same fused multiply-add chain over the inputs), split between two tasks as
     /// [`AdfLinear::adf`] splits: read in strips, the weights stream from memory in order
@@ -363,9 +376,9 @@ impl AdfLinear {
             linear_rows_on(arch, x, None, w, None, n_in, o, None)
         };
         if b == 1 {
-            let s1 = n.div_ceil(STRIP) / 2;
-            let (o1, o2) = out.split_at_mut((s1 * STRIP).min(n));
-            let (p1, p2) = wp.split_at(s1 * n_in * STRIP);
+            let s = self.one_image_split();
+            let (o1, o2) = out.split_at_mut(s);
+            let (p1, p2) = wp.split_at(s * n_in);
             rayon::join(|| run(&xv, p1, o1), || run(&xv, p2, o2));
         } else {
             let b1 = ((b / 2).div_ceil(4) * 4).min(b);
@@ -398,10 +411,10 @@ impl AdfLinear {
         let (wp, wp2) = (&self.packed[..], &self.packed2[..]);
         if b == 1 {
             // Halves of the strips.
-            let s1 = n.div_ceil(STRIP) / 2;
-            let (m1, m2) = om.split_at_mut((s1 * STRIP).min(n));
-            let (v1, v2) = ov.split_at_mut((s1 * STRIP).min(n));
-            let (p1, p2) = wp.split_at(s1 * n_in * STRIP);
+            let s = self.one_image_split();
+            let (m1, m2) = om.split_at_mut(s);
+            let (v1, v2) = ov.split_at_mut(s);
+            let (p1, p2) = wp.split_at(s * n_in);
             // One image: the layer is memory-bound, and squaring each weight as it is read
             // halves the bytes read (the packed squares are for batches, where each strip
             // serves several rows).
@@ -857,7 +870,7 @@ impl FusedNet {
         let mut lv_prods: [Vec<f32>; 2] =
             std::array::from_fn(|_| vec![0f32; if lv.is_some() { hidden } else { 0 }]);
         // Halves of the strips, as `AdfLinear::adf` splits one image.
-        let s = (hidden.div_ceil(STRIP) / 2 * STRIP).min(hidden);
+        let s = fc1.one_image_split();
         let half = |r: std::ops::Range<usize>,
                     strips: &[f32],
                     m: &mut [f32],
@@ -865,9 +878,7 @@ impl FusedNet {
                     out: [&mut [f32]; 4],
                     lv_out: [&mut [f32]; 2]| {
             adf_linear_rows(&xm, &xv, strips, &[], n_in, m, v);
-            m.iter_mut()
-                .zip(&fc1.lin.b[r.clone()])
-                .for_each(|(o, b)| *o += b);
+            fc1.lin.add_bias_from(m, r.start);
             adf::relu_in_place(m, v, floor);
             let w = self.fc2_host.rows();
             crate::simd::arch().dispatch(Products {
@@ -916,44 +927,29 @@ impl FusedNet {
         if self.config.stem_pool {
             return Planes::one(&self.adf_stem(x)?);
         }
-        let mean = self.stem.fwd(x)?;
-        let (one, c, h, w) = mean.dims4()?;
-        if one != 1 {
-            return Err(EstimatorError::Numerical(format!(
-                "adf: {:?} is not one image",
-                x.dims()
-            )));
-        }
-        let mean = mean.flatten_all()?.to_vec1::<f32>()?;
-        let var = match &self.stem_var {
-            Some(v) => v.flatten_all()?.to_vec1::<f32>()?,
-            None => vec![0f32; mean.len()],
-        };
-        // `[1, C, H, W]` is `[C, 1, H, W]`: the planes as they lie.
-        let mut planes = Planes {
-            mean,
-            var,
-            c,
-            b: 1,
-            h,
-            w,
-        };
+        let mut planes = Planes::one(&self.stem_pre_relu(x)?)?;
         planes.add_relu(None, self.adf_cfg.var_floor);
         Ok(planes)
     }
 
     /// ADF through the stem (conv, ReLU, max-pool if any): the input variance is σ0².
     fn adf_stem(&self, x: &Tensor) -> Result<Gaussian> {
+        let mut g = adf::relu(&self.stem_pre_relu(x)?, self.adf_cfg.var_floor)?;
+        if self.config.stem_pool {
+            g = adf::max_pool2x2(&g)?;
+        }
+        Ok(g)
+    }
+
+    /// The stem convolution's output Gaussian before its ReLU: the mean, and the variance
+    /// that the input variance σ0² gives (zeros without one).
+    fn stem_pre_relu(&self, x: &Tensor) -> Result<Gaussian> {
         let mean = self.stem.fwd(x)?;
         let var = match &self.stem_var {
             Some(v) => v.broadcast_as(mean.shape())?.contiguous()?,
             None => mean.zeros_like()?,
         };
-        let mut g = adf::relu(&Gaussian { mean, var }, self.adf_cfg.var_floor)?;
-        if self.config.stem_pool {
-            g = adf::max_pool2x2(&g)?;
-        }
-        Ok(g)
+        Ok(Gaussian { mean, var })
     }
 
     /// The mask-independent `fc2` terms of one image's hidden Gaussian (`hm`, `hv`, length
