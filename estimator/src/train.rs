@@ -921,6 +921,36 @@ mod tests {
     use crate::test_util::{synth, tiny_train_config, R};
     use crate::train::{evaluate_loss, train};
 
+    /// Training runs on the vendored candle-core (`vendor/README.md`), whose backward keeps
+    /// the first gradient that reaches a tensor as computed instead of adding it to zeros:
+    /// a gradient of −0 stays −0 (published candle-core 0.11.1 gives +0), a tensor used
+    /// twice still gets the sum of both gradients, and a broadcast gradient is stored
+    /// contiguous.
+    #[test]
+    fn backward_keeps_the_first_gradient_and_sums_the_rest() -> R {
+        use candle_core::{Device, Tensor, Var};
+        let x = Var::from_vec(vec![1f32, -2.0, 3.0], 3, &Device::Cpu)?;
+        let neg_zero = Tensor::from_vec(vec![-0.0f32; 3], 3, &Device::Cpu)?;
+        let grads = (x.as_tensor() * &neg_zero)?.sum_all()?.backward()?;
+        let g = grads.get(x.as_tensor()).ok_or("no gradient for x")?;
+        for v in g.to_vec1::<f32>()? {
+            assert!(
+                v == 0.0 && v.is_sign_negative(),
+                "gradient {v:?}, not -0: candle-core is not the vendored one (vendor/README.md)"
+            );
+        }
+        let twice = ((x.as_tensor() * 2.0)? + (x.as_tensor() * 3.0)?)?;
+        let grads = twice.sum_all()?.backward()?;
+        let g = grads.get(x.as_tensor()).ok_or("no gradient for x")?;
+        assert_eq!(g.to_vec1::<f32>()?, vec![5.0; 3]);
+        // The sum's gradient is a broadcast of the loss's; x's arrives through it.
+        let grads = x.as_tensor().sum_all()?.backward()?;
+        let g = grads.get(x.as_tensor()).ok_or("no gradient for x")?;
+        assert!(g.is_contiguous());
+        assert_eq!(g.to_vec1::<f32>()?, vec![1.0; 3]);
+        Ok(())
+    }
+
     #[test]
     fn training_lowers_validation_loss_and_save_load_is_identical() -> R {
         let (_d, ds) = synth(80, 11)?;
