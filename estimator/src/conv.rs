@@ -1192,6 +1192,15 @@ fn copy_run(dst: &mut [f32], src: &[f32]) {
 /// of f32: a batch-1 inference layer stays on one).
 const SPLIT_COPY_MIN: usize = 1 << 14;
 
+/// The largest input plane (H·W) that [`ConvCols::split_into`] splits through a gather map
+/// ([`ConvCols::gather_map`]) with a stride above 1, and with stride 1: the row-by-row
+/// copy's work per row (a strided plane's `stride²` phase rows per input row, each a few
+/// values) outweighed the copying. In a default-width training step the strided splits of
+/// 8×8 to 32×32 planes took 1.7–4.5 ns a value and the stride-1 one of 4×4 planes 2.8 ns;
+/// 32×32 planes at stride 1, row by row, 0.45 ns.
+const GATHER_MAX_PLANE_STRIDED: usize = 32 * 32;
+const GATHER_MAX_PLANE: usize = 8 * 8;
+
 /// `dst[j] = src[j·N]` for every j of `dst` (`src` holds at least `(len − 1)·N + 1` values):
 /// with `N` a constant the loop has no division and no iterator state (`step_by`'s ran at
 /// about two cycles a value, a third of the stem's convolution).
@@ -1245,10 +1254,25 @@ impl<'a> ConvCols<'a> {
         let (hq, wq) = Self::phase_hw(g);
         let plane_q = g.stride * g.stride * hq * wq;
         let (planes, plane) = (g.b * g.c, g.h * g.w);
+        let gather = plane
+            <= if g.stride > 1 {
+                GATHER_MAX_PLANE_STRIDED
+            } else {
+                GATHER_MAX_PLANE
+            };
+        let map = gather.then(|| Self::gather_map(g));
+        let one = |src: &[f32], dst: &mut [f32]| match &map {
+            Some(map) => {
+                for (d, &i) in dst.iter_mut().zip(map) {
+                    *d = src.get(i as usize).copied().unwrap_or(0.0);
+                }
+            }
+            None => Self::split_plane(g, src, dst),
+        };
         let threads = rayon::current_num_threads();
         if threads < 2 || planes < 2 || planes * plane < SPLIT_COPY_MIN {
             for (src, dst) in x.chunks_exact(plane).zip(buf.chunks_exact_mut(plane_q)) {
-                Self::split_plane(g, src, dst);
+                one(src, dst);
             }
             return;
         }
@@ -1256,7 +1280,30 @@ impl<'a> ConvCols<'a> {
             .par_chunks_exact(plane)
             .zip(buf[..planes * plane_q].par_chunks_exact_mut(plane_q))
             .with_min_len(planes.div_ceil(threads))
-            .for_each(|(src, dst)| Self::split_plane(g, src, dst));
+            .for_each(|(src, dst)| one(src, dst));
+    }
+
+    /// For each value of one plane's phases, as [`ConvCols::split_plane`] lays them out, the
+    /// index in the input plane of the value it holds, or `u32::MAX` for padding.
+    fn gather_map(g: &Geometry) -> Vec<u32> {
+        let (st, pad) = (g.stride, g.pad);
+        let (hq, wq) = Self::phase_hw(g);
+        let mut map = Vec::with_capacity(st * st * hq * wq);
+        for py in 0..st {
+            for px in 0..st {
+                for qy in 0..hq {
+                    let y = (qy * st + py).checked_sub(pad).filter(|&y| y < g.h);
+                    for qx in 0..wq {
+                        let x = (qx * st + px).checked_sub(pad).filter(|&x| x < g.w);
+                        map.push(match (y, x) {
+                            (Some(y), Some(x)) => (y * g.w + x) as u32,
+                            _ => u32::MAX,
+                        });
+                    }
+                }
+            }
+        }
+        map
     }
 
     /// [`ConvCols::split_into`] for one plane `src [H, W]` into its phases `dst`.
@@ -2812,8 +2859,13 @@ mod tests {
     #[test]
     fn phase_split_is_the_padded_input_on_any_thread_count() -> R {
         let mut rng = ChaCha8Rng::seed_from_u64(30);
-        for (st, pad, k) in [(1, 1, 3), (2, 1, 3), (2, 0, 1), (3, 2, 5), (4, 3, 7)] {
-            let (b, c, h, w) = (4, 4, 33, 35);
+        // 33 × 35 planes are split row by row, the small ones through a gather map.
+        let cases = [(1, 1, 3), (2, 1, 3), (2, 0, 1), (3, 2, 5), (4, 3, 7)]
+            .into_iter()
+            .flat_map(|c| [(c, 33, 35), (c, 4, 5), (c, 7, 6)])
+            .chain([((1, 1, 3), 8, 8), ((2, 1, 3), 32, 32), ((2, 1, 3), 31, 33)]);
+        for ((st, pad, k), h, w) in cases {
+            let (b, c) = (4, 4);
             let g = super::Geometry {
                 b,
                 c,
@@ -2845,7 +2897,7 @@ mod tests {
                 })?;
                 assert!(
                     bits_of(&got) == bits_of(&want),
-                    "stride {st}, pad {pad}, {threads} thread(s)"
+                    "stride {st}, pad {pad}, {h} × {w}, {threads} thread(s)"
                 );
             }
         }
