@@ -321,6 +321,71 @@ fn with_wide_scratch<T>(n: usize, f: impl FnOnce(&mut [f32]) -> T) -> T {
     with_buffer(&WIDE, n, false, f)
 }
 
+/// Whether `g` is a 1×1 convolution with a stride above 1 and no padding (a downsample),
+/// whose column matrix [`conv_product`] gathers ([`subsample_into`]).
+fn strided_1x1(g: &Geometry) -> bool {
+    g.k == 1 && g.pad == 0 && g.stride > 1
+}
+
+/// The product of the weights `a` (`m` rows of `C·k·k`, `pre`: packed ahead, as rows
+/// `row0..` of a [`PackedRows`]) with the column matrix of output rows `oys` of `x`
+/// (geometry `g`) into `out [m, B·|oys|·W_o]`; `split`: a large product may run as two
+/// tasks. The column matrix is read from the input's phase split ([`ConvCols`]), except
+/// for a strided 1×1 convolution, which reads one pixel in `stride²`: its column matrix is
+/// those pixels, gathered first, rather than all the phases of which it would read one:
+/// the default network's three downsamples at batch 1 took 8.4, 6.0 and 4.7 µs through
+/// the phases (4.0 for the 8 × 8 one through [`WideGemm`]) and 3.8, 2.9 and 2.5 µs
+/// gathered; at 13 copies 140, 136 and 47 → 68, 59 and 24 µs (one thread, AVX2 EPYC). The
+/// same chains, so the same bits, either way (tested).
+#[allow(clippy::too_many_arguments)]
+fn conv_product(
+    arch: pulp::Arch,
+    g: Geometry,
+    x: &[f32],
+    oys: std::ops::Range<usize>,
+    (a, pre): (&[f32], Option<(&PackedRows, usize)>),
+    out: &mut [f32],
+    m: usize,
+    split: bool,
+) {
+    if !strided_1x1(&g) {
+        return ConvCols::with(g, x, oys, |cols| {
+            sgemm_cols(arch, a, pre, cols, out, m, split)
+        });
+    }
+    let n = g.b * oys.len() * g.out_hw().1;
+    with_scratch(g.c * n, false, |cols| {
+        subsample_into(&g, x, oys, cols);
+        let b = Rhs::Matrix { b: cols, ldb: n };
+        sgemm_on(arch, a, pre, b, out, m, g.c, n, split)
+    })
+}
+
+/// The column matrix `[C, B·|oys|·W_o]` of a 1×1 convolution without padding (geometry
+/// `g`, any stride) for the output rows `oys`: row `c` holds pixel `(oy·stride,
+/// ox·stride)` of each image's plane `c`, images in order, into `out`.
+fn subsample_into(g: &Geometry, x: &[f32], oys: std::ops::Range<usize>, out: &mut [f32]) {
+    debug_assert!(g.k == 1 && g.pad == 0);
+    let (st, wo) = (g.stride, g.out_hw().1);
+    let per_img = oys.len() * wo;
+    for (ci, row) in out.chunks_exact_mut(g.b * per_img).take(g.c).enumerate() {
+        for (b, img) in row.chunks_exact_mut(per_img).enumerate() {
+            let plane = &x[g.plane(b, ci)..][..g.h * g.w];
+            for (oy, d) in oys.clone().zip(img.chunks_exact_mut(wo)) {
+                let src = &plane[oy * st * g.w..];
+                match st {
+                    2 => every_nth::<2>(d, src),
+                    4 => every_nth::<4>(d, src),
+                    _ => d
+                        .iter_mut()
+                        .zip(src.iter().step_by(st))
+                        .for_each(|(o, v)| *o = *v),
+                }
+            }
+        }
+    }
+}
+
 /// The rows of input channels `chans` of the column matrix of output rows `oys` into `out`
 /// (which starts at the first of those rows).
 fn im2col_into(
@@ -517,9 +582,8 @@ impl candle_core::CustomOp2 for ConvTrain {
         let co = w.len() / g.rows();
         let (ho, wo) = g.out_hw();
         let mut out = vec![0f32; co * g.cols()];
-        ConvCols::with(g, x, 0..ho, |cols| {
-            sgemm_cols(crate::simd::arch(), w, None, cols, &mut out, co, true)
-        });
+        let arch = crate::simd::arch();
+        conv_product(arch, g, x, 0..ho, (w, None), &mut out, co, true);
         Ok((CpuStorage::F32(out), Shape::from((co, g.b, ho, wo))))
     }
     fn bwd(
@@ -2184,14 +2248,12 @@ impl InferConv {
         split: bool,
     ) {
         let arch = crate::simd::arch();
-        if self.wide(&g, arch) {
+        if self.wide(&g, arch) && !strided_1x1(&g) {
             self.product_wide(arch, g, x, oys, chans, out, split)
         } else {
             let weights = &self.w[chans.start * g.rows()..chans.end * g.rows()];
-            ConvCols::with(g, x, oys, |cols| {
-                let pre = Some((&self.pre, chans.start));
-                sgemm_cols(arch, weights, pre, cols, out, chans.len(), split)
-            })
+            let pre = Some((&self.pre, chans.start));
+            conv_product(arch, g, x, oys, (weights, pre), out, chans.len(), split)
         }
     }
 
@@ -2780,6 +2842,64 @@ mod tests {
             }
         }
         const { assert!(512 * 4608 * 16 >= crate::conv::SPLIT_MACS) };
+        Ok(())
+    }
+
+    /// A strided 1×1 convolution's product through its gathered pixels keeps the bits of
+    /// the column product through the phase split, for any rows and channels of the
+    /// output, either layout, stride 2 to 4 and both splits (on the instruction set the
+    /// process runs on; the column product gives the same bits on each).
+    #[test]
+    fn strided_1x1_product_gives_the_bits_of_the_column_product() -> R {
+        let mut rng = ChaCha8Rng::seed_from_u64(37);
+        // (B, C, H, W, stride, C_out, output rows, output channels)
+        for (b, c, h, w, stride, co, oys, chans) in [
+            (1, 8, 32, 32, 2, 16, 0..16, 0..16),
+            (13, 32, 8, 8, 2, 64, 0..4, 0..64),
+            (2, 5, 9, 11, 2, 7, 1..4, 2..7),
+            (3, 4, 13, 10, 3, 6, 0..5, 0..6),
+            (1, 3, 16, 16, 4, 5, 1..3, 0..5),
+            // Large enough to run as two tasks.
+            (64, 16, 16, 16, 2, 32, 0..8, 0..32),
+        ] {
+            for channels_first in [false, true] {
+                let g = super::Geometry {
+                    b,
+                    c,
+                    h,
+                    w,
+                    k: 1,
+                    stride,
+                    pad: 0,
+                    channels_first,
+                };
+                let x = randn(&mut rng, b * c * h * w, 1.0);
+                let wv = randn(&mut rng, co * c, 1.0);
+                let conv = super::InferConv::new(wv.clone(), None, (co, c, 1), stride, 0);
+                let m = chans.len();
+                let n = b * oys.len() * g.out_hw().1;
+                let weights = &wv[chans.start * c..chans.end * c];
+                let arch = crate::simd::arch();
+                let mut want = vec![0f32; m * n];
+                super::ConvCols::with(g, &x, oys.clone(), |cc| {
+                    super::sgemm_cols(arch, weights, None, cc, &mut want, m, false)
+                });
+                for (threads, split) in [(1, false), (2, true)] {
+                    let mut got = vec![f32::NAN; m * n];
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()?
+                        .install(|| {
+                            conv.product_into(g, &x, oys.clone(), chans.clone(), &mut got, split)
+                        });
+                    assert!(
+                        bits_of(&got) == bits_of(&want),
+                        "{g:?} rows {oys:?} channels {chans:?} on {arch:?}, {threads} thread(s)"
+                    );
+                }
+            }
+        }
+        const { assert!(64 * 16 * 32 * 8 * 8 >= crate::conv::SPLIT_MACS) };
         Ok(())
     }
 
