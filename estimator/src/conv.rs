@@ -354,6 +354,10 @@ fn conv_product(
         });
     }
     let n = g.b * oys.len() * g.out_hw().1;
+    if n == 0 {
+        // No output (an empty batch or no rows): nothing to gather.
+        return;
+    }
     with_scratch(g.c * n, false, |cols| {
         subsample_into(&g, x, oys, cols);
         let b = Rhs::Matrix { b: cols, ldb: n };
@@ -2859,6 +2863,9 @@ mod tests {
             (2, 5, 9, 11, 2, 7, 1..4, 2..7),
             (3, 4, 13, 10, 3, 6, 0..5, 0..6),
             (1, 3, 16, 16, 4, 5, 1..3, 0..5),
+            // No output rows, and no images.
+            (2, 3, 8, 8, 2, 4, 2..2, 0..4),
+            (0, 3, 8, 8, 2, 4, 0..4, 0..4),
             // Large enough to run as two tasks.
             (64, 16, 16, 16, 2, 32, 0..8, 0..32),
         ] {
