@@ -376,15 +376,7 @@ fn subsample_into(g: &Geometry, x: &[f32], oys: std::ops::Range<usize>, out: &mu
         for (b, img) in row.chunks_exact_mut(per_img).enumerate() {
             let plane = &x[g.plane(b, ci)..][..g.h * g.w];
             for (oy, d) in oys.clone().zip(img.chunks_exact_mut(wo)) {
-                let src = &plane[oy * st * g.w..];
-                match st {
-                    2 => every_nth::<2>(d, src),
-                    4 => every_nth::<4>(d, src),
-                    _ => d
-                        .iter_mut()
-                        .zip(src.iter().step_by(st))
-                        .for_each(|(o, v)| *o = *v),
-                }
+                every_step(st, d, &plane[oy * st * g.w..]);
             }
         }
     }
@@ -1269,6 +1261,20 @@ const SPLIT_COPY_MIN: usize = 1 << 14;
 const GATHER_MAX_PLANE_STRIDED: usize = 32 * 32;
 const GATHER_MAX_PLANE: usize = 8 * 8;
 
+/// `dst[j] = src[j·step]` for every j of `dst`: [`every_nth`] for the strides 2 and 4,
+/// whose loops have the stride as a constant.
+#[inline]
+fn every_step(step: usize, dst: &mut [f32], src: &[f32]) {
+    match step {
+        2 => every_nth::<2>(dst, src),
+        4 => every_nth::<4>(dst, src),
+        _ => dst
+            .iter_mut()
+            .zip(src.iter().step_by(step))
+            .for_each(|(o, v)| *o = *v),
+    }
+}
+
 /// `dst[j] = src[j·N]` for every j of `dst` (`src` holds at least `(len − 1)·N + 1` values):
 /// with `N` a constant the loop has no division and no iterator state (`step_by`'s ran at
 /// about two cycles a value, a third of the stem's convolution).
@@ -1423,16 +1429,7 @@ impl<'a> ConvCols<'a> {
                             continue;
                         };
                         d[..qx0].fill(0.0);
-                        let from = &row[qx0 * st + px - pad..];
-                        match st {
-                            2 => every_nth::<2>(&mut d[qx0..qx1], from),
-                            4 => every_nth::<4>(&mut d[qx0..qx1], from),
-                            _ => {
-                                for (o, v) in d[qx0..qx1].iter_mut().zip(from.iter().step_by(st)) {
-                                    *o = *v;
-                                }
-                            }
-                        }
+                        every_step(st, &mut d[qx0..qx1], &row[qx0 * st + px - pad..]);
                         d[qx1..].fill(0.0);
                     }
                 }
@@ -2234,10 +2231,11 @@ impl InferConv {
     /// output rows at most a vector wide, read through a phase buffer. Alternated in-process
     /// timings on the AVX2 EPYC (one thread), wide / as before: 8 × 8 maps of 32 channels
     /// 0.78 (batch 1) and 0.80 (13 images); 4 × 4 of 64 channels 0.97 and 0.85; a stride-2
-    /// layer onto 8 × 8 0.85, onto 4 × 4 1.1; wider maps (not wide) 16 × 16 1.0–1.2.
+    /// layer onto 8 × 8 0.85, onto 4 × 4 1.1; wider maps (not wide) 16 × 16 1.0–1.2. Not a
+    /// strided 1×1 convolution: its gathered product ([`conv_product`]) is faster.
     fn wide(&self, g: &Geometry, arch: pulp::Arch) -> bool {
         let l = lanes(arch);
-        l > 1 && !ConvCols::direct(g) && g.out_hw().1 <= l
+        l > 1 && !ConvCols::direct(g) && !strided_1x1(g) && g.out_hw().1 <= l
     }
 
     /// Output rows `oys` of output channels `chans` (all the images of `g`) into `out
@@ -2252,7 +2250,7 @@ impl InferConv {
         split: bool,
     ) {
         let arch = crate::simd::arch();
-        if self.wide(&g, arch) && !strided_1x1(&g) {
+        if self.wide(&g, arch) {
             self.product_wide(arch, g, x, oys, chans, out, split)
         } else {
             let weights = &self.w[chans.start * g.rows()..chans.end * g.rows()];
