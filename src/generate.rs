@@ -38,8 +38,8 @@ pub struct GenerateOptions {
     /// Complete an interrupted run in the output folder (same seed, count, shape, config).
     #[arg(long)]
     pub resume: bool,
-    /// Named scenario of stick-slip friction and stimulus surface: `ideal` (the default) or
-    /// `lab` (provisional; docs/scenarios.md); replaces the config's `scenario` key.
+    /// Named scenario of stick-slip friction and stimulus surface: `lab` (the default) or
+    /// `ideal` (docs/scenarios.md); replaces the config's `scenario` key.
     #[arg(long, value_name = "NAME", value_parser = crate::args::scenario)]
     pub scenario: Option<sim::Scenario>,
 }
@@ -49,12 +49,13 @@ pub fn load_config(path: Option<&Path>) -> Result<SimConfig> {
     load_config_in(path, None)
 }
 
-/// [`load_config`] with a scenario replacing the file's `scenario` key.
+/// [`load_config`] with a scenario replacing the file's `scenario` key. With neither a
+/// file nor a scenario: the defaults under [`sim::Scenario::DEFAULT`] (`lab`).
 pub fn load_config_in(path: Option<&Path>, scenario: Option<sim::Scenario>) -> Result<SimConfig> {
     Ok(match (path, scenario) {
         (Some(p), _) => SimConfig::from_toml_file_in(p, scenario)?,
         (None, Some(s)) => SimConfig::for_scenario(s)?,
-        (None, None) => SimConfig::default(),
+        (None, None) => SimConfig::for_scenario(sim::Scenario::DEFAULT)?,
     })
 }
 

@@ -66,7 +66,7 @@ fn generate_is_byte_identical_at_one_and_two_threads_and_guards_its_folder() -> 
     assert_eq!(fa.iter().filter(|(n, _)| n.ends_with(".png")).count(), 8);
     let targets = std::fs::read_to_string(a.join("targets.csv"))?;
     assert!(targets.starts_with(
-        "sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,press_depth_mm,contour_s_mm,shape,seed\n"
+        "sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,press_depth_mm,contour_s_mm,shape,seed,surface_height_mm\n"
     ));
     assert_eq!(targets.lines().count(), 9);
     assert!(targets.lines().skip(1).all(|l| l.contains(",teardrop,")));

@@ -46,7 +46,7 @@ fn a_lab_slide_records_depth_and_releases_and_the_tilt_follows_the_geometry() ->
     ]));
     let config = std::fs::read_to_string(out.join("config.toml"))?;
     assert!(config.contains("scenario = \"lab\""), "{config}");
-    assert!(config.contains("mu_static = 0.75"), "{config}");
+    assert!(config.contains("mu_static = 1.0"), "{config}");
     let mut rdr = csv::Reader::from_path(out.join("trajectory.csv"))?;
     let h = rdr.headers()?.clone();
     let col = |n: &str| h.iter().position(|c| c == n).ok_or(format!("no {n}"));
@@ -141,13 +141,13 @@ fn generate_on_the_lab_surface_appends_the_surface_column_and_bad_names_are_refu
     Ok(())
 }
 
-/// The calibration sweep expands to 3 × 3 × 3 parameter sets × 6 seeds of the lab scenario,
-/// each set's swept keys over the lab's other values.
+/// The calibration sweep expands to 4 × 2 × 3 × 2 parameter sets × 6 seeds of the lab
+/// scenario, each set's swept keys inside their documented ranges over the lab's other values.
 #[test]
 fn the_lab_calibration_sweep_expands_inside_the_ranges() -> R {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
     let plan = tactile_bench::experiment::plan_experiment_file(&root.join("lab-calibration.toml"))?;
-    assert_eq!(plan.runs.len(), 3 * 3 * 3 * 6);
+    assert_eq!(plan.runs.len(), 4 * 2 * 3 * 2 * 6);
     for r in &plan.runs {
         let j = &r.job;
         assert_eq!(j.scenario, Some(sim::Scenario::Lab));
@@ -155,6 +155,8 @@ fn the_lab_calibration_sweep_expands_inside_the_ranges() -> R {
         assert!((1.1..=2.0).contains(&ratio), "{ratio}");
         assert!((0.0..=2.0).contains(&j.sensor.surface.tilt_deg));
         assert!((0.0..=0.3).contains(&j.sensor.surface.waviness_amplitude_mm));
+        assert!((1.5..=3.0).contains(&j.sensor.contact.depth_mm));
+        assert_eq!(j.sensor.friction.tangential_stiffness_n_per_mm, 0.1);
         assert_eq!(j.sensor.surface.ridge_spacing_mm, 0.2);
         assert_eq!(j.sensor.surface.ridge_amplitude_mm, 0.02);
     }

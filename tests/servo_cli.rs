@@ -398,7 +398,7 @@ fn the_shipped_configs_expand() -> Result<(), Box<dyn std::error::Error>> {
     assert_eq!(study.runs.len(), 2 * 4 * 2 * 2 * 2);
     let study2 =
         tactile_bench::experiment::plan_experiment_file(&root.join("filter-study-2.toml"))?;
-    assert_eq!(study2.runs.len(), 3 * 7 * 6);
+    assert_eq!(study2.runs.len(), 2 * 3 * 7 * 6);
     let net = tactile_bench::experiment::plan_experiment_file(&root.join("filter-net.toml"))?;
     assert_eq!(net.runs.len(), 2 * 6);
     Ok(())

@@ -16,7 +16,7 @@ pub fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> PyResult<f64> {
 }
 
 /// The sensor config of `config` (a sim TOML file; the defaults when `None`) and `scenario`
-/// (`ideal`, `lab`; `None`: the config's own, else `ideal`), as `render --scenario`.
+/// (`ideal`, `lab`; `None`: the config's own, else `lab`), as `render --scenario`.
 pub fn sensor_config(
     config: Option<PathBuf>,
     scenario: Option<&str>,

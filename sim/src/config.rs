@@ -666,8 +666,9 @@ impl DatasetConfig {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
-    /// The scenario laid under `[sensor]` (`configs/scenarios.toml`); absent: none (the
-    /// defaults, i.e. `ideal`).
+    /// The scenario laid under `[sensor]` (`configs/scenarios.toml`). A file that names
+    /// none is read as [`crate::Scenario::DEFAULT`] (`lab`); `SimConfig::default()` is the
+    /// library's plain defaults (`ideal`'s values) with no scenario recorded.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scenario: Option<crate::Scenario>,
     pub sensor: SensorConfig,
@@ -691,24 +692,30 @@ impl SimConfig {
             if let Some(s) = scenario {
                 table.insert("scenario".into(), toml::Value::String(s.as_str().into()));
             }
-            if table.contains_key("scenario") {
-                let in_file = |e: SimError| SimError::InConfigFile {
-                    path: origin.to_string(),
-                    source: Box::new(e),
-                };
-                crate::scenario::resolve_in(&mut table).map_err(in_file)?;
-                let cfg: SimConfig =
-                    toml::Value::Table(table)
-                        .try_into()
-                        .map_err(|e: toml::de::Error| SimError::ConfigParse {
-                            path: origin.to_string(),
-                            line: None,
-                            message: e.message().trim().replace('\n', " "),
-                        })?;
-                cfg.validate().map_err(in_file)?;
-                return Ok(cfg);
+            let in_file = |e: SimError| SimError::InConfigFile {
+                path: origin.to_string(),
+                source: Box::new(e),
+            };
+            crate::scenario::resolve_in(&mut table).map_err(in_file)?;
+            let laid = toml::Value::Table(table).try_into::<SimConfig>();
+            match laid {
+                Ok(cfg) => {
+                    cfg.validate().map_err(in_file)?;
+                    return Ok(cfg);
+                }
+                // The text alone parses: the error is in what the scenario laid under it.
+                Err(e) if toml::from_str::<SimConfig>(text).is_ok() => {
+                    return Err(SimError::ConfigParse {
+                        path: origin.to_string(),
+                        line: None,
+                        message: e.message().trim().replace('\n', " "),
+                    })
+                }
+                Err(_) => {}
             }
         }
+        // Not valid TOML, or not a valid config: parse the text itself for an error that
+        // names the line and key.
         let cfg: SimConfig = toml::from_str(text).map_err(|e| {
             let line = e
                 .span()
@@ -803,7 +810,20 @@ mod tests {
     fn shipped_default_file_equals_default() {
         let text = include_str!("../../configs/sim-default.toml");
         let cfg = SimConfig::from_toml_str(text, "configs/sim-default.toml").unwrap();
-        assert_eq!(cfg, SimConfig::default());
+        assert_eq!(cfg.scenario, Some(crate::Scenario::Ideal));
+        assert_eq!(cfg.sensor, SimConfig::default().sensor);
+        assert_eq!(cfg.dataset, SimConfig::default().dataset);
+    }
+
+    #[test]
+    fn a_file_that_names_no_scenario_is_read_under_the_default_one() {
+        let cfg = SimConfig::from_toml_str("[sensor.contact]\ndepth_mm = 2.0\n", "x.toml").unwrap();
+        assert_eq!(cfg.scenario, Some(crate::Scenario::DEFAULT));
+        assert_eq!(cfg.sensor.contact.depth_mm, 2.0);
+        let lab = SimConfig::for_scenario(crate::Scenario::DEFAULT).unwrap();
+        assert_eq!(cfg.sensor.friction, lab.sensor.friction);
+        assert_eq!(cfg.sensor.surface, lab.sensor.surface);
+        assert_ne!(cfg.sensor.friction, SensorConfig::default().friction);
     }
 
     #[test]

@@ -9,7 +9,8 @@
 //!   `sensor_image,pose_x_mm,pose_yaw_deg,shear_x_mm,shear_y_mm,shear_yaw_deg,press_depth_mm,contour_s_mm,shape,seed`,
 //!   one row per image, `sensor_image` relative to `DIR/images`; on an object whose surface is
 //!   not flat (`[sensor.surface]`, e.g. the `lab` scenario) `surface_height_mm` is appended
-//!   and `press_depth_mm` is the depth at the image pose (commanded + surface height). The labels are `pose_x_mm`
+//!   (the face's height at the image pose; the rig taps relative to it, so `press_depth_mm`
+//!   is the depth at the image pose either way). The labels are `pose_x_mm`
 //!   (signed distance of the sensor centre from the edge along the outward normal, positive
 //!   off the object) and `pose_yaw_deg` (the sensor's heading relative to the edge normal,
 //!   wrapped to (−180, 180]); the other columns record the unlabelled nuisances;
@@ -114,11 +115,12 @@ pub struct SamplePlan {
     pub label: EdgePose,
     /// Arc length of the boundary point closest to `target`, mm (the `contour_s_mm` column).
     pub contour_s_mm: f64,
-    /// Commanded press depth, mm (unlabelled; the `press_depth_mm` column on a flat object).
+    /// Press depth at the image pose, mm (unlabelled; the `press_depth_mm` column): the rig
+    /// taps relative to the face there.
     pub depth_mm: f64,
     /// The object's surface height at the image pose, mm, where the surface is not flat
-    /// (`None` on a flat one); the press depth there is `depth_mm` plus it (the
-    /// `press_depth_mm` column), and it is the `surface_height_mm` column.
+    /// (`None` on a flat one): the height the rig sets its depth from, and the
+    /// `surface_height_mm` column.
     pub surface_mm: Option<f64>,
     /// Seed of the image noise.
     pub noise_seed: u64,
@@ -206,6 +208,9 @@ pub fn simulate_sample(
     ranges: &DatasetConfig,
 ) -> Result<(GrayImage, SettleReport), SimError> {
     sensor.try_place(plan.start)?;
+    // The rig taps relative to the face where it collects: at the image pose the press depth
+    // is the drawn one; along the shear slide it follows the surface's local slope.
+    sensor.set_height_datum(plan.surface_mm.unwrap_or(0.0))?;
     let pressed = sensor.press_to(plan.depth_mm)?;
     let slid = sensor.slide_to(plan.target)?;
     let img = sensor.render_frame(
@@ -240,17 +245,14 @@ pub fn targets_header(surface: bool) -> String {
     }
 }
 
-/// The `targets.csv` row of a plan: on a surface that is not flat, `press_depth_mm` is the
-/// depth at the image pose (commanded + surface height, as the sensor pressed) and
-/// `surface_height_mm` is appended.
+/// The `targets.csv` row of a plan: `press_depth_mm` is the depth at the image pose (the
+/// drawn one: the rig taps relative to the face there); on a surface that is not flat the
+/// face's height there, `surface_height_mm`, is appended.
 pub fn targets_row(plan: &SamplePlan, shape: &str) -> String {
     let row = targets_row_flat(plan, shape, plan.depth_mm);
     match plan.surface_mm {
         None => row,
-        Some(z) => {
-            let depth = crate::surface::pressed_depth(plan.depth_mm, z, f64::INFINITY);
-            format!("{},{z:.6}", targets_row_flat(plan, shape, depth))
-        }
+        Some(z) => format!("{row},{z:.6}"),
     }
 }
 

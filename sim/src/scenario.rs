@@ -1,9 +1,11 @@
 //! Named scenarios: sets of stick-slip friction and stimulus-surface values
 //! (`configs/scenarios.toml`, embedded), laid under a config's own `[sensor]` keys.
 //!
-//! `ideal` is today's bench (the defaults: one μ, a flat and level object); `lab` is the
-//! lab's printed object under the arm, with provisional, uncalibrated values (see
-//! `docs/scenarios.md`). A scenario sets base values only: a key the config sets itself
+//! `ideal` is the bench before these models (the library's [`crate::SensorConfig`]
+//! defaults: one μ, a flat and level object); `lab` is the lab's printed object under the
+//! arm, calibrated against the paper's disk lap as closely as its physical ranges allow (see
+//! `docs/scenarios.md`), and the scenario of a config that names none
+//! ([`Scenario::DEFAULT`]). A scenario sets base values only: a key the config sets itself
 //! under `[sensor.friction]` or `[sensor.surface]` wins.
 
 use crate::error::SimError;
@@ -16,14 +18,19 @@ pub const SCENARIOS_TOML: &str = include_str!("../../configs/scenarios.toml");
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Scenario {
-    /// Today's bench: μ_s = μ_k, a flat and level object. The default.
-    #[default]
+    /// The bench before stick-slip and the surface: μ_s = μ_k, a flat and level object
+    /// (the library's `SensorConfig::default()`).
     Ideal,
-    /// The lab (provisional values, not calibrated).
+    /// The lab: stick-slip and a tilted, uneven printed object (docs/scenarios.md). The
+    /// scenario of a config or command that names none.
+    #[default]
     Lab,
 }
 
 impl Scenario {
+    /// The scenario of a config that names none, and of a command without `--scenario`.
+    pub const DEFAULT: Scenario = Scenario::Lab;
+
     /// Every scenario, in the order of the file.
     pub const ALL: [Scenario; 2] = [Scenario::Ideal, Scenario::Lab];
 
@@ -111,12 +118,13 @@ pub fn merge_under(target: &mut toml::Table, base: &toml::Table) {
     }
 }
 
-/// The scenario a config table names in its top-level `scenario` key (removed from the
-/// table), laid under its `sensor` table. A missing key is no scenario.
-pub fn resolve_in(config: &mut toml::Table) -> Result<Option<Scenario>, SimError> {
-    let Some(v) = config.get("scenario") else {
-        return Ok(None);
-    };
+/// The scenario a config table names in its top-level `scenario` key, laid under its
+/// `sensor` table. A missing key is [`Scenario::DEFAULT`], written into the table so that
+/// the resolved config records it.
+pub fn resolve_in(config: &mut toml::Table) -> Result<Scenario, SimError> {
+    let v = config
+        .entry("scenario")
+        .or_insert_with(|| toml::Value::String(Scenario::DEFAULT.as_str().into()));
     let name = v.as_str().ok_or_else(|| {
         SimError::invalid(
             "scenario",
@@ -125,7 +133,7 @@ pub fn resolve_in(config: &mut toml::Table) -> Result<Option<Scenario>, SimError
     })?;
     let scenario: Scenario = name.parse()?;
     scenario.lay_under(config)?;
-    Ok(Some(scenario))
+    Ok(scenario)
 }
 
 #[cfg(test)]
@@ -141,7 +149,7 @@ mod tests {
     }
 
     #[test]
-    fn ideal_is_the_default_sensor_and_lab_is_inside_its_ranges() {
+    fn ideal_is_the_library_default_and_lab_is_inside_its_ranges_and_the_default_scenario() {
         let mut t = toml::Table::new();
         t.insert("scenario".into(), "ideal".into());
         assert_eq!(sensor_of(t), SensorConfig::default());
@@ -155,7 +163,18 @@ mod tests {
         assert!((0.3..=0.8).contains(&lab.friction.mu));
         assert!((0.0..=2.0).contains(&lab.surface.tilt_deg));
         assert!((0.1..=0.3).contains(&lab.surface.ridge_spacing_mm));
+        assert!((0.0..=0.05).contains(&lab.surface.ridge_amplitude_mm));
+        assert!((0.0..=0.3).contains(&lab.surface.waviness_amplitude_mm));
+        assert!((20.0..=80.0).contains(&lab.surface.waviness_wavelength_mm));
+        assert!((0.05..=2.0).contains(&lab.friction.tangential_stiffness_n_per_mm));
+        assert!((1.5..=3.0).contains(&lab.contact.depth_mm));
         assert!(!lab.surface.is_flat());
+        // A table that names no scenario gets the default one, recorded in the table.
+        assert_eq!(Scenario::DEFAULT, Scenario::Lab);
+        let mut t = toml::Table::new();
+        assert_eq!(resolve_in(&mut t).unwrap(), Scenario::Lab);
+        assert_eq!(t.get("scenario").and_then(|v| v.as_str()), Some("lab"));
+        assert_eq!(sensor_of(toml::Table::new()), lab);
     }
 
     #[test]
@@ -164,7 +183,11 @@ mod tests {
             toml::from_str("scenario = \"lab\"\n[sensor.friction]\nmu_static = 0.6\n").unwrap();
         let s = sensor_of(std::mem::take(&mut t));
         assert_eq!(s.friction.mu_static, Some(0.6));
-        assert_eq!(s.surface.tilt_deg, 1.0);
+        let mut lab = toml::Table::new();
+        lab.insert("scenario".into(), "lab".into());
+        let lab = sensor_of(lab);
+        assert_ne!(lab.friction.mu_static, Some(0.6));
+        assert_eq!(s.surface, lab.surface);
         let e = "moon".parse::<Scenario>().unwrap_err().to_string();
         assert!(e.contains("moon") && e.contains("ideal, lab"), "{e}");
     }

@@ -43,6 +43,9 @@ impl PinState {
 pub struct TactileSensor {
     world: SimWorld,
     pressed: bool,
+    /// The surface height the robot's height is set from, mm (0: the nominal plane; see
+    /// [`Self::set_height_datum`]).
+    datum_mm: f64,
 }
 
 fn check_pose(what: &'static str, p: &Pose2) -> Result<(), SimError> {
@@ -65,6 +68,7 @@ impl TactileSensor {
         Ok(Self {
             world: SimWorld::new(config.clone(), object, Pose2::new(0.0, 0.0, 0.0)),
             pressed: false,
+            datum_mm: 0.0,
         })
     }
 
@@ -136,8 +140,25 @@ impl TactileSensor {
         Ok(report)
     }
 
+    /// Set the robot's height from the face at height `z_mm` above the nominal plane (a
+    /// tap's spot, as a rig levelled to where it collects does): a commanded depth is then
+    /// measured from that height, and the press depth is the commanded one plus the surface's
+    /// height minus `z_mm`. 0 (the default): from the nominal plane, as a servo run is. Kept
+    /// until set again; takes effect at the next press or motion.
+    pub fn set_height_datum(&mut self, z_mm: f64) -> Result<(), SimError> {
+        if !z_mm.is_finite() {
+            return Err(SimError::invalid(
+                "height datum",
+                format!("must be finite, got {z_mm}"),
+            ));
+        }
+        self.datum_mm = z_mm;
+        Ok(())
+    }
+
     /// Set the press depth from the commanded one and the surface's height under the sensor
-    /// now (the robot's height is fixed; the face rises and falls under it).
+    /// now, above the height datum (the robot's height is fixed; the face rises and falls
+    /// under it).
     fn follow_surface(&mut self) {
         let w = &mut self.world;
         if w.surface.is_flat() {
@@ -147,7 +168,8 @@ impl TactileSensor {
         let z = w
             .surface
             .height(w.object.as_ref(), w.base.position())
-            .total_mm();
+            .total_mm()
+            - self.datum_mm;
         let cap = 0.9 * w.config.geometry.dome_radius_mm;
         w.depth_mm = crate::surface::pressed_depth(w.press_mm, z, cap);
     }

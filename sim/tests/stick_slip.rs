@@ -227,24 +227,65 @@ fn waviness_and_ridges_show_in_the_depth_record_at_their_wavelengths() {
     }
 }
 
-/// Not a check: the release counts over μ_s/μ_k and move length, for the docs
+/// Not a check: the release counts over μ_s/μ_k and move length, at the library's stick
+/// stiffness (2 N/mm) and at `lab`'s (0.1 N/mm), for docs/scenarios.md
 /// (`cargo test -p sim --test stick_slip -- --ignored --nocapture`).
 #[test]
 #[ignore]
 fn print_release_table() {
-    for mu_s in [0.5, 0.55, 0.6, 0.75, 1.0] {
-        for step in [0.25, 0.5, 1.0] {
-            let moves = (30.0 / step) as usize;
-            let r = slide_releases(&with_mu(0.5, Some(mu_s)), step, moves);
-            let contact = r.iter().map(|r| r.contact_pins as f64).sum::<f64>() / r.len() as f64;
-            println!(
-                "μ_s/μ_k {:.2} move {step} mm: released/move {:.2} of {:.0} in contact, events (>10 %) per move {:.3}, (>30 %) {:.3}",
-                mu_s / 0.5,
-                released_per_move(&r),
-                contact,
-                events(&r, 0.1) as f64 / r.len() as f64,
-                events(&r, 0.3) as f64 / r.len() as f64,
-            );
+    for kt in [2.0, 0.1] {
+        for mu_s in [0.5, 0.55, 0.6, 0.75, 1.0] {
+            for step in [0.25, 0.5, 1.0] {
+                let moves = (30.0 / step) as usize;
+                let mut cfg = with_mu(0.5, Some(mu_s));
+                cfg.friction.tangential_stiffness_n_per_mm = kt;
+                let r = slide_releases(&cfg, step, moves);
+                let contact =
+                    r.iter().map(|r| r.contact_pins as f64).sum::<f64>() / r.len() as f64;
+                println!(
+                    "k_t {kt} N/mm, μ_s/μ_k {:.2}, move {step} mm: released/move {:.2} of {:.0} in contact, events (>10 %) per move {:.3}, (>30 %) {:.3}",
+                    mu_s / 0.5,
+                    released_per_move(&r),
+                    contact,
+                    events(&r, 0.1) as f64 / r.len() as f64,
+                    events(&r, 0.3) as f64 / r.len() as f64,
+                );
+            }
         }
     }
+}
+
+/// Data collection taps relative to the face where it collects: on the lab's tilted, wavy
+/// disk the press depth at every sample's image pose is the drawn depth (no sample loses
+/// contact because the face fell away under a fixed robot height), and `targets.csv`
+/// records that depth and the face's height.
+#[test]
+fn a_dataset_on_the_lab_surface_presses_each_sample_to_its_drawn_depth() {
+    use sim::dataset::{plan_sample_on, simulate_sample, targets_row};
+    let config = sim::SimConfig::for_scenario(sim::Scenario::Lab).expect("lab");
+    assert!(config.sensor.surface.tilt_deg > 0.0);
+    let d = disk();
+    let surface = sim::Surface::new(&config.sensor.surface, d.as_ref());
+    let mut sensor = TactileSensor::new(&config.sensor, d.clone()).expect("valid config");
+    let mut heights = Vec::new();
+    for i in 0..12 {
+        let plan = plan_sample_on(d.as_ref(), &surface, &config, 7, i);
+        simulate_sample(&mut sensor, &plan, &config.dataset).expect("sample");
+        let z = plan.surface_mm.expect("a surface that is not flat");
+        heights.push(z);
+        assert!(
+            (sensor.press_depth_mm() - plan.depth_mm).abs() < 1e-9,
+            "sample {i}: pressed {} for a drawn {} on a face at {z}",
+            sensor.press_depth_mm(),
+            plan.depth_mm
+        );
+        let row = targets_row(&plan, "disk");
+        let cols: Vec<&str> = row.split(',').collect();
+        assert_eq!(cols[6].parse::<f64>().unwrap(), (plan.depth_mm * 1e6).round() / 1e6);
+        assert_eq!(cols[10].parse::<f64>().unwrap(), (z * 1e6).round() / 1e6);
+    }
+    // The samples sit at different heights of the tilted face.
+    let span = heights.iter().cloned().fold(f64::MIN, f64::max)
+        - heights.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(span > 0.5, "{span}");
 }

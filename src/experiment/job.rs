@@ -161,7 +161,9 @@ pub struct JobConfig {
     #[serde(default)]
     pub servo: ServoConfig,
     /// The named scenario (`ideal`, `lab`; `configs/scenarios.toml`) laid under `[sensor]`:
-    /// its friction and surface values unless `[sensor]` sets them. Absent: none (`ideal`).
+    /// its friction and surface values unless `[sensor]` sets them. A config that names none
+    /// is read as [`sim::Scenario::DEFAULT`] (`lab`); [`JobConfig::new`] sets `ideal` (the
+    /// library's sensor defaults).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scenario: Option<sim::Scenario>,
     /// The simulated sensor.
@@ -186,7 +188,9 @@ impl JobConfig {
             sim: SimSettings::default(),
             limiter: LimiterSettings::default(),
             servo: ServoConfig::default(),
-            scenario: None,
+            // The library's sensor defaults are `ideal`'s values; say so, so that the job
+            // reads back as itself (a config that names no scenario is read as `lab`).
+            scenario: Some(sim::Scenario::Ideal),
             sensor: SensorConfig::default(),
         }
     }

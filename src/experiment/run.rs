@@ -638,9 +638,9 @@ pub struct ServoOptions {
     /// `servo.start_yaw_deg`), in [-180, 180]. With `--open-loop`, held along the whole slide.
     #[arg(long, value_name = "DEG", allow_negative_numbers = true, value_parser = crate::args::finite_in(-180.0, 180.0))]
     pub yaw: Option<f64>,
-    /// Named scenario of stick-slip friction and stimulus surface: `ideal` (today's bench,
-    /// the default) or `lab` (provisional; configs/scenarios.toml, docs/scenarios.md); the
-    /// job's `scenario` key.
+    /// Named scenario of stick-slip friction and stimulus surface: `lab` (the default) or
+    /// `ideal` (no stick-slip, a flat and level object; configs/scenarios.toml,
+    /// docs/scenarios.md); the job's `scenario` key.
     #[arg(long, value_name = "NAME", value_parser = crate::args::scenario)]
     pub scenario: Option<sim::Scenario>,
     /// Output folder.

@@ -331,15 +331,14 @@ pub fn study(config: &Path, out: &Path, jobs: usize) -> Result<StudyReport> {
             continue;
         };
         let mut t = base.clone();
-        // The shape is set; any other condition axis stays a list (the oracle then runs all
-        // of its values and only this condition's runs are kept).
-        if let Some((_, v)) = row.axis_values.iter().find(|(k, _)| k == "shape") {
-            // A one-value list keeps `shape` an axis, so the runs name their condition.
-            set(
-                &mut t,
-                "shape",
-                toml::Value::Array(vec![toml::Value::String(v.clone())]),
-            );
+        // Every condition axis (shape, scenario, ...) is set to this condition's value, as
+        // a one-value list so that it stays an axis and the runs name their condition.
+        for (k, v) in row
+            .axis_values
+            .iter()
+            .filter(|(k, _)| k != "filter" && k != "seed")
+        {
+            set(&mut t, k, toml::Value::Array(vec![axis_value(v)]));
         }
         set(&mut t, "estimator", toml::Value::String("oracle".into()));
         set(&mut t, "sim.image_noise", false.into());
@@ -374,6 +373,15 @@ pub fn study(config: &Path, out: &Path, jobs: usize) -> Result<StudyReport> {
         table_csv: csv,
         runs,
     })
+}
+
+/// An axis value from its summary text: a number or a boolean as itself, else a string.
+fn axis_value(text: &str) -> toml::Value {
+    toml::from_str::<toml::Table>(&format!("v = {text}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .filter(|v| !v.is_str())
+        .unwrap_or_else(|| toml::Value::String(text.to_string()))
 }
 
 fn condition_of(r: &SummaryRow) -> String {
@@ -539,5 +547,15 @@ mod tests {
         assert!(robust_sd(&v) < 1.2, "{}", robust_sd(&v));
         let (m, s) = mean_sd(&[1.0, 3.0]);
         assert!((m - 2.0).abs() < 1e-12 && (s - 2f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_oracle_condition_sets_each_axis_to_its_own_typed_value() {
+        assert_eq!(axis_value("lab"), toml::Value::String("lab".into()));
+        assert_eq!(axis_value("disk"), toml::Value::String("disk".into()));
+        assert_eq!(axis_value("2.0"), toml::Value::Float(2.0));
+        assert_eq!(axis_value("3"), toml::Value::Integer(3));
+        assert_eq!(axis_value("true"), toml::Value::Boolean(true));
+        assert_eq!(axis_value("a b"), toml::Value::String("a b".into()));
     }
 }

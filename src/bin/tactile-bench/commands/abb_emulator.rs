@@ -78,7 +78,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         shapes::load_shape(&args.shape).with_context(|| format!("--shape {}", args.shape))?;
     let sensor = match &args.sim_config {
         Some(p) => sim::SimConfig::from_toml_file(p)?.sensor,
-        None => sim::SensorConfig::default(),
+        None => sim::SimConfig::for_scenario(sim::Scenario::DEFAULT)?.sensor,
     };
     let hw = match &args.config {
         Some(p) => HardwareConfig::load(p)?,
