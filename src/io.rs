@@ -1,75 +1,16 @@
 //! File and parsing helpers shared by every stage: the one atomic write (an interrupted run
 //! never leaves a half-written result behind), one-line TOML and CSV errors, and the median.
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use thiserror::Error;
+use std::path::Path;
 
-/// A file operation that failed, naming the file.
-#[derive(Debug, Error)]
-#[error("{what}: {source}")]
-pub struct IoError {
-    /// What was being done, with the file: "creating FILE", "renaming TMP to FILE".
-    pub what: String,
-    #[source]
-    /// The I/O error.
-    pub source: std::io::Error,
-}
+/// A file operation that failed, naming the file (the shared crate's error).
+pub use atomic_file::WriteError as IoError;
 
-impl IoError {
-    pub(crate) fn new(verb: &str, path: &Path, source: std::io::Error) -> Self {
-        Self {
-            what: format!("{verb} {}", path.display()),
-            source,
-        }
-    }
-}
-
-/// Write `bytes` to `path` via a temporary file in the same folder (`.NAME.tmp`), synced to
-/// disk, then renamed into place. Readers see either the old file or the complete new one,
-/// never a prefix. Creates the folder if needed.
+/// Write `bytes` to `path` through the bench's one atomic write ([`atomic_file`]): a
+/// temporary beside it (`.NAME.tmp`), synced to disk, then renamed into place. Readers see
+/// either the old file or the complete new one, never a prefix. Creates the folder if needed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), IoError> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(|e| IoError::new("creating", dir, e))?;
-    if path.is_dir() {
-        return Err(IoError::new(
-            "writing",
-            path,
-            std::io::Error::new(
-                std::io::ErrorKind::IsADirectory,
-                "is a folder; give a file name",
-            ),
-        ));
-    }
-    let tmp = temp_path(path);
-    let written = (|| {
-        let mut f = std::fs::File::create(&tmp).map_err(|e| IoError::new("creating", &tmp, e))?;
-        f.write_all(bytes)
-            .map_err(|e| IoError::new("writing", &tmp, e))?;
-        f.sync_all().ok();
-        drop(f);
-        std::fs::rename(&tmp, path).map_err(|source| IoError {
-            what: format!("renaming {} to {}", tmp.display(), path.display()),
-            source,
-        })
-    })();
-    if written.is_err() {
-        // Leave nothing behind: the target is untouched, the temporary goes.
-        let _ = std::fs::remove_file(&tmp);
-    }
-    written
-}
-
-/// The temporary name [`write_atomic`] uses for `path`: `.NAME.tmp` beside it.
-fn temp_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp"))
+    atomic_file::write(path, bytes, atomic_file::Durability::Synced)
 }
 
 /// The 1-based line of `text` where a TOML error starts (`None` when it has no position).
@@ -188,32 +129,6 @@ pub fn median(v: &mut [f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn writing_over_a_folder_fails_and_leaves_no_temp_file() {
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("out");
-        std::fs::create_dir(&dir).unwrap();
-        let e = write_atomic(&dir, b"x").unwrap_err().to_string();
-        assert!(e.contains("is a folder"), "{e}");
-        let names: Vec<_> = std::fs::read_dir(tmp.path())
-            .unwrap()
-            .map(|e| e.unwrap().file_name())
-            .collect();
-        assert_eq!(names, vec![std::ffi::OsString::from("out")]);
-        assert!(!temp_path(&dir).exists());
-    }
-
-    #[test]
-    fn atomic_write_replaces_and_leaves_no_temp() -> Result<(), Box<dyn std::error::Error>> {
-        let dir = tempfile::tempdir()?;
-        let p = dir.path().join("a.json");
-        write_atomic(&p, b"one")?;
-        write_atomic(&p, b"two")?;
-        assert_eq!(std::fs::read(&p)?, b"two");
-        assert!(!temp_path(&p).exists());
-        Ok(())
-    }
 
     #[test]
     fn median_of_odd_even_and_empty() {

@@ -245,7 +245,11 @@ impl TrainTarget {
 
     fn swap(&self) -> Result<(), OutDirError> {
         let old = self.dir.with_extension("replaced");
-        let io = |what: String, source| crate::io::IoError { what, source };
+        let io = |what: String, source| crate::io::IoError {
+            what,
+            path: self.out.clone(),
+            source,
+        };
         if old.exists() {
             std::fs::remove_dir_all(&old)
                 .map_err(|e| crate::io::IoError::new("clearing", &old, e))?;

@@ -18,15 +18,21 @@ pub enum PlotError {
     Draw { path: String, message: String },
     #[error("plot {path}: nothing to plot ({what})")]
     Empty { path: String, what: String },
-    /// plotters failed to draw (the offline and tuning figures).
-    #[error("plot: {0}")]
-    Render(String),
     #[error("plot {path}: {source}")]
     Write {
         path: String,
         #[source]
         source: crate::io::IoError,
     },
+}
+
+impl From<crate::io::IoError> for PlotError {
+    fn from(source: crate::io::IoError) -> Self {
+        PlotError::Write {
+            path: source.path.display().to_string(),
+            source,
+        }
+    }
 }
 
 fn draw_err(path: &Path, e: impl std::fmt::Display) -> PlotError {
@@ -441,149 +447,164 @@ pub fn plot_summary(
 }
 
 // ---------------------------------------------------------------------------------------
-// Offline evaluation (paper Fig. 4), drawn straight to the file.
+// Offline evaluation (paper Fig. 4), drawn by plotters into a temporary file.
 
-/// A plotters error as the offline and tuning plots report it.
-fn e<E: std::fmt::Display>(e: E) -> PlotError {
-    PlotError::Render(e.to_string())
+/// A plotters error on the plot `path`, for `map_err` (the error type inferred at each use).
+fn at<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> PlotError + '_ {
+    move |x| draw_err(path, x)
+}
+
+/// A plot that plotters writes itself: drawn by `draw` into the temporary file it is handed
+/// (its extension kept, so plotters still writes a PNG), then renamed to `path` by the
+/// bench's one atomic write.
+fn draw_file(
+    path: &Path,
+    draw: impl FnOnce(&Path) -> Result<(), PlotError>,
+) -> Result<(), PlotError> {
+    atomic_file::write_with(path, atomic_file::Durability::Synced, draw)
 }
 
 /// Test predictions ordered by true value, ±2σ bars, the Kalman-filtered sequence and the
 /// ground truth (paper Fig. 4).
 pub(crate) fn plot_ordered(o: &Ordered, label: &str, path: &Path) -> Result<(), PlotError> {
-    let root = BitMapBackend::new(path, (900, 450)).into_drawing_area();
-    root.fill(&WHITE).map_err(e)?;
-    let n = o.truth.len();
-    let lo = o
-        .pred
-        .iter()
-        .zip(&o.var)
-        .map(|(p, v)| p - 2.0 * v.sqrt())
-        .chain(o.truth.iter().copied())
-        .fold(f64::INFINITY, f64::min);
-    let hi = o
-        .pred
-        .iter()
-        .zip(&o.var)
-        .map(|(p, v)| p + 2.0 * v.sqrt())
-        .chain(o.truth.iter().copied())
-        .fold(f64::NEG_INFINITY, f64::max);
-    let (lo, hi) = if lo.is_finite() && hi > lo {
-        (lo, hi)
-    } else {
-        (-1.0, 1.0)
-    };
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!("test predictions ordered by true {label}"),
-            ("sans-serif", 20),
-        )
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(55)
-        .build_cartesian_2d(0f64..n.max(1) as f64, lo..hi)
-        .map_err(e)?;
-    chart
-        .configure_mesh()
-        .x_desc("sample (ordered)")
-        .y_desc(label)
-        .draw()
-        .map_err(e)?;
-    chart
-        .draw_series((0..n).map(|i| {
-            let s = 2.0 * o.var[i].sqrt();
-            PathElement::new(
-                vec![(i as f64, o.pred[i] - s), (i as f64, o.pred[i] + s)],
-                BLUE.mix(0.15),
+    draw_file(path, |file| {
+        let root = BitMapBackend::new(file, (900, 450)).into_drawing_area();
+        root.fill(&WHITE).map_err(at(path))?;
+        let n = o.truth.len();
+        let lo = o
+            .pred
+            .iter()
+            .zip(&o.var)
+            .map(|(p, v)| p - 2.0 * v.sqrt())
+            .chain(o.truth.iter().copied())
+            .fold(f64::INFINITY, f64::min);
+        let hi = o
+            .pred
+            .iter()
+            .zip(&o.var)
+            .map(|(p, v)| p + 2.0 * v.sqrt())
+            .chain(o.truth.iter().copied())
+            .fold(f64::NEG_INFINITY, f64::max);
+        let (lo, hi) = if lo.is_finite() && hi > lo {
+            (lo, hi)
+        } else {
+            (-1.0, 1.0)
+        };
+        let mut chart = ChartBuilder::on(&root)
+            .caption(
+                format!("test predictions ordered by true {label}"),
+                ("sans-serif", 20),
             )
-        }))
-        .map_err(e)?
-        .label("±2σ")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], BLUE.mix(0.3)));
-    chart
-        .draw_series((0..n).map(|i| Circle::new((i as f64, o.pred[i]), 2, BLUE.filled())))
-        .map_err(e)?
-        .label("prediction")
-        .legend(|(x, y)| Circle::new((x + 7, y), 3, BLUE.filled()));
-    chart
-        .draw_series(LineSeries::new(
-            (0..n).map(|i| (i as f64, o.filt[i])),
-            RED.stroke_width(2),
-        ))
-        .map_err(e)?
-        .label("Kalman filtered")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], RED));
-    chart
-        .draw_series(LineSeries::new(
-            (0..n).map(|i| (i as f64, o.truth[i])),
-            BLACK.stroke_width(2),
-        ))
-        .map_err(e)?
-        .label("ground truth")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], BLACK));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(e)?;
-    root.present().map_err(e)?;
-    Ok(())
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0f64..n.max(1) as f64, lo..hi)
+            .map_err(at(path))?;
+        chart
+            .configure_mesh()
+            .x_desc("sample (ordered)")
+            .y_desc(label)
+            .draw()
+            .map_err(at(path))?;
+        chart
+            .draw_series((0..n).map(|i| {
+                let s = 2.0 * o.var[i].sqrt();
+                PathElement::new(
+                    vec![(i as f64, o.pred[i] - s), (i as f64, o.pred[i] + s)],
+                    BLUE.mix(0.15),
+                )
+            }))
+            .map_err(at(path))?
+            .label("±2σ")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], BLUE.mix(0.3)));
+        chart
+            .draw_series((0..n).map(|i| Circle::new((i as f64, o.pred[i]), 2, BLUE.filled())))
+            .map_err(at(path))?
+            .label("prediction")
+            .legend(|(x, y)| Circle::new((x + 7, y), 3, BLUE.filled()));
+        chart
+            .draw_series(LineSeries::new(
+                (0..n).map(|i| (i as f64, o.filt[i])),
+                RED.stroke_width(2),
+            ))
+            .map_err(at(path))?
+            .label("Kalman filtered")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], RED));
+        chart
+            .draw_series(LineSeries::new(
+                (0..n).map(|i| (i as f64, o.truth[i])),
+                BLACK.stroke_width(2),
+            ))
+            .map_err(at(path))?
+            .label("ground truth")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], BLACK));
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(at(path))?;
+        root.present().map_err(at(path))?;
+        Ok(())
+    })
 }
 
 /// Predicted σ and the absolute error against the true value, for x and yaw.
 pub(crate) fn plot_sigma(ox: &Ordered, oy: &Ordered, path: &Path) -> Result<(), PlotError> {
-    let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
-    root.fill(&WHITE).map_err(e)?;
-    let (l, r) = root.split_horizontally(500);
-    for (area, o, label) in [(&l, ox, "x (mm)"), (&r, oy, "yaw (deg)")] {
-        let xs = (
-            o.truth.first().copied().unwrap_or(-1.0),
-            o.truth.last().copied().unwrap_or(1.0),
-        );
-        let xs = if xs.1 > xs.0 {
-            xs
-        } else {
-            (xs.0 - 1.0, xs.0 + 1.0)
-        };
-        let smax = o.var.iter().map(|v| v.sqrt()).fold(0.0, f64::max).max(1e-6);
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("σ vs true {label}"), ("sans-serif", 20))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(55)
-            .build_cartesian_2d(xs.0..xs.1, 0.0..1.05 * smax)
-            .map_err(e)?;
-        chart
-            .configure_mesh()
-            .x_desc(label)
-            .y_desc("σ")
-            .draw()
-            .map_err(e)?;
-        chart
-            .draw_series(
-                o.truth
-                    .iter()
-                    .zip(&o.var)
-                    .map(|(t, v)| Circle::new((*t, v.sqrt()), 2, BLUE.filled())),
-            )
-            .map_err(e)?;
-        let err: Vec<(f64, f64)> = o
-            .truth
-            .iter()
-            .zip(&o.pred)
-            .map(|(t, p)| (*t, (t - p).abs()))
-            .collect();
-        chart
-            .draw_series(
-                err.iter()
-                    .map(|&(t, a)| Circle::new((t, a.min(1.05 * smax)), 1, RED.mix(0.5).filled())),
-            )
-            .map_err(e)?;
-    }
-    root.present().map_err(e)?;
-    Ok(())
+    draw_file(path, |file| {
+        let root = BitMapBackend::new(file, (1000, 420)).into_drawing_area();
+        root.fill(&WHITE).map_err(at(path))?;
+        let (l, r) = root.split_horizontally(500);
+        for (area, o, label) in [(&l, ox, "x (mm)"), (&r, oy, "yaw (deg)")] {
+            let xs = (
+                o.truth.first().copied().unwrap_or(-1.0),
+                o.truth.last().copied().unwrap_or(1.0),
+            );
+            let xs = if xs.1 > xs.0 {
+                xs
+            } else {
+                (xs.0 - 1.0, xs.0 + 1.0)
+            };
+            let smax = o.var.iter().map(|v| v.sqrt()).fold(0.0, f64::max).max(1e-6);
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("σ vs true {label}"), ("sans-serif", 20))
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(55)
+                .build_cartesian_2d(xs.0..xs.1, 0.0..1.05 * smax)
+                .map_err(at(path))?;
+            chart
+                .configure_mesh()
+                .x_desc(label)
+                .y_desc("σ")
+                .draw()
+                .map_err(at(path))?;
+            chart
+                .draw_series(
+                    o.truth
+                        .iter()
+                        .zip(&o.var)
+                        .map(|(t, v)| Circle::new((*t, v.sqrt()), 2, BLUE.filled())),
+                )
+                .map_err(at(path))?;
+            let err: Vec<(f64, f64)> = o
+                .truth
+                .iter()
+                .zip(&o.pred)
+                .map(|(t, p)| (*t, (t - p).abs()))
+                .collect();
+            chart
+                .draw_series(
+                    err.iter().map(|&(t, a)| {
+                        Circle::new((t, a.min(1.05 * smax)), 1, RED.mix(0.5).filled())
+                    }),
+                )
+                .map_err(at(path))?;
+        }
+        root.present().map_err(at(path))?;
+        Ok(())
+    })
 }
 
 // ---------------------------------------------------------------------------------------
@@ -663,28 +684,30 @@ pub(crate) fn plot_bias(
 }
 
 pub(crate) fn plot_tuning(rows: &[TuneRow], best_p: f64, path: &Path) -> Result<(), PlotError> {
-    let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
-    root.fill(&WHITE).map_err(e)?;
-    let (l, r) = root.split_horizontally(500);
-    let pmax = rows.iter().map(|r| r.p).fold(0.0, f64::max).max(1e-3);
-    let series: [(&str, Vec<(f64, f64)>); 1] = [(
-        "NLL (nats / sample)",
-        rows.iter().map(|r| (r.p, r.nll)).collect(),
-    )];
-    draw_panel(&l, "NLL vs p_MC", &series, pmax, Some(best_p))?;
-    let mae: [(&str, Vec<(f64, f64)>); 2] = [
-        (
-            "MAE x (mm)",
-            rows.iter().map(|r| (r.p, r.mae_x_mm)).collect(),
-        ),
-        (
-            "MAE yaw / 10 (deg)",
-            rows.iter().map(|r| (r.p, r.mae_yaw_deg / 10.0)).collect(),
-        ),
-    ];
-    draw_panel(&r, "MAE vs p_MC", &mae, pmax, Some(best_p))?;
-    root.present().map_err(e)?;
-    Ok(())
+    draw_file(path, |file| {
+        let root = BitMapBackend::new(file, (1000, 420)).into_drawing_area();
+        root.fill(&WHITE).map_err(at(path))?;
+        let (l, r) = root.split_horizontally(500);
+        let pmax = rows.iter().map(|r| r.p).fold(0.0, f64::max).max(1e-3);
+        let series: [(&str, Vec<(f64, f64)>); 1] = [(
+            "NLL (nats / sample)",
+            rows.iter().map(|r| (r.p, r.nll)).collect(),
+        )];
+        draw_panel(&l, "NLL vs p_MC", &series, pmax, Some(best_p), path)?;
+        let mae: [(&str, Vec<(f64, f64)>); 2] = [
+            (
+                "MAE x (mm)",
+                rows.iter().map(|r| (r.p, r.mae_x_mm)).collect(),
+            ),
+            (
+                "MAE yaw / 10 (deg)",
+                rows.iter().map(|r| (r.p, r.mae_yaw_deg / 10.0)).collect(),
+            ),
+        ];
+        draw_panel(&r, "MAE vs p_MC", &mae, pmax, Some(best_p), path)?;
+        root.present().map_err(at(path))?;
+        Ok(())
+    })
 }
 
 fn draw_panel<DB: DrawingBackend>(
@@ -693,6 +716,7 @@ fn draw_panel<DB: DrawingBackend>(
     series: &[(&str, Vec<(f64, f64)>)],
     xmax: f64,
     mark: Option<f64>,
+    path: &Path,
 ) -> Result<(), PlotError>
 where
     DB::ErrorType: 'static,
@@ -718,8 +742,12 @@ where
         .x_label_area_size(35)
         .y_label_area_size(55)
         .build_cartesian_2d(0.0..xmax, (lo - pad)..(hi + pad))
-        .map_err(e)?;
-    chart.configure_mesh().x_desc("p_MC").draw().map_err(e)?;
+        .map_err(at(path))?;
+    chart
+        .configure_mesh()
+        .x_desc("p_MC")
+        .draw()
+        .map_err(at(path))?;
     let colours = [BLUE, RED, GREEN];
     for (k, (name, pts)) in series.iter().enumerate() {
         let c = colours[k % 3];
@@ -729,7 +757,7 @@ where
                 pts.iter().copied().filter(|p| p.1 <= hi + pad),
                 c.stroke_width(2),
             ))
-            .map_err(e)?
+            .map_err(at(path))?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], c));
     }
@@ -739,81 +767,83 @@ where
                 vec![(p, lo - pad), (p, hi + pad)],
                 BLACK.mix(0.4),
             ))
-            .map_err(e)?;
+            .map_err(at(path))?;
     }
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
-        .map_err(e)?;
+        .map_err(at(path))?;
     Ok(())
 }
 
 // ---------------------------------------------------------------------------------------
-// Uncertainty quality (estimator::quality), drawn straight to the file.
+// Uncertainty quality (estimator::quality), drawn by plotters into a temporary file.
 
 /// One panel of line series: (title, x label, y label, series of (name, points)).
 type Panel<'a> = (String, &'a str, &'a str, Vec<(&'a str, Vec<(f64, f64)>)>);
 
 fn line_panels(panels: &[Panel], path: &Path) -> Result<(), PlotError> {
-    let root = BitMapBackend::new(path, (1000, 420)).into_drawing_area();
-    root.fill(&WHITE).map_err(e)?;
-    let areas = root.split_evenly((1, panels.len().max(1)));
-    let colours = [BLUE, RED, BLACK];
-    for (area, (title, xl, yl, series)) in areas.iter().zip(panels) {
-        let pts = series
-            .iter()
-            .flat_map(|s| s.1.iter())
-            .filter(|p| p.1.is_finite());
-        let (x0, x1, y0, y1) = pts.fold(
-            (
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-            ),
-            |(a, b, c, d), p| (a.min(p.0), b.max(p.0), c.min(p.1), d.max(p.1)),
-        );
-        if !(x0.is_finite() && y0.is_finite()) {
-            return Err(PlotError::Empty {
-                path: path.display().to_string(),
-                what: title.clone(),
-            });
-        }
-        let (x1, y1) = (x1.max(x0 + 1e-9), y1.max(y0 + 1e-9));
-        let pad = 0.05 * (y1 - y0);
-        let mut chart = ChartBuilder::on(area)
-            .caption(title.as_str(), ("sans-serif", 18))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(55)
-            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
-            .map_err(e)?;
-        chart
-            .configure_mesh()
-            .x_desc(*xl)
-            .y_desc(*yl)
-            .draw()
-            .map_err(e)?;
-        for (k, (name, pts)) in series.iter().enumerate() {
-            let c = colours[k % colours.len()];
+    draw_file(path, |file| {
+        let root = BitMapBackend::new(file, (1000, 420)).into_drawing_area();
+        root.fill(&WHITE).map_err(at(path))?;
+        let areas = root.split_evenly((1, panels.len().max(1)));
+        let colours = [BLUE, RED, BLACK];
+        for (area, (title, xl, yl, series)) in areas.iter().zip(panels) {
+            let pts = series
+                .iter()
+                .flat_map(|s| s.1.iter())
+                .filter(|p| p.1.is_finite());
+            let (x0, x1, y0, y1) = pts.fold(
+                (
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                ),
+                |(a, b, c, d), p| (a.min(p.0), b.max(p.0), c.min(p.1), d.max(p.1)),
+            );
+            if !(x0.is_finite() && y0.is_finite()) {
+                return Err(PlotError::Empty {
+                    path: path.display().to_string(),
+                    what: title.clone(),
+                });
+            }
+            let (x1, y1) = (x1.max(x0 + 1e-9), y1.max(y0 + 1e-9));
+            let pad = 0.05 * (y1 - y0);
+            let mut chart = ChartBuilder::on(area)
+                .caption(title.as_str(), ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(55)
+                .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+                .map_err(at(path))?;
             chart
-                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
-                .map_err(e)?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], c));
+                .configure_mesh()
+                .x_desc(*xl)
+                .y_desc(*yl)
+                .draw()
+                .map_err(at(path))?;
+            for (k, (name, pts)) in series.iter().enumerate() {
+                let c = colours[k % colours.len()];
+                chart
+                    .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+                    .map_err(at(path))?
+                    .label(*name)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], c));
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(at(path))?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(e)?;
-    }
-    root.present().map_err(e)?;
-    Ok(())
+        root.present().map_err(at(path))?;
+        Ok(())
+    })
 }
 
 /// Sparsification curves against their oracle for x and yaw (MAE of what remains as the
@@ -914,6 +944,64 @@ mod tests {
         plot_summary(&[("one bar", &bars[..1])], &dir.path().join("one.png"), "x")?;
         let e = plot_summary(&[("S100", &[])], &dir.path().join("e.png"), "x");
         assert!(matches!(e, Err(PlotError::Empty { .. })));
+        Ok(())
+    }
+
+    /// The plots plotters writes itself go through the atomic write: a finished PNG under
+    /// the final name, no temporary left, and a failure that names the plot's own path
+    /// (they used to draw straight to the path and report "plot: ..." without it).
+    #[test]
+    fn file_plots_are_atomic_and_their_errors_name_the_path(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
+        let rows: Vec<TuneRow> = [0.1, 0.2]
+            .iter()
+            .map(|&p| TuneRow {
+                p,
+                nll: 1.0 - p,
+                nll_x: 0.5,
+                nll_yaw: 0.5,
+                mae_x_mm: 0.3,
+                mae_yaw_deg: 3.0,
+                mean_sigma_x_mm: 0.3,
+                mean_sigma_yaw_deg: 3.0,
+            })
+            .collect();
+        let path = dir.path().join("tune.png");
+        plot_tuning(&rows, 0.2, &path)?;
+        assert_eq!(image::open(&path)?.width(), 1000);
+        let names: Vec<String> = std::fs::read_dir(dir.path())?
+            .map(|e| e.map(|e| e.file_name().to_string_lossy().into_owned()))
+            .collect::<Result<_, _>>()?;
+        assert_eq!(names, ["tune.png"]);
+        // A folder where the plot should go: refused, naming it, nothing left behind.
+        let blocked = dir.path().join("blocked.png");
+        std::fs::create_dir(&blocked)?;
+        let e = plot_tuning(&rows, 0.2, &blocked).unwrap_err().to_string();
+        assert!(e.contains(&blocked.display().to_string()), "{e}");
+        let empty = estimator::quality::ParamQuality {
+            n: 0,
+            mae: 0.0,
+            mean_sigma: 0.0,
+            spearman: 0.0,
+            ause: 0.0,
+            sparsification: Vec::new(),
+            oracle: Vec::new(),
+            reliability: Vec::new(),
+            coverage_1sigma: 0.0,
+            coverage_2sigma: 0.0,
+            nll: 0.0,
+            nll_constant_sigma: 0.0,
+            constant_var: 0.0,
+            mae_by_decile: Vec::new(),
+            decile_ratio: 0.0,
+        };
+        let bad = dir.path().join("rel.png");
+        let e = plot_sparsification(&empty, &empty, &bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&bad.display().to_string()), "{e}");
+        assert!(!bad.exists() && !atomic_file::temp_path_keeping_extension(&bad).exists());
         Ok(())
     }
 }

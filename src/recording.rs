@@ -24,7 +24,7 @@
 use controller::ServoRecord;
 use image::GrayImage;
 use shapes::{Contour, Pose2};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use thiserror::Error;
 
 /// A recording that cannot be written.
@@ -53,21 +53,27 @@ pub enum RecordingError {
 #[derive(Debug)]
 struct Target {
     rec: rerun::RecordingStream,
-    /// (temporary file, final file) for a file recording.
-    file: Option<(PathBuf, PathBuf)>,
+    /// The file being recorded (under its temporary name until [`Target::finish`]).
+    file: Option<atomic_file::Pending>,
     /// The first logging failure (later calls keep going; [`Target::finish`] reports it).
     error: Option<String>,
 }
 
 impl Target {
     fn file(path: &Path) -> Result<Self, RecordingError> {
-        let tmp = tmp_path(path);
+        let pending =
+            atomic_file::Pending::begin(path, atomic_file::Durability::Synced).map_err(|e| {
+                RecordingError::Io {
+                    path: path.display().to_string(),
+                    source: e.source,
+                }
+            })?;
         let rec = rerun::RecordingStreamBuilder::new("tactile-bench")
-            .save(&tmp)
+            .save(pending.temp())
             .map_err(|e| rerun_err(path, e))?;
         Ok(Target {
             rec,
-            file: Some((tmp, path.to_path_buf())),
+            file: Some(pending),
             error: None,
         })
     }
@@ -118,7 +124,7 @@ impl Target {
         let name = self
             .file
             .as_ref()
-            .map(|(_, p)| p.display().to_string())
+            .map(|p| p.path().display().to_string())
             .unwrap_or_else(|| "<stream>".into());
         let flushed = self.rec.flush_blocking();
         if self.file.is_some() {
@@ -136,20 +142,14 @@ impl Target {
             path: name.clone(),
             message: e.to_string(),
         })?;
-        if let Some((tmp, path)) = self.file {
-            std::fs::rename(&tmp, &path).map_err(|source| RecordingError::Io {
-                path: path.display().to_string(),
-                source,
+        if let Some(pending) = self.file {
+            pending.commit().map_err(|e| RecordingError::Io {
+                path: e.path.display().to_string(),
+                source: e.source,
             })?;
         }
         Ok(())
     }
-}
-
-fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".tmp");
-    path.with_file_name(name)
 }
 
 fn rerun_err(path: &Path, e: impl std::fmt::Display) -> RecordingError {

@@ -139,7 +139,7 @@ fn servo_and_evaluate_write_rrd_files() -> R {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(is_rrd(&rrd)?, "{}", rrd.display());
-    assert!(!tmp.path().join("lap.rrd.tmp").exists());
+    assert!(!tmp.path().join(".lap.rrd.tmp").exists());
 
     let data = tmp.path().join("data");
     estimator::data::write_synthetic(&data, 50, 4)?;

@@ -28,7 +28,6 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
-use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
@@ -522,28 +521,20 @@ struct ResumeState {
     log: Vec<EpochLog>,
 }
 
+/// Write `bytes` to `path` through the workspace's one atomic write (synced, renamed).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = tmp_path(path);
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(|e| EstimatorError::io(&tmp, e))?;
-        f.write_all(bytes)
-            .map_err(|e| EstimatorError::io(&tmp, e))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| EstimatorError::io(path, e))
+    atomic_file::write(path, bytes, atomic_file::Durability::Synced)
+        .map_err(|e| EstimatorError::io(e.path, e.source))
 }
 
-fn tmp_path(path: &Path) -> std::path::PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp"))
-}
-
+/// Save `map` as safetensors to `path`, atomically as [`write_atomic`].
 fn save_tensors(map: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
-    let tmp = tmp_path(path);
-    candle_core::safetensors::save(map, &tmp)?;
-    std::fs::rename(&tmp, path).map_err(|e| EstimatorError::io(path, e))
+    atomic_file::write_with(path, atomic_file::Durability::Synced, |tmp| {
+        candle_core::safetensors::save(map, tmp).map_err(|e| {
+            atomic_file::WriteError::new("writing", tmp, std::io::Error::other(e.to_string()))
+        })
+    })
+    .map_err(|e| EstimatorError::io(e.path, e.source))
 }
 
 fn json<T: Serialize>(v: &T) -> Result<Vec<u8>> {

@@ -278,16 +278,12 @@ fn csv_field(s: &str) -> String {
     }
 }
 
-/// Write `bytes` to `path` through a temporary file beside it and a rename. (No fsync per
-/// image: a crash can lose recent files, never leave a partial one under the final name.)
+/// Write `bytes` to `path` through the workspace's one atomic write (a temporary beside it,
+/// `.NAME.tmp`, then a rename). No fsync per image: a crash can lose recent files, never
+/// leave a partial one under the final name.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SimError> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    std::fs::write(&tmp, bytes).map_err(|e| SimError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| SimError::io(path, e))
+    atomic_file::write(path, bytes, atomic_file::Durability::Unsynced)
+        .map_err(|e| SimError::io(&e.path, e.source))
 }
 
 fn meta_json(cfg: &GenerateConfig, shape: &str) -> serde_json::Value {
