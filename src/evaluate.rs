@@ -290,9 +290,8 @@ pub fn bias_bins(truth: &[f64], pred: &[f64], bins: usize) -> Vec<BiasBin> {
         .enumerate()
         .map(|(k, e)| {
             let n = e.len();
-            let mean = e.iter().sum::<f64>() / n.max(1) as f64;
+            let (mean, var) = crate::stats::mean_sample_var(e);
             let se = if n >= 2 {
-                let var = e.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
                 (var / n as f64).sqrt()
             } else {
                 f64::NAN

@@ -33,5 +33,6 @@ mod plot;
 #[cfg(feature = "rerun")]
 pub mod recording;
 pub mod reproduce;
+pub mod stats;
 pub mod train;
 pub mod tune;

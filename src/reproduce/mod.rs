@@ -5,7 +5,7 @@
 //! and variant, two at a time) → report. The stage sizes and extra flags come from an
 //! embedded TOML config (`configs/reproduce.toml`, or `configs/reproduce-quick.toml` with
 //! `--quick`), or from `--config FILE` (`config.rs`). The report, `OUT/README.md`
-//! (`report.rs`), puts the paper's figure beside ours for every number it compares, and states
+//! (`report/`), puts the paper's figure beside ours for every number it compares, and states
 //! each fidelity check it makes (the list is in `docs/fidelity.md`). `WORK/stages.json`
 //! (`stages.rs`) records each stage's completion and config for `--resume`.
 

@@ -18,6 +18,7 @@
 use crate::experiment::{
     plan_experiment_limited, run_experiment, FilterChoice, RunMetrics, RunOptions, SummaryRow,
 };
+use crate::stats::mean_sample_sd;
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -145,18 +146,6 @@ pub fn lap_error_stats(dirs: &[PathBuf]) -> Result<LapErrorStats> {
     })
 }
 
-/// Mean and sd of a sample (sd 0 for one value).
-fn mean_sd(v: &[f64]) -> (f64, f64) {
-    let n = v.len() as f64;
-    let m = v.iter().sum::<f64>() / n;
-    let var = if v.len() > 1 {
-        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)
-    } else {
-        0.0
-    };
-    (m, var.sqrt())
-}
-
 /// One metric of a run.
 type Pick = fn(&RunMetrics) -> Option<f64>;
 
@@ -183,20 +172,8 @@ fn group(rows: &[SummaryRow], suffix: &str, into: &mut Grouped) {
                 .find(|(key, _)| key == k)
                 .map(|(_, v)| v.clone())
         };
-        let condition: Vec<String> = r
-            .axis_values
-            .iter()
-            .filter(|(k, _)| k != "filter" && k != "seed")
-            .map(|(k, v)| {
-                if k == "shape" {
-                    v.clone()
-                } else {
-                    format!("{k}={v}")
-                }
-            })
-            .collect();
         let filter = get("filter").unwrap_or_else(|| "kalman".into());
-        into.entry((condition.join(" "), format!("{filter}{suffix}")))
+        into.entry((condition_of(r), format!("{filter}{suffix}")))
             .or_default()
             .insert(get("seed").unwrap_or_default(), m.clone());
     }
@@ -404,7 +381,7 @@ fn paired(
     if d.len() < 2 {
         return None;
     }
-    let (m, sd) = mean_sd(&d);
+    let (m, sd) = mean_sample_sd(&d);
     Some((m, sd / (d.len() as f64).sqrt(), d.len()))
 }
 
@@ -437,7 +414,7 @@ fn write_tables(
         if v.is_empty() {
             return "—".into();
         }
-        let (m, s) = mean_sd(v);
+        let (m, s) = mean_sample_sd(v);
         format!("{m:.d$} ± {s:.d$}")
     };
     let delta = |x: Option<(f64, f64, usize)>, d: usize| -> String {
@@ -456,7 +433,7 @@ fn write_tables(
                 .values()
                 .filter_map(pick)
                 .collect();
-            (!v.is_empty()).then(|| mean_sd(&v).0)
+            (!v.is_empty()).then(|| mean_sample_sd(&v).0)
         };
         let (a, b) = (mean(f)?, mean("none")?);
         (b > 0.0).then(|| 100.0 * (a - b) / b)
@@ -470,7 +447,7 @@ fn write_tables(
             let (m, s) = if v.is_empty() {
                 (f64::NAN, f64::NAN)
             } else {
-                mean_sd(&v)
+                mean_sample_sd(&v)
             };
             let p = none.and_then(|n| paired(runs, n, pick));
             let _ = write!(
@@ -537,7 +514,5 @@ mod tests {
         assert_eq!(auroc(&[0.0, 1.0], &[true, false]), 0.0);
         let v = [-1.0, -0.5, 0.0, 0.5, 1.0, 100.0];
         assert!(robust_sd(&v) < 1.2, "{}", robust_sd(&v));
-        let (m, s) = mean_sd(&[1.0, 3.0]);
-        assert!((m - 2.0).abs() < 1e-12 && (s - 2f64.sqrt()).abs() < 1e-12);
     }
 }
