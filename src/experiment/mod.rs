@@ -22,21 +22,25 @@
 pub mod diagnostics;
 mod job;
 mod lap;
+mod metrics;
 mod plan;
 mod run;
+mod servo;
 mod summary;
+mod trajectory;
 
 pub use job::{
     derive_seed, load_job_shape, BackendChoice, EstimatorChoice, FilterChoice, JobConfig,
     LimiterSettings, OracleConfig, SimSettings,
 };
 pub use lap::{ErrorStats, LapStats};
+pub use metrics::RunMetrics;
 pub use plan::{
     plan_experiment, plan_experiment_file, plan_experiment_file_limited, plan_experiment_limited,
     run_experiment, run_experiment_until, Axis, ExperimentPlan, ExperimentReport, PlannedRun,
     RunOptions, Shard, DEFAULT_MAX_RUNS, MAX_RUNS_CAP,
 };
-pub use run::{filter_parser, servo, servo_until, RunMetrics, ServoOptions, ServoReport};
+pub use servo::{filter_parser, servo, servo_until, ServoOptions, ServoReport};
 pub use summary::{merge_summaries, SummaryRow};
 
 use crate::backend::BackendError;

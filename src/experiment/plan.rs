@@ -2,7 +2,8 @@
 //! pick a shard's share, and run them on a thread pool, skipping finished ones on resume.
 
 use super::job::{job_from_table, load_job_shape, EstimatorChoice, JobConfig};
-use super::run::{run_servo_job, ModelCache, RunMetrics};
+use super::metrics::RunMetrics;
+use super::run::{run_servo_job, ModelCache};
 use super::summary::{summary_name, summary_text, write_summary_plot, SummaryRow};
 use super::{io_err, toml_error, write, ExperimentError};
 use std::path::{Path, PathBuf};

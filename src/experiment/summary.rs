@@ -1,8 +1,8 @@
 //! `summary.csv` (one row per run: the axis values and the run's metrics), its plot, and the
 //! merge of sharded summaries.
 
+use super::metrics::RunMetrics;
 use super::plan::{short, Shard};
-use super::run::RunMetrics;
 use super::{csv_err, io_err, write, ExperimentError};
 use crate::plot::{plot_summary, SummaryBar};
 use std::collections::{BTreeMap, HashMap};
