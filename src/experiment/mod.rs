@@ -14,8 +14,9 @@
 //! `summary.csv` (or `summary-shard-K-of-N.csv`) and `summary.png`; [`merge_summaries`] joins
 //! the shards' summaries.
 //!
-//! Files: `job.rs` (the job schema and its checks), `run.rs` (one job: servo loop,
-//! `trajectory.csv`, metrics; the `servo` stage), `lap.rs` (the per-lap error statistics
+//! Files: `job.rs` (the job schema and its checks), `run.rs` (one job: robot, estimator,
+//! servo loop, run folder), `servo.rs` (the `servo` stage), `metrics.rs` (`metrics.json`),
+//! `trajectory.rs` (`trajectory.csv`, whole rows), `lap.rs` (the per-lap error statistics
 //! and physics of `metrics.json`'s `lap`), `plan.rs` (expanding, sharding and
 //! running a sweep) and `summary.rs` (`summary.csv`, its plot, merging shards).
 
