@@ -42,7 +42,7 @@ pub use plan::{
     RunOptions, Shard, DEFAULT_MAX_RUNS, MAX_RUNS_CAP,
 };
 pub use servo::{filter_parser, servo, servo_until, ServoOptions, ServoReport};
-pub use summary::{merge_summaries, SummaryRow};
+pub use summary::{merge_summaries, MergeReport, MergedFolder, SummaryRow};
 
 use crate::backend::BackendError;
 use crate::io::IoError;

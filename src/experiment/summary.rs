@@ -206,13 +206,75 @@ fn plot_points<'a>(
     Ok(())
 }
 
+/// What [`merge_summaries`] joined: the merged summary and, per folder, how many of its
+/// runs finished and how many an interruption (or a failure) left unfinished.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MergeReport {
+    /// The merged `summary.csv`.
+    pub path: PathBuf,
+    /// Each folder with its counts, in the order given.
+    pub folders: Vec<MergedFolder>,
+}
+
+/// One merged folder's rows by status.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MergedFolder {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Rows of runs that finished (kept whatever another folder says of the same run).
+    pub finished: usize,
+    /// Rows of runs an interruption stopped or kept from starting.
+    pub interrupted: usize,
+    /// Rows of runs that failed.
+    pub failed: usize,
+}
+
+impl std::fmt::Display for MergeReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "merged {} folder(s) into {}",
+            self.folders.len(),
+            self.path.display()
+        )?;
+        for m in self.folders.iter().filter(|m| m.interrupted > 0) {
+            write!(
+                f,
+                "; {} was interrupted: kept its {} finished run(s), {} not finished (--resume it to run them)",
+                m.dir.display(),
+                m.finished,
+                m.interrupted
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Whether a summary row's status cell says the run finished (not `interrupted`, not
+/// `failed`).
+fn finished_status(cells: &[String], status: Option<usize>) -> bool {
+    status
+        .and_then(|i| cells.get(i))
+        .is_some_and(|s| s != "interrupted" && s != "failed")
+}
+
 /// Join the summaries found in `dirs` (`summary.csv` and `summary-shard-*.csv`) into
 /// `out/summary.csv` and `out/summary.png`: rows are deduplicated by run name and sorted by
-/// index. All summaries must have the same columns.
-pub fn merge_summaries(dirs: &[PathBuf], out: &Path) -> Result<PathBuf, ExperimentError> {
+/// index; where two folders hold the same run, a finished row wins over an unfinished one,
+/// so an interrupted shard (or an interrupted rerun) never hides a finished run. All
+/// summaries must have the same columns, and every folder must hold one (a shard that died
+/// before writing its summary is refused, naming it: `--resume` on it writes one).
+pub fn merge_summaries(dirs: &[PathBuf], out: &Path) -> Result<MergeReport, ExperimentError> {
     let mut header: Option<Vec<String>> = None;
     let mut rows: BTreeMap<(usize, String), Vec<String>> = BTreeMap::new();
+    let mut folders = Vec::new();
     for d in dirs {
+        let mut folder = MergedFolder {
+            dir: d.clone(),
+            finished: 0,
+            interrupted: 0,
+            failed: 0,
+        };
         let entries = std::fs::read_dir(d).map_err(|e| io_err(d, e))?;
         let mut names: Vec<PathBuf> = entries
             .filter_map(|e| e.ok().map(|e| e.path()))
@@ -223,6 +285,14 @@ pub fn merge_summaries(dirs: &[PathBuf], out: &Path) -> Result<PathBuf, Experime
             })
             .collect();
         names.sort();
+        if names.is_empty() {
+            return Err(bad_summary(
+                d,
+                "no summary.csv or summary-shard-*.csv (a shard stopped before writing it? \
+                 run it again with --resume: it keeps the finished runs and writes one)"
+                    .into(),
+            ));
+        }
         for f in names {
             let mut rdr = csv::Reader::from_path(&f).map_err(|e| csv_err(&f, e))?;
             let h: Vec<String> = rdr
@@ -237,6 +307,7 @@ pub fn merge_summaries(dirs: &[PathBuf], out: &Path) -> Result<PathBuf, Experime
                     "not an experiment summary (no run,index columns)".into(),
                 ));
             }
+            let status = h.iter().position(|c| c == "status");
             match &header {
                 None => header = Some(h),
                 Some(h0) if *h0 != h => {
@@ -253,9 +324,22 @@ pub fn merge_summaries(dirs: &[PathBuf], out: &Path) -> Result<PathBuf, Experime
                 let index: usize = cells[1]
                     .parse()
                     .map_err(|_| bad_summary(&f, format!("bad index '{}'", cells[1])))?;
-                rows.insert((index, cells[0].clone()), cells);
+                let done = finished_status(&cells, status);
+                match status.and_then(|i| cells.get(i)).map(String::as_str) {
+                    _ if done => folder.finished += 1,
+                    Some("interrupted") => folder.interrupted += 1,
+                    _ => folder.failed += 1,
+                }
+                let key = (index, cells[0].clone());
+                let keep_old = rows
+                    .get(&key)
+                    .is_some_and(|old| !done && finished_status(old, status));
+                if !keep_old {
+                    rows.insert(key, cells);
+                }
             }
         }
+        folders.push(folder);
     }
     let header = header.ok_or_else(|| ExperimentError::BadSummary {
         path: dirs
@@ -300,7 +384,7 @@ pub fn merge_summaries(dirs: &[PathBuf], out: &Path) -> Result<PathBuf, Experime
         }
     });
     plot_points(&axis_keys, points, &out.join("summary.png"))?;
-    Ok(path)
+    Ok(MergeReport { path, folders })
 }
 
 fn bad_summary(path: &Path, message: String) -> ExperimentError {
@@ -328,6 +412,86 @@ mod tests {
         assert_eq!(
             row,
             "0000_disk,0,\"a,b\",failed,,,,,,,,,,,,,,\"say \"\"no\"\" then stop\""
+        );
+        Ok(())
+    }
+
+    /// Issue 38: `experiment merge A B` with B interrupted dropped B's finished runs. Every
+    /// finished run of an interrupted shard is kept (also when an interrupted rerun of the
+    /// same shard comes later), the report says how many and that the shard was
+    /// interrupted, and a folder without a summary is refused, naming it.
+    #[test]
+    fn merge_keeps_every_finished_run_of_an_interrupted_shard(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let t = tempfile::tempdir()?;
+        let row = |index: usize, status: &str| SummaryRow {
+            run: format!("{index:04}_disk"),
+            index,
+            axis_values: vec![("shape".into(), "disk".into())],
+            metrics: None,
+            error: Some(if status == "interrupted" {
+                super::super::plan::INTERRUPTED.into()
+            } else {
+                "x".into()
+            }),
+        };
+        let write = |dir: &str, name: &str, rows: &[(usize, &str)]| -> std::io::Result<PathBuf> {
+            let d = t.path().join(dir);
+            std::fs::create_dir_all(&d)?;
+            let rows: Vec<SummaryRow> = rows.iter().map(|&(i, st)| row(i, st)).collect();
+            let text = String::from_utf8(summary_text(&["shape".into()], &rows)?)
+                .map_err(std::io::Error::other)?;
+            // A finished row: the status a completed lap writes, no error.
+            let text = text
+                .replace(",failed,", ",completed,")
+                .replace(",x\n", ",\n");
+            std::fs::write(d.join(name), text)?;
+            Ok(d)
+        };
+        let a = write("a", "summary-shard-1-of-2.csv", &[(0, "done"), (2, "done")])?;
+        let b = write(
+            "b",
+            "summary-shard-2-of-2.csv",
+            &[(1, "done"), (3, "interrupted")],
+        )?;
+        let rerun = write(
+            "c",
+            "summary-shard-2-of-2.csv",
+            &[(1, "interrupted"), (3, "interrupted")],
+        )?;
+        let out = t.path().join("merged");
+        let report = merge_summaries(&[a.clone(), b.clone(), rerun], &out)?;
+        let merged = std::fs::read_to_string(&report.path)?;
+        let statuses: Vec<&str> = merged
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(3).unwrap_or(""))
+            .collect();
+        assert_eq!(
+            statuses,
+            ["completed", "completed", "completed", "interrupted"],
+            "{merged}"
+        );
+        assert_eq!(
+            (report.folders[1].finished, report.folders[1].interrupted),
+            (1, 1)
+        );
+        let said = report.to_string();
+        assert!(
+            said.contains(&format!(
+                "{} was interrupted: kept its 1 finished run(s), 1 not finished",
+                b.display()
+            )),
+            "{said}"
+        );
+        let empty = t.path().join("died");
+        std::fs::create_dir_all(&empty)?;
+        let e = merge_summaries(&[a, empty.clone()], &out)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&empty.display().to_string()) && e.contains("--resume"),
+            "{e}"
         );
         Ok(())
     }

@@ -72,8 +72,7 @@ fn merge(dirs: Vec<PathBuf>, out: Option<PathBuf>) -> Result<()> {
         Some(o) => o,
         None => bail!("merge needs at least one folder"),
     };
-    let path = merge_summaries(&dirs, &out)?;
-    println!("merged {} folder(s) into {}", dirs.len(), path.display());
+    println!("{}", merge_summaries(&dirs, &out)?);
     Ok(())
 }
 
