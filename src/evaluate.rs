@@ -391,7 +391,9 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     crate::out_dir::check(&args.out, crate::out_dir::FolderKind::Evaluation)?;
     let model_dir = crate::default_model::resolve(args.model.as_deref())?;
     let model = Model::load(&model_dir)?;
-    crate::fingerprint::check(&model_dir, &args.data, args.other_dataset)?;
+    if let Some(warning) = crate::fingerprint::check(&model_dir, &args.data, args.other_dataset)? {
+        eprintln!("{warning}");
+    }
     let mc = args.mc.resolve(&model)?;
     for (name, q) in [("--q-x", args.q_x), ("--q-yaw", args.q_yaw)] {
         if !(q.is_finite() && q >= 0.0) {

@@ -3,8 +3,8 @@
 //! `targets.csv` (64-bit FNV-1a, hex: enough to tell datasets apart, not a security hash).
 //! `train` writes it; `evaluate` and `tune` compare it with `--data` and refuse another
 //! dataset (its splits would index images the model may have trained on) unless
-//! `--other-dataset` says so. A model folder without the file (trained before it existed)
-//! is not checked.
+//! `--other-dataset` says so. A model folder without the file (trained before it existed,
+//! or by `python/tactile_net.py train`) cannot be checked: they print a one-line warning.
 
 use crate::error::{Result, StageError};
 use serde::{Deserialize, Serialize};
@@ -79,16 +79,26 @@ pub fn record(model: &Path, data: &Path) -> Result<()> {
 }
 
 /// Check that `data` is the dataset `model` was trained on (when the model folder records
-/// one); `allow_other` skips the check.
-pub fn check(model: &Path, data: &Path, allow_other: bool) -> Result<()> {
+/// one); `allow_other` skips the check. A model folder without `dataset.json` (one that
+/// `python/tactile_net.py train` wrote, or one trained before the file existed) cannot be
+/// checked: the result is then a one-line warning saying so, for the caller to print.
+pub fn check(model: &Path, data: &Path, allow_other: bool) -> Result<Option<String>> {
     let path = model.join(FILE);
-    if allow_other || !path.exists() {
-        return Ok(());
+    if allow_other {
+        return Ok(None);
+    }
+    if !path.exists() {
+        return Ok(Some(format!(
+            "warning: {} has no {FILE}, so its split cannot be checked against the dataset {}: \
+             if that is not the set it was trained on, its held-out images may be training images",
+            model.display(),
+            data.display()
+        )));
     }
     let trained: DatasetFingerprint = serde_json::from_slice(&read(&path)?)?;
     let given = DatasetFingerprint::of(data)?;
     if trained == given {
-        return Ok(());
+        return Ok(None);
     }
     let show = |f: &DatasetFingerprint| {
         format!(
@@ -136,21 +146,41 @@ mod tests {
         // Same file names, another seed and other targets.
         dataset(&b, 2, "0.png,3\n1.png,4\n");
         std::fs::create_dir_all(&model).unwrap();
-        // A model folder without dataset.json is not checked.
-        check(&model, &b, false).unwrap();
         record(&model, &a).unwrap();
-        check(&model, &a, false).unwrap();
+        assert_eq!(check(&model, &a, false).unwrap(), None);
         let e = check(&model, &b, false).unwrap_err().to_string();
         assert!(
             e.contains("--other-dataset") && e.contains("seed 1") && e.contains("seed 2"),
             "{e}"
         );
         assert!(!e.contains('\n'));
-        check(&model, &b, true).unwrap();
+        assert_eq!(check(&model, &b, true).unwrap(), None);
         // A changed targets.csv alone (same seed) is another dataset too.
         dataset(&b, 1, "0.png,1\n1.png,2.5\n");
         assert!(check(&model, &b, false).is_err());
         let fp = DatasetFingerprint::of(&a).unwrap();
         assert_eq!((fp.master_seed, fp.count, fp.rows), (Some(1), Some(2), 2));
+    }
+
+    /// Issue 38: `evaluate` on a model without dataset.json (what `python/tactile_net.py
+    /// train` writes) with another seed's data said nothing. It now warns, in one line naming
+    /// the model and the dataset, that the split cannot be checked (`--other-dataset`, which
+    /// asks for another dataset, stays quiet).
+    #[test]
+    fn a_model_without_dataset_json_warns_that_its_split_cannot_be_checked() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (data, model) = (tmp.path().join("b"), tmp.path().join("torch-model"));
+        dataset(&data, 2, "0.png,3\n1.png,4\n");
+        std::fs::create_dir_all(&model).unwrap();
+        let w = check(&model, &data, false).unwrap().expect("a warning");
+        assert!(
+            w.starts_with("warning: ")
+                && w.contains("cannot be checked")
+                && w.contains(&model.display().to_string())
+                && w.contains(&data.display().to_string()),
+            "{w}"
+        );
+        assert!(!w.contains('\n'));
+        assert_eq!(check(&model, &data, true).unwrap(), None);
     }
 }

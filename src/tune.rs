@@ -175,7 +175,9 @@ pub fn tune(args: &TuneOptions) -> Result<TuneReport> {
             },
         )
     });
-    crate::fingerprint::check(&args.model, &args.data, args.other_dataset)?;
+    if let Some(warning) = crate::fingerprint::check(&args.model, &args.data, args.other_dataset)? {
+        eprintln!("{warning}");
+    }
     let ds = args.layout.load(&args.data)?;
     let split = model.split()?;
     let mut idx = ds.indices_of(&split.val)?;
