@@ -184,7 +184,16 @@ fn servo_through_the_emulator_saves_the_trajectory_when_the_arm_drops_out(
     );
     let csv = std::fs::read_to_string(run.join("trajectory.csv"))?;
     assert_eq!(csv.lines().count(), 1 + 3, "{csv}");
-    assert!(!run.join("metrics.json").exists());
+    // Issue 38: the fault leaves a status (metrics.json: failed, the fault named), exit 2.
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("metrics.json"))?)?;
+    assert_eq!(m["status"], "failed", "{m}");
+    assert!(
+        m["note"]
+            .as_str()
+            .is_some_and(|n| n.contains("closed the connection")),
+        "{m}"
+    );
     assert!(status.ok_or("the emulator did not exit")?.success());
     Ok(())
 }

@@ -195,8 +195,11 @@ fn bad_input_is_one_line_and_exit_2() -> R {
     Ok(())
 }
 
+/// Issue 38: a refused move ended the run with exit 2 and no metrics.json (a lost lap had
+/// one). The trajectory so far and a metrics.json whose status is `failed`, the fault
+/// named in its note, are saved; the exit code stays 2.
 #[test]
-fn a_robot_error_mid_run_saves_the_trajectory_so_far() -> R {
+fn a_robot_error_mid_run_saves_the_trajectory_and_a_failed_status() -> R {
     let tmp = tempfile::tempdir()?;
     let cfg = tmp.path().join("tight.toml");
     // The limiter refuses the first servo step that rotates more than 0.001°.
@@ -211,7 +214,11 @@ fn a_robot_error_mid_run_saves_the_trajectory_so_far() -> R {
     );
     let csv = std::fs::read_to_string(out.join("trajectory.csv"))?;
     assert!(csv.lines().count() >= 2, "{csv}");
-    assert!(!out.join("metrics.json").exists());
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json"))?)?;
+    assert_eq!(m["status"], "failed", "{m}");
+    let note = m["note"].as_str().unwrap_or_default();
+    assert!(note.contains("refused"), "{m}");
     Ok(())
 }
 

@@ -143,8 +143,9 @@ pub enum ExperimentError {
     OracleNeedsSim,
     #[error("estimator: {0}")]
     Oracle(#[source] controller::EstimateError),
-    /// The run stopped on a robot or estimator failure; its trajectory so far was saved.
-    #[error("run {dir}: {source} (trajectory so far saved)")]
+    /// The run stopped on a robot or estimator failure; its trajectory so far and its
+    /// metrics (status `failed`, the fault in `note`) were saved.
+    #[error("run {dir}: {source} (trajectory so far saved; metrics.json says failed)")]
     RunFailed {
         dir: String,
         #[source]

@@ -286,13 +286,16 @@ pub struct ExperimentReport {
     pub summary_csv: PathBuf,
 }
 
-/// The metrics of a run that finished (an interrupted run, whose metrics.json says so, has
-/// not: `--resume` runs it again).
+/// The metrics of a run that finished (an interrupted or a failed run, whose metrics.json
+/// says so, has not: `--resume` runs it again).
 fn finished_metrics(dir: &Path) -> Option<RunMetrics> {
     let text = std::fs::read_to_string(dir.join("metrics.json")).ok()?;
-    serde_json::from_str::<RunMetrics>(&text)
-        .ok()
-        .filter(|m| m.status != controller::ServoStatus::Interrupted)
+    serde_json::from_str::<RunMetrics>(&text).ok().filter(|m| {
+        !matches!(
+            m.status,
+            controller::ServoStatus::Interrupted | controller::ServoStatus::Failed
+        )
+    })
 }
 
 /// The summary's error text of a run that an interruption stopped or kept from starting.

@@ -10,7 +10,9 @@ use super::{io_err, write, ExperimentError};
 use crate::backend::{open_robot, BackendSpec, FramePhysics, SimRobotOptions};
 use crate::estimate::{NetEstimator, OracleEstimator};
 use crate::plot::{plot_lap, plot_trajectories_titled};
-use controller::{run_servo_until, Limiter, LimiterConfig, PoseEstimator, ServoRecord};
+use controller::{
+    run_servo_until, Limiter, LimiterConfig, PoseEstimator, ServoRecord, ServoStatus,
+};
 use estimator::Model;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -233,15 +235,30 @@ pub(crate) fn run_servo_job_tapped(
         std::fs::remove_file(&lap_png).map_err(|e| io_err(&lap_png, e))?;
     }
     if let Some(source) = outcome.error {
+        // A refused move or a robot or estimator fault: the run's metrics say so (status
+        // `failed`, the fault in `note`), as a lost lap's do, and the error is returned
+        // (exit 2). `--resume` runs a failed run again.
+        metrics.status = ServoStatus::Failed;
+        let fault = source.to_string();
+        metrics.note = Some(match metrics.note.take() {
+            Some(n) => format!("{fault}; {n}"),
+            None => fault,
+        });
+        write_metrics(&metrics_path, &metrics)?;
         return Err(ExperimentError::RunFailed {
             dir: dir.display().to_string(),
             source,
         });
     }
-    let json = serde_json::to_vec_pretty(&metrics).map_err(|source| ExperimentError::Json {
-        path: metrics_path.display().to_string(),
+    write_metrics(&metrics_path, &metrics)?;
+    Ok(metrics)
+}
+
+/// Write `metrics` to `path` (pretty JSON, atomically).
+fn write_metrics(path: &Path, metrics: &RunMetrics) -> Result<(), ExperimentError> {
+    let json = serde_json::to_vec_pretty(metrics).map_err(|source| ExperimentError::Json {
+        path: path.display().to_string(),
         source,
     })?;
-    write(&metrics_path, &json)?;
-    Ok(metrics)
+    write(path, &json)
 }
