@@ -269,6 +269,39 @@ mod tests {
         );
     }
 
+    /// `servo.filters` is typed (`FilterChoice`): an unknown name is a one-line error naming
+    /// the file, its line and the value (it used to be a string matched with a Kalman
+    /// fallback); every known name parses to itself.
+    #[test]
+    fn an_unknown_servo_filter_is_a_one_line_error_naming_the_file_and_value() -> Result<()> {
+        let bad = QUICK_CONFIG.replace(
+            "filters = [\"none\", \"kalman\"]",
+            "filters = [\"none\", \"kalmann\"]",
+        );
+        assert_ne!(bad, QUICK_CONFIG);
+        // The message (the binary prints it; the TOML parser's own cause it quotes).
+        let e = ReproduceConfig::from_toml(&bad, "my-reproduce.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("my-reproduce.toml") && e.contains("kalmann") && !e.contains('\n'),
+            "{e}"
+        );
+        // (Two names are the quick config's variant labels, which must differ from filters.)
+        let labels = ["kalman-constant-r", "kalman-compensated"];
+        for f in FilterChoice::ALL
+            .into_iter()
+            .filter(|f| !labels.contains(&f.as_str()))
+        {
+            let text = QUICK_CONFIG.replace(
+                "filters = [\"none\", \"kalman\"]",
+                &format!("filters = [\"{}\"]", f.as_str()),
+            );
+            assert_eq!(ReproduceConfig::from_toml(&text, "x")?.servo.filters, [f]);
+        }
+        Ok(())
+    }
+
     #[test]
     fn a_flag_reproduce_sets_itself_is_refused() -> Result<()> {
         let mut cfg = ReproduceConfig::from_toml(QUICK_CONFIG, "quick")?;
