@@ -2,7 +2,7 @@
 //! tune → evaluate, and the one-line / exit-code-2 contract for bad input.
 
 mod common;
-use common::{assert_one_line_error, bench, s};
+use common::{assert_one_line_error, bench, s, tiny_training};
 
 type R = Result<(), Box<dyn std::error::Error>>;
 
@@ -22,11 +22,7 @@ hidden = 32
 #[test]
 fn train_predict_tune_evaluate_and_errors() -> R {
     let tmp = tempfile::tempdir()?;
-    let data = tmp.path().join("data");
-    estimator::data::write_synthetic(&data, 50, 21)?;
-    let cfg = tmp.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY)?;
-    let model = tmp.path().join("model");
+    let (data, cfg, model) = tiny_training(tmp.path(), 50, 21, TINY)?;
 
     let out = bench(&[
         "train",

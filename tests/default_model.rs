@@ -3,7 +3,7 @@
 //! one-line error naming the folder.
 
 mod common;
-use common::s;
+use common::{s, tiny_training};
 use std::path::Path;
 use std::process::{Command, Output};
 
@@ -25,11 +25,7 @@ const TINY: &str =
 #[test]
 fn commands_fall_back_to_the_default_model() -> R {
     let tmp = tempfile::tempdir()?;
-    let data = tmp.path().join("data");
-    estimator::data::write_synthetic(&data, 50, 5)?;
-    let cfg = tmp.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY)?;
-    let model = tmp.path().join("model");
+    let (data, cfg, model) = tiny_training(tmp.path(), 50, 5, TINY)?;
     let out = bench_env(
         &[
             "train",

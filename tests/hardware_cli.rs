@@ -3,6 +3,8 @@
 //! exits 0 after `--clients 1`. Bad arguments exit 2 with a one-line error.
 #![cfg(feature = "hardware")]
 
+mod common;
+
 use controller::Robot;
 use hardware::config::HardwareConfig;
 use hardware::AbbRobot;
@@ -132,11 +134,7 @@ hidden = 32
 fn servo_through_the_emulator_saves_the_trajectory_when_the_arm_drops_out(
 ) -> Result<(), Box<dyn std::error::Error>> {
     let tmp = tempfile::tempdir()?;
-    let data = tmp.path().join("data");
-    estimator::data::write_synthetic(&data, 30, 5)?;
-    let cfg = tmp.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY_TRAIN)?;
-    let model = tmp.path().join("model");
+    let (data, cfg, model) = common::tiny_training(tmp.path(), 30, 5, TINY_TRAIN)?;
     let p = |p: &std::path::Path| p.to_str().unwrap().to_string();
     let out = bin()
         .args([

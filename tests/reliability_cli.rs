@@ -4,7 +4,7 @@
 //! status. Each test's comment says what broke.
 
 mod common;
-use common::{assert_one_line_error, bench, s};
+use common::{assert_one_line_error, bench, s, tiny_training};
 
 type R = Result<(), Box<dyn std::error::Error>>;
 
@@ -16,11 +16,7 @@ fn train_never_overwrites_a_model_and_force_replaces_it_whole() -> R {
     // Broke: `train --out` into a copy of results/model replaced its weights, kept the old
     // mc.json and then failed: the model was gone.
     let tmp = tempfile::tempdir()?;
-    let data = tmp.path().join("data");
-    estimator::data::write_synthetic(&data, 30, 4)?;
-    let cfg = tmp.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY)?;
-    let model = tmp.path().join("model");
+    let (data, cfg, model) = tiny_training(tmp.path(), 30, 4, TINY)?;
     let train = |extra: &[&str]| {
         let mut a = vec![
             "train",

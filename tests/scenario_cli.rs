@@ -5,7 +5,7 @@
 //! unknown scenario is a one-line error.
 
 mod common;
-use common::{assert_one_line_error, bench, s};
+use common::{assert_servo_job_refused, bench, s};
 use shapes::{Contour, Disk};
 
 type R = Result<(), Box<dyn std::error::Error>>;
@@ -125,19 +125,12 @@ fn generate_on_the_lab_surface_appends_the_surface_column_and_bad_names_are_refu
     ]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("moon"));
-    let job = tmp.path().join("job.toml");
-    std::fs::write(
-        &job,
+    assert_servo_job_refused(
+        tmp.path(),
         "shape = \"disk\"\nestimator = \"oracle\"\nscenario = \"moon\"\n",
+        "y",
+        "moon",
     )?;
-    let bad = bench(&[
-        "servo",
-        "--config",
-        s(&job),
-        "--out",
-        s(&tmp.path().join("y")),
-    ]);
-    assert_one_line_error(&bad, "moon");
     Ok(())
 }
 

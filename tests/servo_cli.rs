@@ -3,7 +3,7 @@
 //! exit 2), a robot error mid-run, resuming an interrupted experiment, shards and merge.
 
 mod common;
-use common::{assert_one_line_error, bench, s};
+use common::{assert_one_line_error, assert_servo_job_refused, bench, s};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -464,18 +464,12 @@ fn open_loop_servo_holds_the_edge_pose_and_records_the_estimates() -> R {
         / var;
     assert!(lag1 > 0.8, "lag-1 autocorrelation {lag1}");
     // A correlation of 1 would never mix: refused with the field named.
-    std::fs::write(
-        &job,
+    assert_servo_job_refused(
+        tmp.path(),
         "shape = \"disk\"\nestimator = \"oracle\"\n[oracle]\ncorrelation = 1.0\n",
+        "x",
+        "oracle.correlation",
     )?;
-    let bad = bench(&[
-        "servo",
-        "--config",
-        s(&job),
-        "--out",
-        s(&tmp.path().join("x")),
-    ]);
-    assert_one_line_error(&bad, "oracle.correlation");
     Ok(())
 }
 

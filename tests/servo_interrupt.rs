@@ -4,9 +4,9 @@
 //! config gets the built-in workspace box.
 
 mod common;
-use common::{bench, s};
+use common::{bench, s, spawn_bench};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 type R = Result<(), Box<dyn std::error::Error>>;
@@ -67,11 +67,7 @@ fn sigint_during_servo_keeps_the_trajectory_and_writes_status_interrupted() -> R
     let cfg = tmp.path().join("slow.toml");
     std::fs::write(&cfg, SLOW)?;
     let out = tmp.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
-        .args(["servo", "--config", s(&cfg), "--out", s(&out)])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()?;
+    let mut child = spawn_bench(&["servo", "--config", s(&cfg), "--out", s(&out)])?;
     signal_after_rows(&mut child, &out.join("trajectory.csv"), 20, "-INT")?;
     let done = child.wait_with_output()?;
     let stderr = String::from_utf8_lossy(&done.stderr);
@@ -92,8 +88,8 @@ fn sigterm_during_an_abb_servo_keeps_the_trajectory_and_writes_status_interrupte
     let mut emu = Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
         .args(["abb-emulator", "--addr", "127.0.0.1:0", "--clients", "1"])
         .args(["--no-noise"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
         .spawn()?;
     let mut lines = BufReader::new(emu.stderr.take().ok_or("no stderr")?).lines();
     let banner = lines.next().ok_or("no banner")??;
@@ -104,12 +100,17 @@ fn sigterm_during_an_abb_servo_keeps_the_trajectory_and_writes_status_interrupte
         .to_string();
     std::thread::spawn(move || lines.for_each(drop));
     let out = tmp.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
-        .args(["servo", "--config", s(&cfg), "--out", s(&out)])
-        .args(["--backend", "abb", "--robot", &addr])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()?;
+    let mut child = spawn_bench(&[
+        "servo",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&out),
+        "--backend",
+        "abb",
+        "--robot",
+        &addr,
+    ])?;
     signal_after_rows(&mut child, &out.join("trajectory.csv"), 10, "-TERM")?;
     let done = child.wait_with_output()?;
     let stderr = String::from_utf8_lossy(&done.stderr);
@@ -242,11 +243,7 @@ fn a_second_signal_right_after_the_first_still_writes_the_status() -> R {
     let cfg = tmp.path().join("slow.toml");
     std::fs::write(&cfg, SLOW)?;
     let out = tmp.path().join("run");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
-        .args(["servo", "--config", s(&cfg), "--out", s(&out)])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()?;
+    let mut child = spawn_bench(&["servo", "--config", s(&cfg), "--out", s(&out)])?;
     signal_after_rows(&mut child, &out.join("trajectory.csv"), 20, "-INT")?;
     let st = Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
@@ -265,11 +262,7 @@ fn sigint_during_an_experiment_writes_the_summary_and_exits_130() -> R {
     let cfg = tmp.path().join("sweep.toml");
     std::fs::write(&cfg, SLOW.replace("estimator", "seed = [1, 2]\nestimator"))?;
     let out = tmp.path().join("sweep");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_tactile-bench"))
-        .args(["experiment", s(&cfg), "--out", s(&out), "--jobs", "1"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()?;
+    let mut child = spawn_bench(&["experiment", s(&cfg), "--out", s(&out), "--jobs", "1"])?;
     signal_after_rows(
         &mut child,
         &out.join("s1").join("trajectory.csv"),

@@ -79,6 +79,26 @@ pub(crate) fn at<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> PlotError +
     move |x| draw_err(path, x)
 }
 
+/// The legend box of every plot: translucent white with a black border, at `position`.
+pub(crate) fn draw_legend<'a, DB, CT>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+    path: &Path,
+) -> Result<(), PlotError>
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    CT: plotters::coord::CoordTranslate,
+{
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(at(path))
+}
+
 /// A plot that plotters writes itself: drawn by `draw` into the temporary file it is handed
 /// (its extension kept, so plotters still writes a PNG), then renamed to `path` by the
 /// bench's one atomic write.

@@ -1,7 +1,7 @@
 //! The offline evaluation's figures (paper Fig. 4: ordered predictions, σ against the
 //! label, the bias profile) and the p_MC tuning curve (paper Fig. 6).
 
-use super::{at, draw_err, draw_file, encode_and_write, PlotError};
+use super::{at, draw_err, draw_file, draw_legend, encode_and_write, PlotError};
 use crate::evaluate::Ordered;
 use estimator::TuneRow;
 use plotters::prelude::*;
@@ -81,13 +81,7 @@ pub(crate) fn plot_ordered(o: &Ordered, label: &str, path: &Path) -> Result<(), 
             .map_err(at(path))?
             .label("ground truth")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], BLACK));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(at(path))?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperLeft, path)?;
         root.present().map_err(at(path))?;
         Ok(())
     })

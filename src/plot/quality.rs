@@ -1,7 +1,7 @@
 //! The uncertainty-quality curves (estimator::quality): sparsification against its oracle
 //! and reliability diagrams, drawn by plotters into the atomic write's temporary file.
 
-use super::{at, draw_file, PlotError};
+use super::{at, draw_file, draw_legend, PlotError};
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -57,13 +57,7 @@ fn line_panels(panels: &[Panel], path: &Path) -> Result<(), PlotError> {
                     .label(*name)
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], c));
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(at(path))?;
+            draw_legend(&mut chart, SeriesLabelPosition::UpperLeft, path)?;
         }
         root.present().map_err(at(path))?;
         Ok(())

@@ -1,7 +1,7 @@
 //! Trajectories over their contour (paper Figs. 7–8), one lap's errors and an
 //! experiment's summary, drawn into a buffer and written atomically as PNG.
 
-use super::{draw_err, encode_and_write, PlotError, PALETTE};
+use super::{draw_err, draw_legend, encode_and_write, PlotError, PALETTE};
 use plotters::prelude::*;
 use shapes::{Contour, Point2};
 use std::path::Path;
@@ -104,13 +104,7 @@ pub fn plot_trajectories_titled(
                     PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
                 });
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|e| draw_err(path, e))?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight, path)?;
         root.present().map_err(|e| draw_err(path, e))?;
     }
     encode_and_write(path, buf, w, h)
@@ -249,13 +243,7 @@ pub fn plot_lap(
             .map_err(|e| draw_err(path, e))?
             .label(format!("release event ({})", events.len()))
             .legend(|(x, y)| Circle::new((x + 10, y), 3, BLACK.filled()));
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|e| draw_err(path, e))?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight, path)?;
         root.present().map_err(|e| draw_err(path, e))?;
     }
     encode_and_write(path, buf, w, h)
