@@ -3,6 +3,7 @@
 
 use super::config::{ReproduceConfig, PAPER_CONFIG, QUICK_CONFIG};
 use super::report::{self, Summary};
+use super::stages::{config_key, file_text};
 use crate::io::write_atomic;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -62,7 +63,26 @@ struct ServoRun {
     job: Option<PathBuf>,
 }
 
-/// Regenerate the paper's results into `args.out` (see the module docs for the stages).
+/// What every stage reads: the config and its parsed stage options, the flags and the
+/// folders, and the stage log and timer they record into.
+struct Ctx<'a> {
+    args: &'a ReproduceOptions,
+    cfg: ReproduceConfig,
+    /// The config's text (part of the later stages' key).
+    text: String,
+    stage: super::config::StageOptions,
+    out: PathBuf,
+    work: PathBuf,
+    data: PathBuf,
+    model: PathBuf,
+    model_fw: PathBuf,
+    framework_epochs: usize,
+    log: super::stages::StageLog,
+    stages: Stages,
+}
+
+/// Regenerate the paper's results into `args.out` (see the module docs for the stages):
+/// one function a stage, each keyed in `WORK/stages.json` by its config and those before it.
 pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
     let (text, origin) = match &args.config {
         Some(p) => (
@@ -82,22 +102,60 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
     crate::out_dir::check(&out, crate::out_dir::FolderKind::Reproduce)?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::create_dir_all(&work).with_context(|| format!("creating {}", work.display()))?;
-    let data = work.join("data");
-    let model = work.join("model");
     // Each stage's completion and config, so --resume redoes what did not finish or changed.
-    let mut log = super::stages::StageLog::open(&work)?;
-    use super::stages::{config_key, file_text};
-
+    let log = super::stages::StageLog::open(&work)?;
     let framework_epochs = cfg.methods.as_ref().map_or(0, |m| m.framework_epochs);
-    let model_fw = work.join("model-framework");
-    let mut stages = Stages {
+    let stages = Stages {
         total: 6 + usize::from(cfg.methods.is_some()) + usize::from(framework_epochs > 0),
         done: 0,
         started: Instant::now(),
         timings: Vec::new(),
     };
+    let mut c = Ctx {
+        args,
+        text,
+        stage,
+        data: work.join("data"),
+        model: work.join("model"),
+        model_fw: work.join("model-framework"),
+        framework_epochs,
+        out,
+        work,
+        cfg,
+        log,
+        stages,
+    };
+    let gen_key = generate_stage(&mut c)?;
+    let train_key = train_stage(&mut c, &gen_key)?;
+    let fw_key = framework_stage(&mut c, &train_key)?;
+    // The later stages are always redone; their records say how far a run got.
+    let later_key = config_key(&[&fw_key, &c.text]);
+    tune_stage(&mut c, &later_key)?;
+    let methods_md = methods_stage(&mut c)?;
+    let offline = evaluate_stage(&mut c, &later_key)?;
+    let (runs, jobs) = servo_runs(&c, &offline)?;
+    servo_stage(&mut c, &later_key, &runs)?;
+    report_stage(&mut c, &later_key, &jobs, &methods_md)?;
+    eprintln!(
+        "reproduce: finished in {:.0} s; report in {}",
+        c.stages.started.elapsed().as_secs_f64(),
+        c.out.join("README.md").display()
+    );
+    Ok(())
+}
 
-    // 1. Data.
+/// 1. The dataset (kept on `--resume` when it finished with the same config).
+fn generate_stage(c: &mut Ctx) -> Result<String> {
+    let Ctx {
+        args,
+        cfg,
+        stage,
+        data,
+        log,
+        stages,
+        ..
+    } = c;
+
     let data_complete = data.join("targets.csv").exists() && data.join("meta.json").exists();
     let gen_key = config_key(&[
         &format!(
@@ -142,11 +200,26 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
     })?;
     log.finish("generate", &gen_key)?;
 
+    Ok(gen_key)
+}
+
+/// 2. Training the servo model.
+fn train_stage(c: &mut Ctx, gen_key: &str) -> Result<String> {
+    let Ctx {
+        args,
+        cfg,
+        stage,
+        data,
+        model,
+        log,
+        stages,
+        ..
+    } = c;
     // 2. Training.
     let model_complete =
         model.join("model.safetensors").exists() && model.join("model.json").exists();
     let train_key = config_key(&[
-        &gen_key,
+        gen_key,
         &format!("{:?}", stage.train),
         &file_text(stage.train.config.as_deref())?,
     ]);
@@ -174,8 +247,24 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
     })?;
     log.finish("train", &train_key)?;
 
+    Ok(train_key)
+}
+
+/// 2b. The paper's framework placement on its own model (when the methods compare it).
+fn framework_stage(c: &mut Ctx, train_key: &str) -> Result<String> {
+    let framework_epochs = c.framework_epochs;
+    let Ctx {
+        args,
+        cfg,
+        stage,
+        data,
+        model_fw,
+        log,
+        stages,
+        ..
+    } = c;
     // 2b. The paper's framework placement on its own model (fewer epochs: budget).
-    let fw_key = config_key(&[&train_key, &framework_epochs.to_string()]);
+    let fw_key = config_key(&[train_key, &framework_epochs.to_string()]);
     if framework_epochs > 0 {
         let keep_fw = args.resume
             && model_fw.join("model.safetensors").exists()
@@ -205,14 +294,26 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         })?;
         log.finish("train framework", &fw_key)?;
     }
-    // The later stages are always redone; their records say how far a run got.
-    let later_key = config_key(&[&fw_key, &text]);
+    Ok(fw_key)
+}
 
+/// 3. Tuning p_MC (and σ0² over the methods' grid) by NLL on the validation split.
+fn tune_stage(c: &mut Ctx, later_key: &str) -> Result<()> {
+    let Ctx {
+        cfg,
+        stage,
+        data,
+        model,
+        out,
+        log,
+        stages,
+        ..
+    } = c;
     // 3. Tuning p_MC by NLL on the validation split. With a methods comparison, σ0² is swept
     // over its grid too: left to `tune`'s default, the sweep would run at whatever σ0² the
     // folder's mc.json holds, which after the methods stage of an earlier run is that run's
     // choice, so a `--resume` would tune differently from a fresh run.
-    log.start("tune", &later_key)?;
+    log.start("tune", later_key)?;
     stages.run("tune", || {
         let input_var = stage.tune.input_var.clone().or_else(|| {
             cfg.methods
@@ -235,8 +336,23 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         println!("{}", crate::tune::tune(&opts)?);
         report::copy_tune_outputs(&model, &out.join("tune"))
     })?;
-    log.finish("tune", &later_key)?;
+    log.finish("tune", later_key)?;
 
+    Ok(())
+}
+
+/// 3b. The uncertainty methods side by side; returns their Markdown table (empty without).
+fn methods_stage(c: &mut Ctx) -> Result<String> {
+    let framework_epochs = c.framework_epochs;
+    let Ctx {
+        cfg,
+        data,
+        model,
+        model_fw,
+        out,
+        stages,
+        ..
+    } = c;
     // 3b. The uncertainty methods side by side; the best by validation NLL becomes mc.json.
     let mut methods_md = String::new();
     if let Some(m) = &cfg.methods {
@@ -249,9 +365,23 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         })?;
     }
 
+    Ok(methods_md)
+}
+
+/// 4. The offline evaluation (paper Fig. 4).
+fn evaluate_stage(c: &mut Ctx, later_key: &str) -> Result<crate::evaluate::Offline> {
+    let Ctx {
+        stage,
+        data,
+        model,
+        out,
+        log,
+        stages,
+        ..
+    } = c;
     // 4. Offline evaluation with the Kalman filter (paper Fig. 4).
     let offline_dir = out.join("offline");
-    log.start("evaluate", &later_key)?;
+    log.start("evaluate", later_key)?;
     let offline = stages.run("evaluate", || {
         let opts = crate::evaluate::EvaluateOptions {
             model: Some(model.clone()),
@@ -266,12 +396,24 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         );
         Ok(offline)
     })?;
-    log.finish("evaluate", &later_key)?;
+    log.finish("evaluate", later_key)?;
 
+    Ok(offline)
+}
+
+/// 5a. The servo runs: every shape × filter, then the variants and the open-loop slide, each
+/// with its job config (written into the work folder); and the (shape, label) of the laps
+/// the report reads.
+fn servo_runs(
+    c: &Ctx,
+    offline: &crate::evaluate::Offline,
+) -> Result<(Vec<ServoRun>, Vec<(String, String)>)> {
+    let Ctx {
+        cfg, stage, work, ..
+    } = c;
     // 5. Closed-loop servoing: every shape × filter, two runs at a time. Labels are the
     // filter names, plus one per variant, whose overrides go into a job config in the work
     // folder. A `--config JOB.toml` among the stage's args is the base every variant extends.
-    let servo_dir = out.join("servo");
     let base_job = match &stage.servo.config {
         Some(p) => {
             let text =
@@ -356,7 +498,22 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
             job: Some(path),
         });
     }
-    log.start("servo", &later_key)?;
+    Ok((runs, jobs))
+}
+
+/// 5b. Closed-loop servoing, two runs at a time.
+fn servo_stage(c: &mut Ctx, later_key: &str, runs: &[ServoRun]) -> Result<()> {
+    let Ctx {
+        cfg,
+        stage,
+        model,
+        out,
+        log,
+        stages,
+        ..
+    } = c;
+    let servo_dir = out.join("servo");
+    log.start("servo", later_key)?;
     stages.run("servo", || {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(2)
@@ -390,12 +547,33 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         });
         results.into_iter().collect::<Result<Vec<()>>>().map(|_| ())
     })?;
-    log.finish("servo", &later_key)?;
+    log.finish("servo", later_key)?;
 
+    Ok(())
+}
+
+/// 6. Latency, tables, plots, README (and the servo model published as the default model).
+fn report_stage(
+    c: &mut Ctx,
+    later_key: &str,
+    jobs: &[(String, String)],
+    methods_md: &str,
+) -> Result<()> {
+    let Ctx {
+        cfg,
+        data,
+        model,
+        out,
+        log,
+        stages,
+        ..
+    } = c;
+    let offline_dir = out.join("offline");
+    let servo_dir = out.join("servo");
     // 6. Latency, tables, plots, README.
     let timings = stages.timings.clone();
     let started = stages.started;
-    log.start("report", &later_key)?;
+    log.start("report", later_key)?;
     stages.run("report", || {
         report::publish_model(&model, &out.join("model"))?;
         let trained = estimator::Model::load(&model)?;
@@ -424,11 +602,6 @@ pub fn reproduce(args: &ReproduceOptions) -> Result<()> {
         write_atomic(&out.join("README.md"), md.as_bytes())?;
         Ok(())
     })?;
-    log.finish("report", &later_key)?;
-    eprintln!(
-        "reproduce: finished in {:.0} s; report in {}",
-        stages.started.elapsed().as_secs_f64(),
-        out.join("README.md").display()
-    );
+    log.finish("report", later_key)?;
     Ok(())
 }
