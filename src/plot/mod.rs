@@ -72,8 +72,6 @@ pub(crate) fn encode_and_write(path: &Path, buf: Vec<u8>, w: u32, h: u32) -> Res
     })
 }
 
-/// Draw `contour` and each labelled trajectory (sensor positions, mm) on one square plot
-
 /// A plotters error on the plot `path`, for `map_err` (the error type inferred at each use).
 pub(crate) fn at<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> PlotError + '_ {
     move |x| draw_err(path, x)

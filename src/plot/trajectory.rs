@@ -6,6 +6,7 @@ use plotters::prelude::*;
 use shapes::{Contour, Point2};
 use std::path::Path;
 
+/// Draw `contour` and each labelled trajectory (sensor positions, mm) on one square plot
 /// with equal axes, and write it as a PNG at `path`. An empty trajectory is skipped.
 pub fn plot_trajectories(
     contour: &dyn Contour,

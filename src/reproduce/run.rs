@@ -55,6 +55,9 @@ impl Stages {
     }
 }
 
+/// The (shape, label) of a lap the report reads.
+type Lap = (String, String);
+
 /// One servo run of the stage: its shape, report label, filter and job config file.
 struct ServoRun {
     shape: String,
@@ -334,7 +337,7 @@ fn tune_stage(c: &mut Ctx, later_key: &str) -> Result<()> {
             ..stage.tune.clone()
         };
         println!("{}", crate::tune::tune(&opts)?);
-        report::copy_tune_outputs(&model, &out.join("tune"))
+        report::copy_tune_outputs(model, &out.join("tune"))
     })?;
     log.finish("tune", later_key)?;
 
@@ -359,7 +362,7 @@ fn methods_stage(c: &mut Ctx) -> Result<String> {
         stages.run("methods", || {
             let fw = (framework_epochs > 0).then_some(model_fw.as_path());
             let (_, md) =
-                super::methods::compare(m, &model, fw, &data, &out.join("methods"), cfg.seed)?;
+                super::methods::compare(m, model, fw, data, &out.join("methods"), cfg.seed)?;
             methods_md = md;
             Ok(())
         })?;
@@ -404,10 +407,7 @@ fn evaluate_stage(c: &mut Ctx, later_key: &str) -> Result<crate::evaluate::Offli
 /// 5a. The servo runs: every shape × filter, then the variants and the open-loop slide, each
 /// with its job config (written into the work folder); and the (shape, label) of the laps
 /// the report reads.
-fn servo_runs(
-    c: &Ctx,
-    offline: &crate::evaluate::Offline,
-) -> Result<(Vec<ServoRun>, Vec<(String, String)>)> {
+fn servo_runs(c: &Ctx, offline: &crate::evaluate::Offline) -> Result<(Vec<ServoRun>, Vec<Lap>)> {
     let Ctx {
         cfg, stage, work, ..
     } = c;
@@ -471,7 +471,7 @@ fn servo_runs(
             });
         }
     }
-    let jobs: Vec<(String, String)> = runs
+    let jobs: Vec<Lap> = runs
         .iter()
         .map(|r| (r.shape.clone(), r.label.clone()))
         .collect();
@@ -553,12 +553,7 @@ fn servo_stage(c: &mut Ctx, later_key: &str, runs: &[ServoRun]) -> Result<()> {
 }
 
 /// 6. Latency, tables, plots, README (and the servo model published as the default model).
-fn report_stage(
-    c: &mut Ctx,
-    later_key: &str,
-    jobs: &[(String, String)],
-    methods_md: &str,
-) -> Result<()> {
+fn report_stage(c: &mut Ctx, later_key: &str, jobs: &[Lap], methods_md: &str) -> Result<()> {
     let Ctx {
         cfg,
         data,
@@ -575,21 +570,21 @@ fn report_stage(
     let started = stages.started;
     log.start("report", later_key)?;
     stages.run("report", || {
-        report::publish_model(&model, &out.join("model"))?;
-        let trained = estimator::Model::load(&model)?;
-        let latency = report::measure_latency(&trained, &data, 40)?;
+        report::publish_model(model, &out.join("model"))?;
+        let trained = estimator::Model::load(model)?;
+        let latency = report::measure_latency(&trained, data, 40)?;
         let summary = Summary::collect(
-            &cfg,
+            cfg,
             &trained,
             &offline_dir,
-            &data,
+            data,
             &servo_dir,
-            &jobs,
+            jobs,
             latency,
             timings,
             started.elapsed().as_secs_f64(),
         )?;
-        report::plot_servo_overlays(&summary, &out)?;
+        report::plot_servo_overlays(&summary, out)?;
         let json = serde_json::to_vec_pretty(&summary)?;
         write_atomic(&out.join("summary.json"), &json)?;
         let cfg_toml = toml::to_string_pretty(&cfg)?;
@@ -597,7 +592,7 @@ fn report_stage(
         let mut md = report::markdown(&summary);
         if !methods_md.is_empty() {
             md.push('\n');
-            md.push_str(&methods_md);
+            md.push_str(methods_md);
         }
         write_atomic(&out.join("README.md"), md.as_bytes())?;
         Ok(())
