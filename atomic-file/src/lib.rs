@@ -11,7 +11,7 @@
 //!   can lose the most recent files, never leave a partial one under its final name (a
 //!   resumed run finds and redoes them).
 //!
-//! [`write`] writes bytes; [`write_with`] hands a writer its temporary's path (for a
+//! [`write()`] writes bytes; [`write_with`] hands a writer its temporary's path (for a
 //! library that only writes to a path, such as a plot backend or a tensor format) and then
 //! does the same sync and rename. Streamed files (a trajectory written row by row) are not
 //! written here: they stay streamed, whole rows at a time.
@@ -156,7 +156,7 @@ impl Drop for Pending {
     }
 }
 
-/// The temporary name [`write`] uses for `path`: `.NAME.tmp` beside it.
+/// The temporary name [`write()`] uses for `path`: `.NAME.tmp` beside it.
 pub fn temp_path(path: &Path) -> PathBuf {
     let name = path
         .file_name()
