@@ -290,9 +290,8 @@ pub fn bias_bins(truth: &[f64], pred: &[f64], bins: usize) -> Vec<BiasBin> {
         .enumerate()
         .map(|(k, e)| {
             let n = e.len();
-            let mean = e.iter().sum::<f64>() / n.max(1) as f64;
+            let (mean, var) = crate::stats::mean_sample_var(e);
             let se = if n >= 2 {
-                let var = e.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
                 (var / n as f64).sqrt()
             } else {
                 f64::NAN
@@ -392,7 +391,9 @@ pub fn evaluate(args: &EvaluateOptions) -> Result<Offline> {
     crate::out_dir::check(&args.out, crate::out_dir::FolderKind::Evaluation)?;
     let model_dir = crate::default_model::resolve(args.model.as_deref())?;
     let model = Model::load(&model_dir)?;
-    crate::fingerprint::check(&model_dir, &args.data, args.other_dataset)?;
+    if let Some(warning) = crate::fingerprint::check(&model_dir, &args.data, args.other_dataset)? {
+        eprintln!("{warning}");
+    }
     let mc = args.mc.resolve(&model)?;
     for (name, q) in [("--q-x", args.q_x), ("--q-yaw", args.q_yaw)] {
         if !(q.is_finite() && q >= 0.0) {

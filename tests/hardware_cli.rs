@@ -3,6 +3,8 @@
 //! exits 0 after `--clients 1`. Bad arguments exit 2 with a one-line error.
 #![cfg(feature = "hardware")]
 
+mod common;
+
 use controller::Robot;
 use hardware::config::HardwareConfig;
 use hardware::AbbRobot;
@@ -132,11 +134,7 @@ hidden = 32
 fn servo_through_the_emulator_saves_the_trajectory_when_the_arm_drops_out(
 ) -> Result<(), Box<dyn std::error::Error>> {
     let tmp = tempfile::tempdir()?;
-    let data = tmp.path().join("data");
-    estimator::data::write_synthetic(&data, 30, 5)?;
-    let cfg = tmp.path().join("tiny.toml");
-    std::fs::write(&cfg, TINY_TRAIN)?;
-    let model = tmp.path().join("model");
+    let (data, cfg, model) = common::tiny_training(tmp.path(), 30, 5, TINY_TRAIN)?;
     let p = |p: &std::path::Path| p.to_str().unwrap().to_string();
     let out = bin()
         .args([
@@ -184,7 +182,16 @@ fn servo_through_the_emulator_saves_the_trajectory_when_the_arm_drops_out(
     );
     let csv = std::fs::read_to_string(run.join("trajectory.csv"))?;
     assert_eq!(csv.lines().count(), 1 + 3, "{csv}");
-    assert!(!run.join("metrics.json").exists());
+    // Issue 38: the fault leaves a status (metrics.json: failed, the fault named), exit 2.
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("metrics.json"))?)?;
+    assert_eq!(m["status"], "failed", "{m}");
+    assert!(
+        m["note"]
+            .as_str()
+            .is_some_and(|n| n.contains("closed the connection")),
+        "{m}"
+    );
     assert!(status.ok_or("the emulator did not exit")?.success());
     Ok(())
 }

@@ -3,7 +3,7 @@
 //! exit 2), a robot error mid-run, resuming an interrupted experiment, shards and merge.
 
 mod common;
-use common::{assert_one_line_error, bench, s};
+use common::{assert_one_line_error, assert_servo_job_refused, bench, s};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -195,8 +195,11 @@ fn bad_input_is_one_line_and_exit_2() -> R {
     Ok(())
 }
 
+/// Issue 38: a refused move ended the run with exit 2 and no metrics.json (a lost lap had
+/// one). The trajectory so far and a metrics.json whose status is `failed`, the fault
+/// named in its note, are saved; the exit code stays 2.
 #[test]
-fn a_robot_error_mid_run_saves_the_trajectory_so_far() -> R {
+fn a_robot_error_mid_run_saves_the_trajectory_and_a_failed_status() -> R {
     let tmp = tempfile::tempdir()?;
     let cfg = tmp.path().join("tight.toml");
     // The limiter refuses the first servo step that rotates more than 0.001°.
@@ -211,7 +214,11 @@ fn a_robot_error_mid_run_saves_the_trajectory_so_far() -> R {
     );
     let csv = std::fs::read_to_string(out.join("trajectory.csv"))?;
     assert!(csv.lines().count() >= 2, "{csv}");
-    assert!(!out.join("metrics.json").exists());
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json"))?)?;
+    assert_eq!(m["status"], "failed", "{m}");
+    let note = m["note"].as_str().unwrap_or_default();
+    assert!(note.contains("refused"), "{m}");
     Ok(())
 }
 
@@ -457,18 +464,12 @@ fn open_loop_servo_holds_the_edge_pose_and_records_the_estimates() -> R {
         / var;
     assert!(lag1 > 0.8, "lag-1 autocorrelation {lag1}");
     // A correlation of 1 would never mix: refused with the field named.
-    std::fs::write(
-        &job,
+    assert_servo_job_refused(
+        tmp.path(),
         "shape = \"disk\"\nestimator = \"oracle\"\n[oracle]\ncorrelation = 1.0\n",
+        "x",
+        "oracle.correlation",
     )?;
-    let bad = bench(&[
-        "servo",
-        "--config",
-        s(&job),
-        "--out",
-        s(&tmp.path().join("x")),
-    ]);
-    assert_one_line_error(&bad, "oracle.correlation");
     Ok(())
 }
 

@@ -14,30 +14,35 @@
 //! `summary.csv` (or `summary-shard-K-of-N.csv`) and `summary.png`; [`merge_summaries`] joins
 //! the shards' summaries.
 //!
-//! Files: `job.rs` (the job schema and its checks), `run.rs` (one job: servo loop,
-//! `trajectory.csv`, metrics; the `servo` stage), `lap.rs` (the per-lap error statistics
+//! Files: `job.rs` (the job schema and its checks), `run.rs` (one job: robot, estimator,
+//! servo loop, run folder), `servo.rs` (the `servo` stage), `metrics.rs` (`metrics.json`),
+//! `trajectory.rs` (`trajectory.csv`, whole rows), `lap.rs` (the per-lap error statistics
 //! and physics of `metrics.json`'s `lap`), `plan.rs` (expanding, sharding and
 //! running a sweep) and `summary.rs` (`summary.csv`, its plot, merging shards).
 
 pub mod diagnostics;
 mod job;
 mod lap;
+mod metrics;
 mod plan;
 mod run;
+mod servo;
 mod summary;
+mod trajectory;
 
 pub use job::{
     derive_seed, load_job_shape, BackendChoice, EstimatorChoice, FilterChoice, JobConfig,
     LimiterSettings, OracleConfig, SimSettings,
 };
 pub use lap::{ErrorStats, LapStats};
+pub use metrics::RunMetrics;
 pub use plan::{
     plan_experiment, plan_experiment_file, plan_experiment_file_limited, plan_experiment_limited,
     run_experiment, run_experiment_until, Axis, ExperimentPlan, ExperimentReport, PlannedRun,
     RunOptions, Shard, DEFAULT_MAX_RUNS, MAX_RUNS_CAP,
 };
-pub use run::{filter_parser, servo, servo_until, RunMetrics, ServoOptions, ServoReport};
-pub use summary::{merge_summaries, SummaryRow};
+pub use servo::{filter_parser, servo, servo_until, ServoOptions, ServoReport};
+pub use summary::{merge_summaries, MergeReport, MergedFolder, SummaryRow};
 
 use crate::backend::BackendError;
 use crate::io::IoError;
@@ -138,8 +143,9 @@ pub enum ExperimentError {
     OracleNeedsSim,
     #[error("estimator: {0}")]
     Oracle(#[source] controller::EstimateError),
-    /// The run stopped on a robot or estimator failure; its trajectory so far was saved.
-    #[error("run {dir}: {source} (trajectory so far saved)")]
+    /// The run stopped on a robot or estimator failure; its trajectory so far and its
+    /// metrics (status `failed`, the fault in `note`) were saved.
+    #[error("run {dir}: {source} (trajectory so far saved; metrics.json says failed)")]
     RunFailed {
         dir: String,
         #[source]

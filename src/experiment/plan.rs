@@ -2,7 +2,8 @@
 //! pick a shard's share, and run them on a thread pool, skipping finished ones on resume.
 
 use super::job::{job_from_table, load_job_shape, EstimatorChoice, JobConfig};
-use super::run::{run_servo_job, ModelCache, RunMetrics};
+use super::metrics::RunMetrics;
+use super::run::{run_servo_job, ModelCache};
 use super::summary::{summary_name, summary_text, write_summary_plot, SummaryRow};
 use super::{io_err, toml_error, write, ExperimentError};
 use std::path::{Path, PathBuf};
@@ -285,13 +286,16 @@ pub struct ExperimentReport {
     pub summary_csv: PathBuf,
 }
 
-/// The metrics of a run that finished (an interrupted run, whose metrics.json says so, has
-/// not: `--resume` runs it again).
+/// The metrics of a run that finished (an interrupted or a failed run, whose metrics.json
+/// says so, has not: `--resume` runs it again).
 fn finished_metrics(dir: &Path) -> Option<RunMetrics> {
     let text = std::fs::read_to_string(dir.join("metrics.json")).ok()?;
-    serde_json::from_str::<RunMetrics>(&text)
-        .ok()
-        .filter(|m| m.status != controller::ServoStatus::Interrupted)
+    serde_json::from_str::<RunMetrics>(&text).ok().filter(|m| {
+        !matches!(
+            m.status,
+            controller::ServoStatus::Interrupted | controller::ServoStatus::Failed
+        )
+    })
 }
 
 /// The summary's error text of a run that an interruption stopped or kept from starting.
