@@ -240,8 +240,7 @@ fn print_release_table() {
                 let mut cfg = with_mu(0.5, Some(mu_s));
                 cfg.friction.tangential_stiffness_n_per_mm = kt;
                 let r = slide_releases(&cfg, step, moves);
-                let contact =
-                    r.iter().map(|r| r.contact_pins as f64).sum::<f64>() / r.len() as f64;
+                let contact = r.iter().map(|r| r.contact_pins as f64).sum::<f64>() / r.len() as f64;
                 println!(
                     "k_t {kt} N/mm, μ_s/μ_k {:.2}, move {step} mm: released/move {:.2} of {:.0} in contact, events (>10 %) per move {:.3}, (>30 %) {:.3}",
                     mu_s / 0.5,
@@ -281,7 +280,10 @@ fn a_dataset_on_the_lab_surface_presses_each_sample_to_its_drawn_depth() {
         );
         let row = targets_row(&plan, "disk");
         let cols: Vec<&str> = row.split(',').collect();
-        assert_eq!(cols[6].parse::<f64>().unwrap(), (plan.depth_mm * 1e6).round() / 1e6);
+        assert_eq!(
+            cols[6].parse::<f64>().unwrap(),
+            (plan.depth_mm * 1e6).round() / 1e6
+        );
         assert_eq!(cols[10].parse::<f64>().unwrap(), (z * 1e6).round() / 1e6);
     }
     // The samples sit at different heights of the tilted face.

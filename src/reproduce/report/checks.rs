@@ -37,6 +37,17 @@ pub(crate) const COVERAGE_1SIGMA: (f64, f64) = (0.63, 0.73);
 /// ... the 2σ coverage band.
 pub(crate) const COVERAGE_2SIGMA: (f64, f64) = (0.92, 0.97);
 
+/// The open-loop slide on `lab`: least kurtosis of the raw error, in at least one parameter.
+pub(crate) const SLIDE_KURTOSIS: f64 = 4.0;
+/// The `lab` disk lap without a filter: AUROC of σ for its 10 % largest |errors|, each
+/// parameter.
+pub(crate) const LAP_SIGMA_AUROC: f64 = 0.7;
+/// The band `lab` was calibrated to (the paper's real disk lap without a filter): MAE, mm.
+pub(crate) const LAB_LAP_MAE_MM: (f64, f64) =
+    (0.75 * paper::DISK_MAE_MM.0, 1.25 * paper::DISK_MAE_MM.0);
+/// ... and S100, %.
+pub(crate) const LAB_LAP_S100: (f64, f64) = (paper::DISK_S100.0 - 3.0, paper::DISK_S100.0 + 3.0);
+
 /// One fidelity check.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Check {
@@ -62,7 +73,10 @@ pub(crate) fn checks(s: &Summary) -> Vec<Check> {
         &o.bias_bins_x,
         &o.bias_bins_yaw,
     ));
-    if let Some(l) = &s.disk_lap {
+    let lab = s.scenario.as_deref() == Some("lab");
+    // On `lab` the surface's tilt moves where the lap centres (the press depth swings by
+    // ±1.75 mm around the disk), so the centring check is the flat object's.
+    if let (Some(l), false) = (&s.disk_lap, lab) {
         all.push(lap_centres(l));
     }
     if let Some(t) = &s.training {
@@ -86,6 +100,19 @@ pub(crate) fn checks(s: &Summary) -> Vec<Check> {
     }
     if let Some(o) = &s.open_loop {
         all.push(slide_persists(o));
+        if let (true, Some(l)) = (lab, &o.lap) {
+            all.push(slide_heavy_tailed(l));
+        }
+    }
+    if lab {
+        if let Some(raw) = disk("none") {
+            if let (Some(m), Some(s100)) = (raw.metrics.mae_mm, raw.metrics.s100_percent) {
+                all.push(lab_lap_in_band(m, s100));
+            }
+            if let Some(l) = &raw.metrics.lap {
+                all.extend(sigma_flags_lap(l));
+            }
+        }
     }
     all.push(laps_complete(&s.servo));
     for (name, unit, q) in [
@@ -296,6 +323,67 @@ pub(crate) fn slide_persists(o: &OpenLoopSlide) -> Check {
     }
 }
 
+/// On `lab`, the open-loop slide's errors are not Gaussian: kurtosis ≥ 4 in at least one
+/// parameter; the measured part gives the share of the 10 % largest errors at a release
+/// event beside the share of all frames at one (chance).
+pub(crate) fn slide_heavy_tailed(l: &crate::experiment::LapStats) -> Check {
+    let k = |e: &crate::experiment::ErrorStats| e.kurtosis.unwrap_or(f64::NAN);
+    let (kx, ky) = (k(&l.x), k(&l.yaw));
+    let pct = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{:.0} %", 100.0 * v));
+    Check {
+        name: format!(
+            "On `lab` the errors along the open-loop slide have heavy tails, as stick-slip and \
+             the uneven surface should give (kurtosis ≥ {SLIDE_KURTOSIS} in x or yaw)"
+        ),
+        part: None,
+        threshold: format!("kurtosis ≥ {SLIDE_KURTOSIS}, x or yaw"),
+        measured: format!(
+            "kurtosis x {kx:.2}, yaw {ky:.2}; largest errors at a release event x {}, yaw {}, all frames {}",
+            pct(l.x.spikes_at_release),
+            pct(l.yaw.spikes_at_release),
+            pct(l.frames_at_release),
+        ),
+        pass: kx >= SLIDE_KURTOSIS || ky >= SLIDE_KURTOSIS,
+    }
+}
+
+/// The `lab` disk lap without a filter lies in the band the scenario was calibrated to.
+pub(crate) fn lab_lap_in_band(mae: f64, s100: f64) -> Check {
+    let (m0, m1) = LAB_LAP_MAE_MM;
+    let (s0, s1) = LAB_LAP_S100;
+    Check {
+        name: format!(
+            "The `lab` disk lap without a filter lies in the band `lab` was calibrated to (the \
+             paper's real lap: MAE {} mm ± 25 %, S100 {} ± 3 %; this model, one seed)",
+            paper::DISK_MAE_MM.0,
+            paper::DISK_S100.0,
+        ),
+        part: None,
+        threshold: format!("MAE {m0:.2}–{m1:.2} mm, S100 {s0}–{s1} %"),
+        measured: format!("MAE {mae:.3} mm, S100 {s100:.1} %"),
+        pass: (m0..=m1).contains(&mae) && (s0..=s1).contains(&s100),
+    }
+}
+
+/// Along the `lab` disk lap without a filter, σ flags the largest errors: AUROC of σ for
+/// the 10 % largest |errors| ≥ 0.7, x and yaw.
+pub(crate) fn sigma_flags_lap(l: &crate::experiment::LapStats) -> [Check; 2] {
+    let part = |label: &'static str, e: &crate::experiment::ErrorStats| {
+        let a = e.auroc_sigma.unwrap_or(f64::NAN);
+        Check {
+            name: format!(
+                "Along the `lab` disk lap without a filter σ flags the bad frames (AUROC of σ for \
+                 the 10 % largest |errors| ≥ {LAP_SIGMA_AUROC})"
+            ),
+            part: Some(label),
+            threshold: format!("AUROC ≥ {LAP_SIGMA_AUROC}"),
+            measured: format!("AUROC {a:.2}"),
+            pass: a >= LAP_SIGMA_AUROC,
+        }
+    };
+    [part("x", &l.x), part("yaw", &l.yaw)]
+}
+
 /// Every servo lap completes; the measured part lists those that did not.
 pub(crate) fn laps_complete(servo: &[ServoRun]) -> Check {
     let unfinished: Vec<String> = servo
@@ -491,6 +579,7 @@ mod tests {
             sd_error_x_mm: 0.1,
             mean_error_yaw_deg: 0.0,
             sd_error_yaw_deg: 1.0,
+            lap: None,
             dir: String::new(),
         };
         assert!(slide_persists(&slide(0.5, 0.9)).pass);
@@ -529,5 +618,64 @@ mod tests {
         ] {
             assert!(!sigma_predicts("x", "mm", "hetero", &bad).pass, "{bad:?}");
         }
+    }
+
+    fn lap_stats(kx: f64, ky: f64, ax: f64, ay: f64) -> crate::experiment::LapStats {
+        let e = |k: f64, a: f64| crate::experiment::ErrorStats {
+            mean: 0.0,
+            sd: 0.1,
+            skew: Some(0.0),
+            kurtosis: Some(k),
+            lag1: Some(0.5),
+            auroc_sigma: Some(a),
+            spearman_sigma: Some(0.1),
+            spikes_at_release: Some(0.4),
+        };
+        crate::experiment::LapStats {
+            frames: 600,
+            x: e(kx, ax),
+            yaw: e(ky, ay),
+            release_events: Some(100),
+            frames_at_release: Some(0.3),
+            depth_mean_mm: Some(3.0),
+            depth_sd_mm: Some(1.0),
+            depth_min_mm: Some(1.0),
+            depth_max_mm: Some(5.0),
+        }
+    }
+
+    #[test]
+    fn slide_heavy_tailed_needs_one_parameter_past_four() {
+        assert!(slide_heavy_tailed(&lap_stats(4.0, 2.0, 0.5, 0.5)).pass);
+        assert!(slide_heavy_tailed(&lap_stats(2.0, 4.5, 0.5, 0.5)).pass);
+        let c = slide_heavy_tailed(&lap_stats(3.9, 3.0, 0.5, 0.5));
+        assert!(!c.pass);
+        assert!(
+            c.measured.contains("kurtosis x 3.90, yaw 3.00"),
+            "{}",
+            c.measured
+        );
+        assert!(c.measured.contains("all frames 30 %"), "{}", c.measured);
+    }
+
+    #[test]
+    fn lab_lap_in_band_is_the_papers_lap_within_its_tolerances() {
+        assert!(lab_lap_in_band(0.24, 93.0).pass);
+        assert!(lab_lap_in_band(0.18, 90.0).pass);
+        assert!(lab_lap_in_band(0.30, 96.0).pass);
+        assert!(!lab_lap_in_band(0.179, 93.0).pass);
+        assert!(!lab_lap_in_band(0.24, 96.1).pass);
+        assert_eq!(
+            lab_lap_in_band(0.2, 94.0).threshold,
+            "MAE 0.18–0.30 mm, S100 90–96 %"
+        );
+    }
+
+    #[test]
+    fn sigma_flags_lap_is_two_parts_at_seven_tenths() {
+        let [x, yaw] = sigma_flags_lap(&lap_stats(3.0, 3.0, 0.7, 0.69));
+        assert!(x.pass && !yaw.pass);
+        assert_eq!((x.part, yaw.part), (Some("x"), Some("yaw")));
+        assert_eq!(yaw.measured, "AUROC 0.69");
     }
 }

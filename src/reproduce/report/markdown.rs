@@ -108,6 +108,20 @@ pub(crate) fn markdown(s: &Summary) -> String {
         "Dataset: {} simulated samples on the `{}`; network: {}; MC dropout: n = {}, p_MC = {:.2} ({}).\n",
         s.samples, s.config.generate.shape, describe_net(&s.net), s.n_mc, s.p_mc, s.placement
     );
+    match s.scenario.as_deref() {
+        Some("lab") => {
+            let _ = writeln!(
+                md,
+                "Simulator scenario: `lab` (stick-slip friction, a tilted and uneven printed disk), \
+                 calibrated once against the paper's disk lap without a filter (docs/scenarios.md, \
+                 \"Calibration\"); what the filters do on it is the bench's prediction.\n"
+            );
+        }
+        Some(other) => {
+            let _ = writeln!(md, "Simulator scenario: `{other}` (docs/scenarios.md).\n");
+        }
+        None => {}
+    }
 
     let _ = writeln!(md, "## Offline pose estimation (paper Fig. 4)\n");
     let _ = writeln!(md, "| quantity | paper | ours |\n|---|---|---|");

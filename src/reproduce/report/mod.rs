@@ -79,6 +79,8 @@ pub struct Summary {
     pub open_loop: Option<OpenLoopSlide>,
     /// The raw errors along the disk's no-filter lap (when the run has one).
     pub disk_lap: Option<LapErrors>,
+    /// The simulator scenario the servo laps ran in (their `config.toml`'s `scenario`).
+    pub scenario: Option<String>,
     /// What σ follows on the test split (when the dataset records the nuisances).
     pub sigma_drivers: Option<SigmaDrivers>,
     /// How well a σ that knew each test image's generative variables could rank the errors.
@@ -130,6 +132,11 @@ impl Summary {
             .find(|r| r.shape == "disk" && r.filter == "none")
             .map(LapErrors::read)
             .transpose()?;
+        let scenario = servo
+            .first()
+            .map(|r| read::scenario_of(Path::new(&r.dir)))
+            .transpose()?
+            .flatten();
         let sigma_drivers = SigmaDrivers::read(
             &offline_dir.join("predictions.csv"),
             &data_dir.join("targets.csv"),
@@ -151,6 +158,7 @@ impl Summary {
             servo,
             open_loop,
             disk_lap,
+            scenario,
             sigma_drivers,
             sigma_ceiling,
             training: model.info().training.clone(),

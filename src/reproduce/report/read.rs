@@ -57,6 +57,9 @@ pub struct OpenLoopSlide {
     pub sd_error_x_mm: f64,
     pub mean_error_yaw_deg: f64,
     pub sd_error_yaw_deg: f64,
+    /// The slide's `metrics.json` lap statistics (kurtosis, release coincidence), when
+    /// its metrics have them.
+    pub lap: Option<crate::experiment::LapStats>,
     pub dir: String,
 }
 
@@ -78,6 +81,7 @@ impl OpenLoopSlide {
         }
         let ((mean_x, sd_x), (mean_yaw, sd_yaw)) =
             (mean_population_sd(&ex), mean_population_sd(&ey));
+        let metrics: crate::experiment::RunMetrics = read_json(&dir.join("metrics.json"))?;
         Ok(Self {
             shape: stage.shape.clone(),
             x_mm: stage.x_mm,
@@ -89,6 +93,7 @@ impl OpenLoopSlide {
             sd_error_x_mm: sd_x,
             mean_error_yaw_deg: mean_yaw,
             sd_error_yaw_deg: sd_yaw,
+            lap: metrics.lap,
             dir: dir.display().to_string(),
         })
     }
@@ -226,6 +231,19 @@ impl SigmaDrivers {
 }
 
 /// Parse the JSON file `path` into `T`, naming the file on failure.
+/// The `scenario` a servo run's `config.toml` records (none for a run before scenarios).
+pub(super) fn scenario_of(dir: &Path) -> Result<Option<String>> {
+    let path = dir.join("config.toml");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    Ok(table
+        .get("scenario")
+        .and_then(|v| v.as_str())
+        .map(str::to_string))
+}
+
 pub(super) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
