@@ -339,7 +339,7 @@ pub(crate) fn relu_in_place(m: &mut [f32], v: &mut [f32], floor: f32) {
     // The scratch is borrowed out here, so the loops themselves stay inside the
     // `#[target_feature]` function (a closure in between is compiled without it).
     RELU_SCRATCH.with(|scratch| {
-        crate::simd::arch().dispatch(ReluSlice {
+        kernels::simd::arch().dispatch(ReluSlice {
             m,
             v,
             floor,
@@ -415,8 +415,8 @@ impl candle_core::CustomOp2 for AdfRelu {
         s2: &candle_core::CpuStorage,
         l2: &candle_core::Layout,
     ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let m = crate::conv::contiguous_f32(s1, l1, "adf relu: input")?;
-        let v = crate::conv::contiguous_f32(s2, l2, "adf relu: input")?;
+        let m = crate::ops::contiguous_f32(s1, l1, "adf relu: input")?;
+        let v = crate::ops::contiguous_f32(s2, l2, "adf relu: input")?;
         if m.len() != v.len() {
             candle_core::bail!("adf relu: mean and variance sizes differ");
         }

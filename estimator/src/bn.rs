@@ -8,11 +8,11 @@
 //! normalise) and the backward two (the two sums, then the input gradient), per channel.
 //!
 //! Layout: channels first, `[C, B, H, W]`, as the training convolution writes it
-//! ([`crate::conv::conv2d_channels_first`]); the statistics are over each channel's row.
+//! ([`crate::ops::conv::conv2d_channels_first`]); the statistics are over each channel's row.
 //! The sums are in f64, one channel at a time, each by a fixed set of partial sums, so the
 //! result does not depend on the thread count.
 
-use crate::conv::contiguous_f32;
+use crate::ops::contiguous_f32;
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, Var,
 };
@@ -74,7 +74,7 @@ impl CustomOp1 for Stats {
         let x = contiguous_f32(s, l, "batch-norm: input")?;
         let n = x.len() / self.c;
         let per = rows_per_task(n);
-        let arch = crate::simd::arch();
+        let arch = kernels::simd::arch();
         let mv: Vec<(f32, f32)> = x
             .par_chunks(n)
             .with_min_len(per)
@@ -127,7 +127,7 @@ impl CustomOp3 for Normalise {
             .for_each(|(ch, (o, xr))| {
                 let (g, b) = (gamma[ch], beta[ch]);
                 let (mean, inv) = (self.mean[ch], self.inv[ch]);
-                crate::simd::arch().dispatch(
+                kernels::simd::arch().dispatch(
                     #[inline(always)]
                     || {
                         if self.relu {
@@ -198,7 +198,7 @@ impl CustomOp3 for Backward<'_> {
             .enumerate()
             .with_min_len(per)
             .map(|(ch, (dxr, (xr, dyr)))| {
-                crate::simd::arch().dispatch(
+                kernels::simd::arch().dispatch(
                     #[inline(always)]
                     || channel_backward(op, (gamma[ch], beta[ch]), ch, dxr, xr, dyr),
                 )
@@ -252,7 +252,7 @@ fn channel_backward(
 }
 
 /// Training-mode batch-norm of `x`, channels first (`[C, B, H, W]`, as
-/// [`crate::conv::conv2d_channels_first`] gives), with `bn`'s weight and bias (then a ReLU
+/// [`crate::ops::conv::conv2d_channels_first`] gives), with `bn`'s weight and bias (then a ReLU
 /// when `relu`), updating `bn`'s running mean and variance as candle-nn does (momentum
 /// `bn.momentum()`, the variance's average unbiased by `N/(N−1)`). Returns `[C, B, H, W]`.
 /// Gradients flow to `x`, the weight and the bias.

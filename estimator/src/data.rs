@@ -10,8 +10,8 @@
 
 use crate::config::IMAGE_SIZE;
 use crate::error::{EstimatorError, Result};
-use crate::preprocess::{preprocess, rgb_to_gray, PreprocessConfig};
 use image::GrayImage;
+use preprocess::{preprocess, rgb_to_gray, PreprocessConfig};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -507,7 +507,7 @@ mod tests {
     #[test]
     fn a_lab_layout_loads_with_its_columns_and_preprocessing() -> R {
         use crate::data::{Columns, DatasetLayout};
-        use crate::preprocess::{preprocess, rgb_to_gray, PreprocessConfig};
+        use preprocess::{preprocess, rgb_to_gray, PreprocessConfig};
         let (d, ds) = synth(4, 18)?;
         // The lab's column names (and order), one RGB 200×160 frame.
         let t = d.path().join("targets.csv");

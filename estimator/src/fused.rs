@@ -6,12 +6,13 @@
 
 use crate::adf::{self, flush_subnormal, Gaussian};
 use crate::config::{AdfConfig, NetConfig, IMAGE_SIZE};
-use crate::conv::{load, rank1_update, sgemm, store, InferConv};
 use crate::error::{EstimatorError, Result};
 use crate::head::{Fc2Host, HeadTerms, Products};
 use crate::net::fill_keep_mask;
 use crate::net::BN_EPS;
 use candle_core::{Device, Tensor};
+use kernels::gemm::micro::{load, rank1_update, store};
+use kernels::{sgemm, InferConv};
 use rand_chacha::ChaCha8Rng;
 use std::collections::HashMap;
 use std::path::Path;
@@ -43,15 +44,18 @@ impl FConv {
         Ok(FConv { mean, var })
     }
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(self.mean.forward(x)?)
+        Ok(crate::ops::conv::infer(&self.mean, x, false)?)
     }
     fn fwd_relu(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(self.mean.forward_relu(x)?)
+        Ok(crate::ops::conv::infer(&self.mean, x, true)?)
     }
     /// The mean and variance convolutions are independent: they run concurrently on the
     /// rayon pool.
     fn adf(&self, g: &Gaussian) -> Result<Gaussian> {
-        let (mean, var) = rayon::join(|| self.mean.forward(&g.mean), || self.var.forward(&g.var));
+        let (mean, var) = rayon::join(
+            || crate::ops::conv::infer(&self.mean, &g.mean, false),
+            || crate::ops::conv::infer(&self.var, &g.var, false),
+        );
         Ok(Gaussian {
             mean: mean?,
             var: var?,
@@ -178,7 +182,7 @@ impl FConv {
             // More channels than pixels: halves of the channels (whole blocks of the
             // kernel, so each reads its part of the packed weights), each over the whole
             // image, so every gemm keeps its full width of columns.
-            let c1 = crate::conv::first_half_rows(crate::simd::arch(), co);
+            let c1 = kernels::first_half_rows(kernels::simd::arch(), co);
             let ((m1, v1), (m2, v2)) =
                 rayon::join(|| part(0, 0..ho, 0..c1), || part(0, 0..ho, c1..co));
             om[..c1 * plane].copy_from_slice(&m1);
@@ -256,7 +260,7 @@ fn with_host<T>(t: &Tensor, f: impl FnOnce(&[f32]) -> Result<T>) -> Result<T> {
     let t = t.contiguous()?;
     let (storage, layout) = t.storage_and_layout();
     match &*storage {
-        candle_core::Storage::Cpu(cpu) => f(crate::conv::contiguous_f32(cpu, layout, "adf conv")?),
+        candle_core::Storage::Cpu(cpu) => f(crate::ops::contiguous_f32(cpu, layout, "adf conv")?),
         _ => Err(candle_core::Error::Msg("adf conv: the tensor is not on the CPU".into()).into()),
     }
 }
@@ -316,10 +320,11 @@ impl FLinear {
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
         let (b, n_in) = x.dims2()?;
         if n_in != self.n_in {
-            return Err(EstimatorError::Numerical(format!(
-                "linear layer: input has {n_in} features, expected {}",
-                self.n_in
-            )));
+            return Err(EstimatorError::Shape {
+                layer: "linear layer",
+                got: format!("{n_in} features"),
+                expected: format!("{} features", self.n_in),
+            });
         }
         let xv = x.flatten_all()?.to_vec1::<f32>()?;
         let mut out = vec![0f32; b * self.n_out];
@@ -362,17 +367,18 @@ impl AdfLinear {
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
         let (b, n_in) = x.dims2()?;
         if n_in != self.lin.n_in {
-            return Err(EstimatorError::Numerical(format!(
-                "linear layer: input has {n_in} features, expected {}",
-                self.lin.n_in
-            )));
+            return Err(EstimatorError::Shape {
+                layer: "linear layer",
+                got: format!("{n_in} features"),
+                expected: format!("{} features", self.lin.n_in),
+            });
         }
         let xv = x.flatten_all()?.to_vec1::<f32>()?;
         let n = self.lin.n_out;
         let mut out = vec![0f32; b * n];
         let wp = &self.packed[..];
         let run = |x: &[f32], w: &[f32], o: &mut [f32]| {
-            let arch = crate::simd::arch();
+            let arch = kernels::simd::arch();
             linear_rows_on(arch, x, None, w, None, n_in, o, None)
         };
         if b == 1 {
@@ -396,12 +402,11 @@ impl AdfLinear {
     fn adf(&self, g: &Gaussian) -> Result<Gaussian> {
         let (b, n_in) = g.mean.dims2()?;
         if n_in != self.lin.n_in || g.var.dims2()? != (b, n_in) {
-            return Err(EstimatorError::Numerical(format!(
-                "linear layer: input is {:?}/{:?}, expected {} features",
-                g.mean.dims(),
-                g.var.dims(),
-                self.lin.n_in
-            )));
+            return Err(EstimatorError::Shape {
+                layer: "linear layer",
+                got: format!("{:?}/{:?}", g.mean.dims(), g.var.dims()),
+                expected: format!("{} features", self.lin.n_in),
+            });
         }
         let xm = g.mean.flatten_all()?.to_vec1::<f32>()?;
         let xv = g.var.flatten_all()?.to_vec1::<f32>()?;
@@ -468,7 +473,7 @@ fn adf_linear_rows(
     om: &mut [f32],
     ov: &mut [f32],
 ) {
-    let arch = crate::simd::arch();
+    let arch = kernels::simd::arch();
     linear_rows_on(arch, xm, Some(xv), wp, Some(wp2), n_in, om, Some(ov))
 }
 
@@ -757,7 +762,7 @@ impl FusedNet {
                 (1, 1, IMAGE_SIZE, IMAGE_SIZE),
                 &Device::Cpu,
             )?;
-            Some(self.stem.var.forward(&ones)?)
+            Some(crate::ops::conv::infer(&self.stem.var, &ones, false)?)
         } else {
             None
         };
@@ -858,10 +863,11 @@ impl FusedNet {
         let fc1 = &self.fc1;
         let (n_in, hidden) = (fc1.lin.n_in, fc1.lin.n_out);
         if xm.len() != n_in || xv.len() != n_in || self.fc2_host.hidden != hidden {
-            return Err(EstimatorError::Numerical(format!(
-                "head: the trunk gives {} features, fc1 takes {n_in}",
-                xm.len()
-            )));
+            return Err(EstimatorError::Shape {
+                layer: "head",
+                got: format!("{} features from the trunk", xm.len()),
+                expected: format!("{n_in} (fc1)"),
+            });
         }
         let floor = self.adf_cfg.var_floor as f32;
         let lv = self.logvar.as_ref();
@@ -881,7 +887,7 @@ impl FusedNet {
             fc1.lin.add_bias_from(m, r.start);
             adf::relu_in_place(m, v, floor);
             let w = self.fc2_host.rows();
-            crate::simd::arch().dispatch(Products {
+            kernels::simd::arch().dispatch(Products {
                 w: [&w[0][r.clone()], &w[1][r.clone()]],
                 hm: m,
                 hv: Some(v),
@@ -889,7 +895,7 @@ impl FusedNet {
             });
             if let Some(lv) = lv {
                 let w = lv.rows();
-                crate::simd::arch().dispatch(Products {
+                kernels::simd::arch().dispatch(Products {
                     w: [&w[0][r.clone()], &w[1][r.clone()]],
                     hm: m,
                     hv: None,
@@ -1022,7 +1028,7 @@ impl Planes {
         let (c, b, plane) = (self.c, self.b, self.h * self.w);
         // `to_channels_first` with the two counts swapped: `[C, B, P]` → `[B, C, P]`.
         let t = |v: &[f32]| -> Result<Tensor> {
-            let bchw = crate::conv::to_channels_first(v, c, b, plane);
+            let bchw = kernels::layout::to_channels_first(v, c, b, plane);
             Ok(Tensor::from_vec(
                 bchw,
                 (b, c, self.h, self.w),

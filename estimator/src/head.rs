@@ -53,7 +53,7 @@ impl HeadTerms {
         debug_assert!(hm.len() == h && hv.len() == h);
         let [w0, w1] = fc2.rows();
         let [mut a0, mut a1, mut c0, mut c1] = std::array::from_fn(|_| vec![0f32; h]);
-        crate::simd::arch().dispatch(Products {
+        kernels::simd::arch().dispatch(Products {
             w: [w0, w1],
             hm,
             hv: Some(hv),
@@ -222,7 +222,7 @@ pub(crate) fn masked_sums<const K: usize>(
     bits: &[u16],
     rule: KeepRule,
 ) -> [f32; K] {
-    match crate::simd::arch() {
+    match kernels::simd::arch() {
         #[cfg(target_arch = "x86_64")]
         pulp::Arch::V4(v4) => {
             let v3 = *v4;

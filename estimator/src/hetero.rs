@@ -102,7 +102,7 @@ impl LogVarHead {
     pub(crate) fn terms(&self, hm: &[f32]) -> LogVarTerms {
         let h = self.hidden;
         let [mut a0, mut a1] = std::array::from_fn(|_| vec![0f32; h]);
-        crate::simd::arch().dispatch(crate::head::Products {
+        kernels::simd::arch().dispatch(crate::head::Products {
             w: self.rows(),
             hm: &hm[..h],
             hv: None,

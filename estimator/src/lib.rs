@@ -19,7 +19,6 @@
 pub mod adf;
 mod bn;
 pub mod config;
-pub mod conv;
 pub mod data;
 mod error;
 pub mod fused;
@@ -29,8 +28,11 @@ pub mod linear;
 pub mod method;
 pub mod model;
 pub mod net;
+mod ops;
 mod pool;
-pub mod preprocess;
+/// The camera preprocessing (the `preprocess` crate), which the dataset loader applies to
+/// recorded images of other sizes.
+pub use preprocess;
 pub mod quality;
 pub mod simd;
 pub mod torch_names;

@@ -1,13 +1,15 @@
 //! The training network's fully-connected layers, `y = x·Wᵀ + b`, on this crate's own
-//! matrix product (`conv::sgemm`) forward and backward, instead of candle's
+//! matrix product (`kernels::sgemm`) forward and backward, instead of candle's
 //! `matmul`. candle's product (the `gemm` crate) picks its kernel and its order of
 //! summation by the CPU it runs on, so the same seed trained different bits on an AVX2 and
 //! an AVX-512 machine; every output of `sgemm` is one fused multiply-add chain in order on
 //! every instruction set ([`crate::simd`]).
 
-use crate::conv::{contiguous_f32, matmul_no_bwd, sgemm};
+use crate::ops::contiguous_f32;
+use crate::ops::conv::matmul_no_bwd;
 use candle_core::{CpuStorage, Layout, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
+use kernels::sgemm;
 
 /// A linear layer `in → out`: `weight [out, in]`, `bias [out]` (PyTorch's layout and
 /// names).
@@ -80,10 +82,10 @@ impl candle_core::CustomOp2 for LinearOp {
         let w = contiguous_f32(s2, l2, "linear: weight")?;
         // (x·wᵀ)ᵀ = w·xᵀ: the batch's few rows are transposed, not the weight (16 MiB for
         // the paper head's fc1), and each output is the same multiply-add chain over k.
-        let xt = crate::conv::transpose(x, m, k);
+        let xt = kernels::layout::transpose(x, m, k);
         let mut out_t = vec![0f32; n * m];
         sgemm(w, &xt, &mut out_t, n, k, m);
-        let out = crate::conv::transpose(&out_t, n, m);
+        let out = kernels::layout::transpose(&out_t, n, m);
         Ok((CpuStorage::F32(out), Shape::from((m, n))))
     }
     fn bwd(
@@ -98,7 +100,7 @@ impl candle_core::CustomOp2 for LinearOp {
         } else {
             None
         };
-        let dw = matmul_no_bwd(&crate::conv::transposed(grad)?, x)?;
+        let dw = matmul_no_bwd(&crate::ops::conv::transposed(grad)?, x)?;
         Ok((dx, Some(dw)))
     }
 }

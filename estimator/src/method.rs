@@ -245,7 +245,9 @@ pub fn tune_method(
     let best = *rows
         .iter()
         .find(|r| r.row == best_p)
-        .ok_or_else(|| EstimatorError::Numerical("best tuning row not found".into()))?;
+        .ok_or(EstimatorError::Internal(
+            "the best tuning row is not among the rows",
+        ))?;
     let mc = McConfig::new(samples, best.row.p, placement)?;
     let m = model.with_adf(AdfConfig {
         input_var: best.input_var,

@@ -439,8 +439,9 @@ impl UncertainPredictor {
     /// One image → mean and total variance.
     pub fn predict(&mut self, image: &GrayImage) -> Result<PosePrediction> {
         let mut v = self.predict_batch(std::slice::from_ref(image))?;
-        v.pop()
-            .ok_or_else(|| EstimatorError::Numerical("empty prediction".into()))
+        v.pop().ok_or(EstimatorError::Internal(
+            "a batch of one image gave no prediction",
+        ))
     }
 
     /// A batch of images.

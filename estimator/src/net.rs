@@ -115,7 +115,7 @@ impl DropoutCtx<'_> {
         let (c, b, h, w) = x.dims4()?;
         let mut m = vec![0f32; x.elem_count()];
         fill_keep_mask(self.rng, self.p, &mut m);
-        let t = crate::conv::to_channels_first(&m, b, c, h * w);
+        let t = kernels::layout::to_channels_first(&m, b, c, h * w);
         let mask = Tensor::from_vec(t, x.shape(), x.device())?;
         Ok(x.mul(&mask)?)
     }
@@ -129,7 +129,7 @@ impl DropoutCtx<'_> {
         let (c, b, _, _) = x.dims4()?;
         let mut m = vec![0f32; b * c];
         fill_keep_mask(self.rng, self.p, &mut m);
-        let t = crate::conv::to_channels_first(&m, b, c, 1);
+        let t = kernels::layout::to_channels_first(&m, b, c, 1);
         let mask = Tensor::from_vec(t, (c, b, 1, 1), x.device())?;
         Ok(x.broadcast_mul(&mask)?)
     }
@@ -172,16 +172,16 @@ impl ConvBn {
     }
     /// Conv, batch-norm, then a ReLU when `relu`. In training, on channels-first
     /// activations `[C, B, H, W]` in and out, the convolution and batch-norm (with the ReLU)
-    /// are one op each with its own backward ([`crate::conv`], [`crate::bn`]); in eval,
+    /// are one op each with its own backward ([`crate::ops::conv`], [`crate::bn`]); in eval,
     /// `[B, C, H, W]`, candle-nn's batch-norm.
     fn forward_relu(&self, x: &Tensor, train: bool, relu: bool) -> Result<Tensor> {
         let c = self.conv.config();
         let w = self.conv.weight();
         if train {
-            let y = crate::conv::conv2d_channels_first(x, w, c.stride, c.padding)?;
+            let y = crate::ops::conv::conv2d_channels_first(x, w, c.stride, c.padding)?;
             return Ok(crate::bn::batch_norm_train(&y, &self.bn, relu)?);
         }
-        let y = crate::conv::conv2d_eval(x, w, c.stride, c.padding)?;
+        let y = crate::ops::conv::conv2d_eval(x, w, c.stride, c.padding)?;
         let y = y.apply_t(&self.bn, false)?;
         Ok(if relu { y.relu()? } else { y })
     }
@@ -429,8 +429,7 @@ pub fn init_network(config: &NetConfig, seed: u64) -> Result<(VarMap, ResNet)> {
         } else if dims.len() == 4 {
             let fan_in: usize = dims[1..].iter().product();
             let std = (2.0 / fan_in as f64).sqrt();
-            let d = Normal::new(0.0, std)
-                .map_err(|e| crate::EstimatorError::Numerical(e.to_string()))?;
+            let d = Normal::new(0.0, std).map_err(|e| distribution(name, e))?;
             (0..n).map(|_| d.sample(&mut rng) as f32).collect()
         } else if name == "fc2_logvar.bias" {
             // Start at σ² = e⁻⁴ (σ ≈ 0.14 of the half-range, near the errors of a first
@@ -444,8 +443,7 @@ pub fn init_network(config: &NetConfig, seed: u64) -> Result<(VarMap, ResNet)> {
                 fan_in_of(layer)
             };
             let a = 1.0 / (fan_in as f64).sqrt();
-            let d = Uniform::new_inclusive(-a, a)
-                .map_err(|e| crate::EstimatorError::Numerical(e.to_string()))?;
+            let d = Uniform::new_inclusive(-a, a).map_err(|e| distribution(name, e))?;
             (0..n).map(|_| d.sample(&mut rng) as f32).collect()
         } else if name.ends_with("weight") {
             vec![1.0; n]
@@ -459,7 +457,15 @@ pub fn init_network(config: &NetConfig, seed: u64) -> Result<(VarMap, ResNet)> {
 }
 
 pub(crate) fn poisoned() -> crate::EstimatorError {
-    crate::EstimatorError::Numerical("variable map lock poisoned".into())
+    crate::EstimatorError::LockPoisoned
+}
+
+/// The error of a distribution of the initial weights of tensor `name` that could not be made.
+fn distribution(name: &str, e: impl std::fmt::Display) -> crate::EstimatorError {
+    crate::EstimatorError::Distribution {
+        tensor: name.to_string(),
+        message: e.to_string(),
+    }
 }
 
 #[cfg(test)]

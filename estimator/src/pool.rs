@@ -61,7 +61,7 @@ impl CustomOp1 for MaxPool {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let (b, c, h, w) = l.shape().dims4()?;
-        let x = crate::conv::contiguous_f32(s, l, "max-pool: input")?;
+        let x = crate::ops::contiguous_f32(s, l, "max-pool: input")?;
         let (ho, wo) = (h / 2, w / 2);
         let mut out = vec![0f32; b * c * ho * wo];
         if ho * wo > 0 {
@@ -109,8 +109,8 @@ impl candle_core::CustomOp2 for MaxPoolGrad {
                 l1.shape()
             );
         }
-        let x = crate::conv::contiguous_f32(s1, l1, "max-pool gradient: input")?;
-        let dy = crate::conv::contiguous_f32(s2, l2, "max-pool gradient: output gradient")?;
+        let x = crate::ops::contiguous_f32(s1, l1, "max-pool gradient: input")?;
+        let dy = crate::ops::contiguous_f32(s2, l2, "max-pool gradient: output gradient")?;
         let mut dx = vec![0f32; x.len()];
         if ho * wo > 0 {
             dx.par_chunks_mut(h * w)

@@ -384,7 +384,7 @@ impl candle_core::InplaceOp2 for AdamInPlace<'_> {
         l2: &candle_core::Layout,
     ) -> candle_core::Result<()> {
         let name = self.name;
-        let g = crate::conv::contiguous_f32(s2, l2, "adam: gradient")?;
+        let g = crate::ops::contiguous_f32(s2, l2, "adam: gradient")?;
         let (Some((a, b)), candle_core::CpuStorage::F32(data)) = (l1.contiguous_offsets(), s1)
         else {
             candle_core::bail!("adam: {name} must be contiguous f32");
@@ -546,8 +546,12 @@ fn save_tensors(map: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| EstimatorError::io(path, e))
 }
 
-fn json<T: Serialize>(v: &T) -> Result<Vec<u8>> {
-    serde_json::to_vec_pretty(v).map_err(|e| EstimatorError::Numerical(e.to_string()))
+/// `v` as pretty JSON for the file `path`.
+fn json<T: Serialize>(v: &T, path: &Path) -> Result<Vec<u8>> {
+    serde_json::to_vec_pretty(v).map_err(|source| EstimatorError::Json {
+        what: path.display().to_string(),
+        source,
+    })
 }
 
 /// Normalised targets `[B, 2]`.
@@ -667,7 +671,7 @@ pub fn train(
             config.test_fraction,
             config.cal_fraction,
         )?;
-        write_atomic(&split_path, &json(&s)?)?;
+        write_atomic(&split_path, &json(&s, &split_path)?)?;
         s
     };
     let train_idx = ds.indices_of(&split.train)?;
@@ -815,7 +819,8 @@ pub fn train(
                 val_loss,
                 training: None,
             };
-            write_atomic(&out.join("model.json"), &json(&info)?)?;
+            let model_json = out.join("model.json");
+            write_atomic(&model_json, &json(&info, &model_json)?)?;
         }
         // Last-epoch checkpoint with the optimiser state, for --resume.
         let mut full = weights;
@@ -834,7 +839,7 @@ pub fn train(
             config: config.clone(),
             log: log.clone(),
         };
-        write_atomic(&last_j, &json(&st)?)?;
+        write_atomic(&last_j, &json(&st, &last_j)?)?;
     }
     if stopped_early {
         let last = log.last().map_or(0, |r| r.epoch);
@@ -881,7 +886,7 @@ pub fn train(
         }
         .into(),
     });
-    write_atomic(&model_json, &json(&info)?)?;
+    write_atomic(&model_json, &json(&info, &model_json)?)?;
     Ok(TrainReport {
         log,
         best_epoch: best.0,
@@ -919,9 +924,7 @@ pub fn refit_log_var(
     load_weights(&varmap, &saved, &path)?;
     let (_, _, _, before) = evaluate_val(&net, ds, val_idx, labels)?;
     let Some(layer) = &net.fc2_logvar else {
-        return Err(EstimatorError::Numerical(
-            "refit_log_var needs the log-variance head".into(),
-        ));
+        return Err(EstimatorError::NoLogVarHead("refit_log_var"));
     };
     // Eval-mode hidden features and squared residuals of the training split, cached.
     let (mut hs, mut e2s) = (Vec::new(), Vec::new());
@@ -946,9 +949,9 @@ pub fn refit_log_var(
             "fc2_logvar.weight".into(),
             Var::from_tensor(&layer.weight().copy()?)?,
         );
-        let b = layer.bias().ok_or_else(|| {
-            EstimatorError::Numerical("the log-variance layer has no bias".into())
-        })?;
+        let b = layer.bias().ok_or(EstimatorError::Internal(
+            "the log-variance layer has no bias",
+        ))?;
         data.insert("fc2_logvar.bias".into(), Var::from_tensor(&b.copy()?)?);
     }
     let mut adam = Adam::new(&fit)?;
@@ -983,9 +986,7 @@ pub fn refit_log_var(
     let (_, _, _, after) = evaluate_val(&net, ds, val_idx, labels)?;
     match (before, after) {
         (Some(a), Some(b)) => Ok((a, b)),
-        _ => Err(EstimatorError::Numerical(
-            "the refit model has no log-variance head".into(),
-        )),
+        _ => Err(EstimatorError::NoLogVarHead("the refit model")),
     }
 }
 

@@ -164,7 +164,10 @@ pub fn best_row(rows: &[TuneRow]) -> Option<TuneRow> {
 
 /// Store the tuned MC settings as `dir/mc.json` (atomically).
 pub fn write_tuned(dir: &std::path::Path, t: &TunedMc) -> Result<()> {
-    let bytes =
-        serde_json::to_vec_pretty(t).map_err(|e| EstimatorError::Numerical(e.to_string()))?;
-    crate::train::write_atomic(&dir.join("mc.json"), &bytes)
+    let path = dir.join("mc.json");
+    let bytes = serde_json::to_vec_pretty(t).map_err(|source| EstimatorError::Json {
+        what: path.display().to_string(),
+        source,
+    })?;
+    crate::train::write_atomic(&path, &bytes)
 }

@@ -12,12 +12,12 @@
 //!   opens it from a config and wraps it in the controller's limiter); every arm move it
 //!   sends, the approach included, passes [`motion_check`] first.
 //! - [`sensor`], `camera` (Linux): camera frames the lab's way ([`preprocess`], re-exported
-//!   from `estimator`), a replay sensor for recorded datasets.
+//!   from the `preprocess` crate), a replay sensor for recorded datasets.
 //! - [`emulator`]: a RAPID-server emulator that drives any `Robot` (the `tactile-bench
 //!   abb-emulator` command gives it the simulator), for loopback tests.
 //!
-//! Dependencies: `controller` and `shapes`, and `estimator` for its image preprocessing
-//! only. The emulator is generic over
+//! Dependencies: `controller`, `shapes` and `preprocess` (not the estimator: no candle).
+//! The emulator is generic over
 //! [`controller::Robot`], so it needs no simulator and no feature of its own. The crate
 //! builds from crates.io alone (no system libraries; the V4L2 camera is compiled on Linux
 //! only), which is why the `tactile-bench` package turns it on by default (feature
@@ -30,9 +30,9 @@ pub mod config;
 pub mod emulator;
 pub mod frames;
 pub mod motion_check;
-/// The camera preprocessing (it lives in `estimator`, whose dataset loader applies it to
+/// The camera preprocessing (its own crate: the estimator's dataset loader applies it to
 /// recorded images of other sizes too).
-pub use estimator::preprocess;
+pub use preprocess;
 pub mod protocol;
 pub mod robot;
 pub mod sensor;

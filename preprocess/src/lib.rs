@@ -10,8 +10,9 @@
 //! 5. [`circle_mask`] — pixels outside a centred circle set to a fill value.
 //!
 //! [`preprocess`] runs 2–5 as configured by [`PreprocessConfig`]. The camera (`hardware`
-//! crate) runs it on every frame, and [`crate::data::Dataset::load_with`] on recorded images
-//! that are not already 128×128 8-bit gray.
+//! crate) runs it on every frame, and the estimator's dataset loader
+//! (`estimator::Dataset::load_with`) on recorded images that are not already 128×128 8-bit
+//! gray. A crate of its own so that `hardware` builds without the estimator (and candle).
 
 use image::{GrayImage, Luma, RgbImage};
 use serde::{Deserialize, Serialize};
