@@ -478,8 +478,10 @@ pub fn max_pool2x2(g: &Gaussian) -> Result<Gaussian> {
 }
 
 /// ADF convolution with weight `[C_out, C_in, k, k]`, optional bias `[C_out]`.
-/// `w2` must be `w ⊙ w` (pass it precomputed to save the square).
-pub fn conv2d(
+/// `w2` must be `w ⊙ w` (pass it precomputed to save the square). The reference the
+/// tests hold the fused network's convolutions to.
+#[cfg(test)]
+pub(crate) fn conv2d(
     g: &Gaussian,
     w: &Tensor,
     w2: &Tensor,
@@ -495,8 +497,15 @@ pub fn conv2d(
     Ok(Gaussian { mean, var })
 }
 
-/// ADF linear layer with weight `[out, in]` on `[B, in]`; `w2 = w ⊙ w`.
-pub fn linear(g: &Gaussian, w: &Tensor, w2: &Tensor, bias: Option<&Tensor>) -> Result<Gaussian> {
+/// ADF linear layer with weight `[out, in]` on `[B, in]`; `w2 = w ⊙ w` (the tests'
+/// reference).
+#[cfg(test)]
+pub(crate) fn linear(
+    g: &Gaussian,
+    w: &Tensor,
+    w2: &Tensor,
+    bias: Option<&Tensor>,
+) -> Result<Gaussian> {
     let mut mean = g.mean.matmul(&w.t()?)?;
     if let Some(b) = bias {
         mean = mean.broadcast_add(b)?;

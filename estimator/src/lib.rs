@@ -21,13 +21,13 @@ mod bn;
 pub mod config;
 pub mod data;
 mod error;
-pub mod fused;
-pub mod head;
-pub mod hetero;
-pub mod linear;
+mod fused;
+mod head;
+mod hetero;
+mod linear;
 pub mod method;
 pub mod model;
-pub mod net;
+mod net;
 mod ops;
 mod pool;
 /// The camera preprocessing (the `preprocess` crate), which the dataset loader applies to
@@ -35,7 +35,7 @@ mod pool;
 pub use preprocess;
 pub mod quality;
 pub mod simd;
-pub mod torch_names;
+mod torch_names;
 pub mod train;
 pub mod tune;
 

@@ -91,11 +91,6 @@ impl Mapped {
             _ => format!("'{canon}'"),
         }
     }
-
-    /// The tensors under this crate's names.
-    pub fn into_map(self) -> HashMap<String, Tensor> {
-        self.tensors.into_iter().map(|(k, (_, t))| (k, t)).collect()
-    }
 }
 
 #[cfg(test)]

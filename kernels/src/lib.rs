@@ -8,9 +8,11 @@
 //!
 //! The estimator's candle operations (`estimator/src/ops/`) are thin adapters over these.
 
+pub mod adf_linear;
 pub mod conv;
 pub mod gemm;
 pub mod layout;
+pub mod masked;
 mod scratch;
 pub mod simd;
 

@@ -144,6 +144,26 @@ macro_rules! by_block_rows {
     };
 }
 
+/// The AVX2 + FMA subset of `arch` (an AVX-512 CPU's too), for a kernel written with AVX2
+/// intrinsics whose order of additions is that of 8-lane vectors on every CPU; `None` on
+/// scalar code.
+pub fn avx2(arch: pulp::Arch) -> Option<AvxTwo> {
+    match arch {
+        #[cfg(target_arch = "x86_64")]
+        pulp::Arch::V4(v4) => Some(*v4),
+        #[cfg(target_arch = "x86_64")]
+        pulp::Arch::V3(v3) => Some(v3),
+        _ => None,
+    }
+}
+
+/// The AVX2 + FMA token ([`avx2`]); a type with no value off x86-64.
+#[cfg(target_arch = "x86_64")]
+pub type AvxTwo = pulp::x86::V3;
+/// The AVX2 + FMA token ([`avx2`]); a type with no value off x86-64.
+#[cfg(not(target_arch = "x86_64"))]
+pub type AvxTwo = std::convert::Infallible;
+
 /// f32 lanes of a vector on `arch` (16 with AVX-512, 8 with AVX2, 1 scalar).
 pub fn lanes(arch: pulp::Arch) -> usize {
     struct Lanes;
