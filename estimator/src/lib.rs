@@ -4,7 +4,7 @@
 //!
 //! Why it is built this way:
 //! - Training and inference use different network structs over the same named tensors:
-//!   [`net::ResNet`] (candle `Var`s, batch-norm in train mode) and [`fused::FusedNet`]
+//!   `net::ResNet` (candle `Var`s, batch-norm in train mode) and `fused::FusedNet`
 //!   (batch-norm folded into the convolutions, exact in eval mode). The ADF pass runs on the
 //!   fused net, so its mean with zero input variance *is* the deterministic forward pass.
 //! - With head-only dropout the trunk runs once in ADF and only the last layer is sampled

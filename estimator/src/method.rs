@@ -4,7 +4,7 @@
 //! |---|---|---|
 //! | `adf-mc-head` | MSE, dropout p_tr on the head's hidden layer | ADF + MC dropout on the head only (the trunk runs once) |
 //! | `adf-mc-framework` | MSE, the framework's Dropout2d in the trunk ([`DropoutPlacement::Framework`]) | ADF + MC dropout in the trunk, n samples as one batch after the stem; p_MC and σ0² tuned jointly |
-//! | `hetero` | β-NLL with the log-variance head ([`crate::hetero`]) | the head's σ² (+ the small ADF variance), one pass |
+//! | `hetero` | β-NLL with the log-variance head (`hetero.rs`) | the head's σ² (+ the small ADF variance), one pass |
 //! | `hetero-mc` | the same | the head's σ² averaged over head-MC samples + the spread of their means |
 //! | `adf-mc-every-block` | MSE, element dropout after every block and in the head | ADF + MC through the whole net (kept for older model folders) |
 //!

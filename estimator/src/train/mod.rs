@@ -1,5 +1,5 @@
 //! Training: Adam on the MSE of normalised targets (β-NLL with the heteroscedastic head,
-//! see [`crate::hetero`]), seeded split, best-by-validation-MSE checkpoint, per-epoch log,
+//! see `hetero.rs`), seeded split, best-by-validation-MSE checkpoint, per-epoch log,
 //! exact resume.
 //!
 //! **Weight decay.** The paper trains with PyTorch's `Adam(lr=0.01, weight_decay=0.001)`, whose
@@ -86,7 +86,7 @@ pub struct TrainConfig {
     /// fits its training set makes too small). Default 0.
     pub cal_fraction: f64,
     /// β of the β-NLL loss of the heteroscedastic head (`net.log_var`; see
-    /// [`crate::hetero`]): 0 = plain Gaussian NLL, 1 = the mean gets the MSE's gradient.
+    /// `hetero.rs`): 0 = plain Gaussian NLL, 1 = the mean gets the MSE's gradient.
     /// Default 0.5. Unused without the head (the loss is then the MSE).
     pub beta_nll: f64,
     /// Train the log-variance layer on a stop-gradient of the hidden layer, so the trunk and

@@ -10,11 +10,11 @@ use crate::scratch::with_scratch;
 use crate::simd::lanes;
 
 /// Whether the input gradient of a training convolution (geometry `g`) is computed as a
-/// convolution of its output gradient ([`input_grad_conv`]): a stride-1, "same"-padded
+/// convolution of its output gradient (`input_grad_conv`): a stride-1, "same"-padded
 /// layer on maps of at least 8 × 8 pixels. There the column gradient `Wᵀ·dy` is `C·k²` rows
 /// of `B·H·W` columns, a short product (`C_out` deep) written whole and read back by col2im
 /// (72 MiB for the paper-width network's first stage at batch 32), or, for narrow layers,
-/// [`InputGrad`]'s per-channel products only `k²` rows tall. Measured at batch 32 (two
+/// `InputGrad`'s per-channel products only `k²` rows tall. Measured at batch 32 (two
 /// threads, AVX2): the default network's 8-, 16- and 32-channel layers 2–3× faster, the
 /// paper width's 64 and 128 channels 1.5–2×, 256 channels on 8 × 8 the same; on 4 × 4 maps
 /// the column path stays faster.
@@ -22,8 +22,8 @@ pub fn input_grad_as_conv(g: &Geometry) -> bool {
     g.channels_first && g.stride == 1 && 2 * g.pad + 1 == g.k && g.h >= 8 && g.w >= 8
 }
 
-/// Output channels up to which the input gradient is [`InputGrad`]'s blocks; above, the
-/// column gradient is whole (one [`sgemm`], whose row blocks reuse each strip of `dy` better
+/// Output channels up to which the input gradient is `InputGrad`'s blocks; above, the
+/// column gradient is whole (one `sgemm`, whose row blocks reuse each strip of `dy` better
 /// once the products' inner dimension, `C_out`, is long) and col2im'd.
 pub const INPUT_GRAD_MAX_C_OUT: usize = 32;
 
@@ -282,7 +282,7 @@ pub(crate) fn weight_grad_step<S: pulp::Simd, const R: usize>(
 
 /// col2im: the column matrix `cols [C·k², B·H_o·W_o]` scattered and added into an input
 /// gradient laid out as `g` says (`[B, C, H, W]`, or `[C, B, H, W]` channels first). A large
-/// one (from [`COL2IM_SPLIT_MIN`] values) is split into halves of the channels (channels
+/// one (from `COL2IM_SPLIT_MIN` values) is split into halves of the channels (channels
 /// first) or of the images on the rayon pool. Each element sums its kernel taps in the same
 /// order however the work is split, so the values do not depend on the thread count.
 pub fn col2im(g: &Geometry, cols: &[f32]) -> Vec<f32> {
@@ -411,8 +411,8 @@ pub fn input_grad_blocks(g: &Geometry, wt: &[f32], dy: &[f32], co: usize) -> Vec
 }
 
 /// (x `[C, B, H, W]`, dy `[C_out, B·H_o·W_o]`) → `dw [C_out, C·k²]`: the training
-/// convolution's weight gradient ([`weight_grad`] on the active instruction set, blocks of
-/// [`weight_grad_block_pixels`], split into two tasks when large).
+/// convolution's weight gradient (`weight_grad` on the active instruction set, blocks of
+/// `weight_grad_block_pixels`, split into two tasks when large).
 pub fn weight_gradient(g: &Geometry, x: &[f32], dy: &[f32], co: usize) -> Vec<f32> {
     let block = weight_grad_block_pixels(co);
     weight_grad(crate::simd::arch(), *g, x, dy, co, block, true)

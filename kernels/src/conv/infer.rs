@@ -159,7 +159,7 @@ impl InferConv {
 
     /// The output rows `oys` of the output channels `chans` of one image `x [C_in, h, w]`,
     /// as `[|chans|, |oys|, W_o]` into `out`, bias added, on this thread: the same values as
-    /// those of [`Self::forward`].
+    /// those of [`Self::forward_images`].
     pub fn rows_into(
         &self,
         x: &[f32],
@@ -187,7 +187,7 @@ impl InferConv {
     /// A batch laid out channels first, `x [C_in, B, h, w]` → `out [C_out, B, H_o, W_o]`,
     /// bias added, as one product over all the images' columns, on this thread (the
     /// column matrix's phase split may use the pool): the same values as those of
-    /// [`Self::forward`], image for image.
+    /// [`Self::forward_images`], image for image.
     pub fn forward_channels_first_into(
         &self,
         x: &[f32],

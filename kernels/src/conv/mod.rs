@@ -1,7 +1,7 @@
 //! Convolutions as gemms over `x [B, C, H, W]` (or channels first, `[C, B, H, W]`) and
 //! `w [C_out, C, k, k]`, output `[B, C_out, H_o, W_o]` with `H_o = (H + 2·pad − k)/stride + 1`:
 //! the geometry, the column matrix (`[C·k·k, B·H_o·W_o]`: written whole by [`im2col_par_into`]
-//! or read from a padded, phase-split copy of the input by [`ConvCols`], never written),
+//! or read from a padded, phase-split copy of the input by `ConvCols`, never written),
 //! the gradients ([`grad`]) and inference ([`InferConv`]).
 
 mod cols;
@@ -138,7 +138,7 @@ pub(crate) fn im2col(g: &Geometry, x: &[f32]) -> Vec<f32> {
     out
 }
 
-/// [`im2col`] into a zeroed `out`, split by input channel between two tasks on the rayon
+/// `im2col` into a zeroed `out`, split by input channel between two tasks on the rayon
 /// pool when the column matrix is large (the paper-width network's reach 2.4 MB): the same
 /// values.
 pub fn im2col_par_into(g: &Geometry, x: &[f32], out: &mut [f32]) {
@@ -276,7 +276,7 @@ pub(crate) const GATHER_MAX_PLANE: usize = 8 * 8;
 
 /// The training convolution's forward product: `w [C_out, C·k²]` (`co` rows) times the
 /// column matrix of `x` (geometry `g`) → `[C_out, B·H_o·W_o]`, the column matrix read from
-/// the input ([`ConvCols`]), a large product split into two tasks.
+/// the input (`ConvCols`), a large product split into two tasks.
 pub fn forward(g: &Geometry, x: &[f32], w: &[f32], co: usize) -> Vec<f32> {
     let ho = g.out_hw().0;
     let mut out = vec![0f32; co * g.cols()];

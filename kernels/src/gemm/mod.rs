@@ -1,6 +1,6 @@
 //! The matrix product: how a product is split across tasks and its operands
-//! ([`Rhs`], [`OutRows`]); packing ([`pack`]), the register-block microkernels ([`micro`])
-//! and the drivers that walk the strips ([`drivers`]).
+//! (`Rhs`, `OutRows`); packing (`pack`), the register-block microkernels ([`micro`])
+//! and the drivers that walk the strips (`drivers`).
 
 pub(crate) mod drivers;
 pub mod micro;
@@ -15,12 +15,12 @@ pub use pack::PackedRows;
 /// `out [M, N] = a [M, K] · b [K, N]` (row-major). The kernel keeps a block of `out` in
 /// registers (8 rows × 32 columns with AVX-512, 6 × 16 with AVX2: 12 of the 16 vector
 /// registers) while it walks `k`, its rows of `a` packed k-major once per product
-/// ([`RowPanels`]); the
+/// (`RowPanels`); the
 /// column strips of `b` are the outer loop, each copied contiguous first when more than one
 /// row block will read it, so it stays in cache for every row block (a convolution's column
-/// matrix, [`sgemm_cols`], is read from its input instead). Products of at least
-/// [`SPLIT_MACS`] multiply-adds are split into two halves, of columns or of rows
-/// ([`split_by_columns`]), on the rayon pool; each half writes its part of `out` in place.
+/// matrix, `sgemm_cols`, is read from its input instead). Products of at least
+/// `SPLIT_MACS` multiply-adds are split into two halves, of columns or of rows
+/// (`split_by_columns`), on the rayon pool; each half writes its part of `out` in place.
 ///
 /// Every output element is one fused multiply-add chain over `k` in order, so the result
 /// does not depend on the blocking, the split or the instruction set (AVX-512, AVX2 + FMA,

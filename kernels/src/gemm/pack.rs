@@ -52,7 +52,7 @@ pub(crate) fn pack_blocks(a: &[f32], k: usize, blocks: &[(usize, usize)]) -> Vec
     data
 }
 
-/// A left operand `[M, K]` (a convolution's weights) packed once, as [`RowPanels`] packs it
+/// A left operand `[M, K]` (a convolution's weights) packed once, as `RowPanels` packs it
 /// per product, for the kernels of the active instruction set: inference then reads the
 /// packed copy instead of packing (reading and writing) the weights on every call.
 #[derive(Debug, Clone)]
