@@ -154,19 +154,7 @@ pub(crate) fn err_string<T: std::fmt::Debug>(r: crate::Result<T>) -> String {
 
 /// Every instruction set `pulp` can dispatch to on this CPU, scalar first: kernels that
 /// promise the same bits everywhere are checked on each.
-pub(crate) fn instruction_sets() -> Vec<pulp::Arch> {
-    let mut arches = vec![pulp::Arch::Scalar];
-    #[cfg(target_arch = "x86_64")]
-    {
-        if let Some(s) = pulp::x86::V3::try_new() {
-            arches.push(pulp::Arch::V3(s));
-        }
-        if let Some(s) = pulp::x86::V4::try_new() {
-            arches.push(pulp::Arch::V4(s));
-        }
-    }
-    arches
-}
+pub(crate) use kernels::simd::available as instruction_sets;
 
 /// The bit patterns of a tensor's values, flattened: for "the same bits" assertions.
 pub(crate) fn bits(t: &candle_core::Tensor) -> candle_core::Result<Vec<u32>> {

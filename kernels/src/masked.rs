@@ -21,16 +21,15 @@ pub fn masked_sums<const K: usize>(xs: [&[f32]; K], bits: &[u16], threshold: u32
 /// multiply-add rounds as the addition alone.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-pub(crate) fn masked_sums_v3<const K: usize>(
+fn masked_sums_v3<const K: usize>(
     simd: pulp::x86::V3,
     xs: [&[f32]; K],
     bits: &[u16],
-    threshold: u32,
+    thr: u32,
 ) -> [f32; K] {
     use core::arch::x86_64::{__m128i, __m256};
     use pulp::{f32x8, Simd};
     let n = xs.iter().map(|x| x.len()).fold(bits.len(), usize::min);
-    let thr = threshold;
     let xs = xs.map(|x| &x[..n]);
     let mut out = [0f32; K];
     let mut acc = [simd.splat_f32s(0.0); K];
@@ -64,13 +63,8 @@ pub(crate) fn masked_sums_v3<const K: usize>(
 }
 
 #[inline(always)]
-pub(crate) fn masked_sums_impl<const K: usize>(
-    xs: [&[f32]; K],
-    bits: &[u16],
-    threshold: u32,
-) -> [f32; K] {
+fn masked_sums_impl<const K: usize>(xs: [&[f32]; K], bits: &[u16], thr: u32) -> [f32; K] {
     let n = xs.iter().map(|x| x.len()).fold(bits.len(), usize::min);
-    let thr = threshold;
     let mut out = [0f32; K];
     // Blocks of 256 units: the 0/1 mask of a block in a small buffer (one simple loop that
     // vectorises), then eight partial sums per vector over the block.

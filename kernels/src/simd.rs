@@ -164,6 +164,21 @@ pub type AvxTwo = pulp::x86::V3;
 #[cfg(not(target_arch = "x86_64"))]
 pub type AvxTwo = std::convert::Infallible;
 
+/// Every instruction set this CPU has, scalar first (what the bit-identity tests compare).
+pub fn available() -> Vec<pulp::Arch> {
+    let mut arches = vec![pulp::Arch::Scalar];
+    #[cfg(target_arch = "x86_64")]
+    {
+        if let Some(s) = pulp::x86::V3::try_new() {
+            arches.push(pulp::Arch::V3(s));
+        }
+        if let Some(s) = pulp::x86::V4::try_new() {
+            arches.push(pulp::Arch::V4(s));
+        }
+    }
+    arches
+}
+
 /// f32 lanes of a vector on `arch` (16 with AVX-512, 8 with AVX2, 1 scalar).
 pub fn lanes(arch: pulp::Arch) -> usize {
     struct Lanes;

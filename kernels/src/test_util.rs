@@ -5,29 +5,13 @@ use rand_distr::{Distribution, StandardNormal};
 
 pub(crate) type R = std::result::Result<(), Box<dyn std::error::Error>>;
 
+/// `n` draws of `scale`·N(0, 1), in the order the stream gives them.
 pub(crate) fn randn(rng: &mut ChaCha8Rng, n: usize, scale: f64) -> Vec<f32> {
-    (0..n)
-        .map(|_| {
-            let z: f64 = StandardNormal.sample(rng);
-            (scale * z) as f32
-        })
-        .collect()
+    let z = StandardNormal.sample_iter(rng).take(n);
+    z.map(|z: f64| (scale * z) as f32).collect()
 }
 
-/// Every instruction set this CPU has, scalar first.
-pub(crate) fn instruction_sets() -> Vec<pulp::Arch> {
-    let mut arches = vec![pulp::Arch::Scalar];
-    #[cfg(target_arch = "x86_64")]
-    {
-        if let Some(s) = pulp::x86::V3::try_new() {
-            arches.push(pulp::Arch::V3(s));
-        }
-        if let Some(s) = pulp::x86::V4::try_new() {
-            arches.push(pulp::Arch::V4(s));
-        }
-    }
-    arches
-}
+pub(crate) use crate::simd::available as instruction_sets;
 
 /// `f` on a rayon pool of `threads` threads.
 pub(crate) fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
