@@ -339,7 +339,7 @@ pub(crate) fn relu_in_place(m: &mut [f32], v: &mut [f32], floor: f32) {
     // The scratch is borrowed out here, so the loops themselves stay inside the
     // `#[target_feature]` function (a closure in between is compiled without it).
     RELU_SCRATCH.with(|scratch| {
-        crate::simd::arch().dispatch(ReluSlice {
+        kernels::simd::arch().dispatch(ReluSlice {
             m,
             v,
             floor,
@@ -415,8 +415,8 @@ impl candle_core::CustomOp2 for AdfRelu {
         s2: &candle_core::CpuStorage,
         l2: &candle_core::Layout,
     ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let m = crate::conv::contiguous_f32(s1, l1, "adf relu: input")?;
-        let v = crate::conv::contiguous_f32(s2, l2, "adf relu: input")?;
+        let m = crate::ops::contiguous_f32(s1, l1, "adf relu: input")?;
+        let v = crate::ops::contiguous_f32(s2, l2, "adf relu: input")?;
         if m.len() != v.len() {
             candle_core::bail!("adf relu: mean and variance sizes differ");
         }
@@ -478,8 +478,10 @@ pub fn max_pool2x2(g: &Gaussian) -> Result<Gaussian> {
 }
 
 /// ADF convolution with weight `[C_out, C_in, k, k]`, optional bias `[C_out]`.
-/// `w2` must be `w ⊙ w` (pass it precomputed to save the square).
-pub fn conv2d(
+/// `w2` must be `w ⊙ w` (pass it precomputed to save the square). The reference the
+/// tests hold the fused network's convolutions to.
+#[cfg(test)]
+pub(crate) fn conv2d(
     g: &Gaussian,
     w: &Tensor,
     w2: &Tensor,
@@ -495,8 +497,15 @@ pub fn conv2d(
     Ok(Gaussian { mean, var })
 }
 
-/// ADF linear layer with weight `[out, in]` on `[B, in]`; `w2 = w ⊙ w`.
-pub fn linear(g: &Gaussian, w: &Tensor, w2: &Tensor, bias: Option<&Tensor>) -> Result<Gaussian> {
+/// ADF linear layer with weight `[out, in]` on `[B, in]`; `w2 = w ⊙ w` (the tests'
+/// reference).
+#[cfg(test)]
+pub(crate) fn linear(
+    g: &Gaussian,
+    w: &Tensor,
+    w2: &Tensor,
+    bias: Option<&Tensor>,
+) -> Result<Gaussian> {
     let mut mean = g.mean.matmul(&w.t()?)?;
     if let Some(b) = bias {
         mean = mean.broadcast_add(b)?;

@@ -4,7 +4,7 @@
 //!
 //! Why it is built this way:
 //! - Training and inference use different network structs over the same named tensors:
-//!   [`net::ResNet`] (candle `Var`s, batch-norm in train mode) and [`fused::FusedNet`]
+//!   `net::ResNet` (candle `Var`s, batch-norm in train mode) and `fused::FusedNet`
 //!   (batch-norm folded into the convolutions, exact in eval mode). The ADF pass runs on the
 //!   fused net, so its mean with zero input variance *is* the deterministic forward pass.
 //! - With head-only dropout the trunk runs once in ADF and only the last layer is sampled
@@ -19,21 +19,23 @@
 pub mod adf;
 mod bn;
 pub mod config;
-pub mod conv;
 pub mod data;
 mod error;
-pub mod fused;
-pub mod head;
-pub mod hetero;
-pub mod linear;
+mod fused;
+mod head;
+mod hetero;
+mod linear;
 pub mod method;
 pub mod model;
-pub mod net;
+mod net;
+mod ops;
 mod pool;
-pub mod preprocess;
+/// The camera preprocessing (the `preprocess` crate), which the dataset loader applies to
+/// recorded images of other sizes.
+pub use preprocess;
 pub mod quality;
 pub mod simd;
-pub mod torch_names;
+mod torch_names;
 pub mod train;
 pub mod tune;
 
