@@ -181,8 +181,11 @@ fn servo_and_evaluate_write_rrd_files() -> R {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(is_rrd(&rrd)?);
-    // A recording that cannot be created is a one-line error naming it.
-    let bad = tmp.path().join("no-such-dir").join("x.rrd");
+    // A recording that cannot be created (its folder would be inside a file) is a one-line
+    // error naming it. (A missing folder is made, as for every file the bench writes.)
+    let blocker = tmp.path().join("a-file");
+    std::fs::write(&blocker, b"not a folder")?;
+    let bad = blocker.join("x.rrd");
     let out = bench(&[
         "servo",
         "--shape",
